@@ -127,13 +127,15 @@ class TeachSession:
 
     def begin(self) -> None:
         """Torque off on the taught joints (back-drivable); the others hold where they are
-        (goal := present first, so turning their torque on cannot make them jump)."""
+        (goal := present first, so turning their torque on cannot make them jump). Goals go
+        to the held servos only: with Drive Mode bit 3 (Torque On by Goal Update) a goal
+        written to a limp servo would turn its torque back on under the hand."""
         self.bus.set_torque(self.limp, False)
         held = [j.name for j in self.profile.joints if j.name not in self.taught]
         if self.profile.root is not None and not self.teach_root:
             held += self.profile.root.servos
         if held:
-            self.bus.write_goals(self.bus.read_positions())
+            self.bus.write_goals(self.bus.read_positions(held))
             self.bus.set_torque(held, True)
 
     def end(self, event: str) -> str:

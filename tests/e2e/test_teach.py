@@ -349,3 +349,24 @@ def test_with_line_commands_a_moving_cursor_does_not_scroll_the_terminal(tmp_pat
     # (it used to be a line every 0.25 s: six).
     assert len(cursor_lines) == 2, out.getvalue()
     assert "w                  where" in out.getvalue()
+
+
+def test_teach_writes_no_goal_to_a_limp_servo_so_torque_on_by_goal_update_keeps_it_limp(
+        tmp_path):
+    # Drive Mode bit 3 (Torque On by Goal Update): a goal written to a servo with torque off
+    # turns its torque on. Set on every servo after connect (whatever connect checks): the
+    # joints teach makes limp must stay limp, the held ones hold.
+    profile = figure_profile(tmp_path)
+    limp = {s for j in ("neck", "jaw") for s in profile.joint(j).servos}
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        for spec in profile.servos:
+            sim.poke(spec.id, "drive_mode", sim.peek(spec.id, "drive_mode") | 0x08)
+        session = TeachSession(profile, bus, tmp_path / "t.json", joints=["neck", "jaw"])
+        session.begin()
+        torque = {s.name: sim.peek(s.id, "torque_enable") for s in profile.servos}
+        assert torque == {s.name: int(s.name not in limp) for s in profile.servos}
+        _pose_by_hand(sim, profile, POSES["left"][1], ["neck", "jaw"])  # refused if stiff
+        session.capture([0, 0, 0], "a")
+        assert all(sim.peek(profile.servo(s).id, "torque_enable") == 0 for s in limp)
+        session.end("exit")
+
