@@ -683,28 +683,10 @@ class LiveLoop:
 
     def _unreached(self, failed, action: str) -> str:
         """What the policy could not do, servo by servo, and what that leaves."""
-        def where(names) -> str:
-            return ", ".join(f"bus {s.bus!r} servo {s.id} ({s.name})"
-                             for s in self.profile.servos if s.name in names)
-
-        if action == "hold":
-            refused = [n for n, e in failed.items() if isinstance(e, ServoFaultError)]
-            silent = [n for n in failed if n not in refused]
-            return "; ".join(
-                ([f"{where(refused)} refused torque on (limp)"] if refused else [])
-                + ([f"torque on did not reach {where(silent)} (may be limp)"] if silent else []))
         # Once the start sent torque on, it went to every servo (`ServoBus.set_torque`
         # tries them all), so any of them may be on.
-        switched = set() if self.torque_on is None else set(self.names)
-        parts = []
-        maybe_on = [n for n in failed if n in switched]
-        never = [n for n in failed if n not in switched]
-        if maybe_on:
-            parts.append(f"torque off did not reach {where(maybe_on)} (torque may still be on)")
-        if never:
-            parts.append(f"torque off did not reach {where(never)} (this run never switched "
-                         f"{'it' if len(never) == 1 else 'them'} on)")
-        return "; ".join(parts)
+        return unreached(self.profile, failed, action,
+                         set() if self.torque_on is None else set(self.names))
 
     # --- status --------------------------------------------------------------------------
 
@@ -742,3 +724,28 @@ def torque_text(action: str) -> str:
     """What a result's `action` did, as the summary says it."""
     return {"none": "torque never switched on", "torque_off": "torque off"}.get(
         action, f"torque {action}")
+
+
+def unreached(profile, failed, action: str, switched_on) -> str:
+    """What a torque policy `action` could not do to the servos `failed` ({servo name: the
+    error}), servo by servo with bus and id, and what that leaves each in. `switched_on`:
+    the servos torque on may have gone to before (for a torque off not confirmed)."""
+    def where(names) -> str:
+        return ", ".join(f"bus {s.bus!r} servo {s.id} ({s.name})"
+                         for s in profile.servos if s.name in names)
+
+    if action == "hold":
+        refused = [n for n, e in failed.items() if isinstance(e, ServoFaultError)]
+        silent = [n for n in failed if n not in refused]
+        return "; ".join(
+            ([f"{where(refused)} refused torque on (limp)"] if refused else [])
+            + ([f"torque on did not reach {where(silent)} (may be limp)"] if silent else []))
+    parts = []
+    maybe_on = [n for n in failed if n in switched_on]
+    never = [n for n in failed if n not in switched_on]
+    if maybe_on:
+        parts.append(f"torque off did not reach {where(maybe_on)} (torque may still be on)")
+    if never:
+        parts.append(f"torque off did not reach {where(never)} (this run never switched "
+                     f"{'it' if len(never) == 1 else 'them'} on)")
+    return "; ".join(parts)

@@ -15,6 +15,9 @@ taught servo is still moving (two reads `SETTLE_S` apart), when the pose is one
 the servos cannot reach inside their limits (the live loop would stop at the
 limit, so the key would never be shown), and when the cursor is outside the
 profile's `[cursor]` box (no input could reach the key).
+
+Every ending applies the profile's torque policy to every servo that answers and
+names those that do not (`TeachSession.end`).
 """
 
 from __future__ import annotations
@@ -29,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from driver.errors import RigError
+from driver.errors import BusError, RigError
+from driver.live import unreached
 from driver.rig import Rig
 from spatialkey import Keyframe, KeyframeError, KeyframeSet
 
@@ -138,18 +142,40 @@ class TeachSession:
             self.bus.write_goals(self.bus.read_positions(held))
             self.bus.set_torque(held, True)
 
-    def end(self, event: str) -> str:
+    def end(self, event: str) -> tuple[str, str]:
         """Apply the profile's torque policy for `event` (``exit``, ``estop``, ``interrupt``,
-        ``fault``): ``hold`` stiffens the taught joints where the hand left them, and every
-        other servo too (a `begin` stopped part way may have left some of them limp);
-        returns the action."""
+        ``fault``) to every servo that answers: ``hold`` stiffens the taught joints where
+        the hand left them, and every other servo too (a `begin` stopped part way may have
+        left some of them limp), each with goal := present first, so a servo whose position
+        cannot be read gets no torque on. Returns (the action, what it could not do: the
+        servos, by bus and id, that did not answer or refused; "" when none)."""
         action = self.profile.safety.action_for(event)
-        if action == "torque_off":
-            self.bus.set_torque(None, False)
-        else:
-            self.bus.write_goals(self.bus.read_positions())
-            self.bus.set_torque(None, True)
-        return action
+        failed: dict[str, BaseException] = {}
+        targets = None  # every servo
+        if action == "hold":
+            try:
+                present = self.bus.read_positions()
+            except BusError as exc:  # a silent servo, a vanished port: hold the others
+                present = getattr(exc, "by_name", {})
+                failed = {s.name: exc for s in self.profile.servos if s.name not in present}
+            targets = []
+            for bus in self.profile.buses:  # a bus whose goals fail keeps its torque as is
+                goals = {s.name: present[s.name] for s in self.profile.servos_on(bus.name)
+                         if s.name in present}
+                try:
+                    if goals:
+                        self.bus.write_goals(goals)
+                    targets += goals
+                except BusError as exc:
+                    failed |= dict.fromkeys(goals, exc)
+        if targets != []:
+            try:
+                self.bus.set_torque(targets, action == "hold")
+            except BusError as exc:
+                failed |= getattr(exc, "failures", None) or dict.fromkeys(
+                    targets or self.rig.servo_names, exc)
+        # Teach cannot tell which servos were on before it (a perform may have held them).
+        return action, unreached(self.profile, failed, action, self.rig.servo_names)
 
     def _present_ticks(self) -> np.ndarray:
         present = self.bus.read_positions()

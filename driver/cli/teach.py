@@ -88,11 +88,11 @@ def _run(args) -> int:
             event, stop = "interrupt", signals.received()
         finally:
             with signals.holding():  # a second signal cannot cut the policy short
-                action = session.end(event)
+                action, unreached = session.end(event)
                 said = f" ({signals.describe(stop)})" if stop else ""
-                signals.printed(f"teach: {event}{said}; {torque_text(action)}")
-        with signals.holding():
-            signals.printed(session.listing())
+                unreached = f"; {unreached}" if unreached else ""
+                signals.printed(f"teach: {event}{said}; {torque_text(action)}{unreached}")
+                signals.printed(session.listing())
     stop = stop or signals.received()
     return signals.exit_status(stop) if stop else 0
 

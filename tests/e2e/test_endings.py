@@ -175,6 +175,33 @@ def test_each_signal_ends_teach_by_the_policy(tmp_path, signum, on_fault):
     assert "Traceback" not in cmd.stderr
 
 
+def test_teach_quit_with_a_servo_gone_silent_holds_the_others_and_names_it(tmp_path):
+    # on_exit "hold", the jaw's cable pulled while it is being taught: q still holds every
+    # servo that answers, prints the summary and the keys, and names the jaw.
+    profile = figure_profile(tmp_path, on_exit="hold")
+    with start_sim(profile) as sim:
+        path = figure_profile(tmp_path, on_exit="hold", port=sim.port).path
+        cmd = Command("teach", path, tmp_path / "taught.json", "--joints", "neck,jaw",
+                      "--input", "figure8", stdin=subprocess.PIPE)
+        try:
+            cmd.wait_for(lambda: "cursor (" in cmd.stdout, "teach's first cursor line")
+            sim.inject("absent", servo_id=3)
+            cmd.proc.stdin.write(b"q\n")
+            cmd.proc.stdin.flush()
+            code = cmd.finish()
+        finally:
+            cmd.kill()
+            cmd.proc.stdin.close()
+        torque = _torque(sim, profile)
+        sim.clear_faults()
+    assert code == 0, cmd.stderr
+    assert torque.pop(3) == 0 and set(torque.values()) == {1}
+    assert ("teach: exit; torque hold; torque on did not reach bus 'body' servo 3 (jaw) "
+            "(may be limp)") in cmd.stdout
+    assert "no keys yet" in cmd.stdout
+    assert "error" not in cmd.stderr and "Traceback" not in cmd.stderr
+
+
 def _recording(tmp_path, profile, keys_path, seconds: float) -> Path:
     """A figure-eight performance of `seconds`, recorded in loop time (fast)."""
     record = tmp_path / "take.jsonl"

@@ -110,9 +110,9 @@ def test_teach_edits_refuse_duplicates_and_undo(tmp_path):
         assert "cursor (+0.450, +0.000, +0.000)  nearest key 'a', 0.050 away" in text
         assert KeyframeSet.load(keys_path).names == ("first", "b")
         # The torque policy at the end: on_fault "hold" stiffens the taught joints in place.
-        assert session.end("estop") == "hold"
+        assert session.end("estop") == ("hold", "")
         assert sim.peek(1, "torque_enable") == 1 and sim.peek(3, "torque_enable") == 1
-        assert session.end("exit") == "torque_off"
+        assert session.end("exit") == ("torque_off", "")
         assert all(sim.peek(s.id, "torque_enable") == 0 for s in profile.servos)
 
 
@@ -191,7 +191,7 @@ def test_teach_on_a_rooted_rig_captures_the_root_from_its_servos(tmp_path):
         assert sim.peek(lift.id, "torque_enable") == 1 and sim.peek(pan.id, "torque_enable") == 0
         turn_only.capture([0, 0, 0], "held")
         assert turn_only.keys.get("held").root[2] == pytest.approx(-0.1, abs=1e-3)
-        assert turn_only.end("estop") == "hold" and sim.peek(pan.id, "torque_enable") == 1
+        assert turn_only.end("estop") == ("hold", "") and sim.peek(pan.id, "torque_enable") == 1
 
 
 def _until(out: io.StringIO, start: int, text: str, timeout_s: float = 20.0) -> str:
@@ -368,5 +368,27 @@ def test_teach_writes_no_goal_to_a_limp_servo_so_torque_on_by_goal_update_keeps_
         _pose_by_hand(sim, profile, POSES["left"][1], ["neck", "jaw"])  # refused if stiff
         session.capture([0, 0, 0], "a")
         assert all(sim.peek(profile.servo(s).id, "torque_enable") == 0 for s in limp)
-        session.end("exit")
+        assert session.end("exit") == ("torque_off", "")
+
+
+@pytest.mark.parametrize("on_exit", ["hold", "torque_off"])
+def test_a_servo_gone_silent_in_teach_is_named_and_the_others_get_the_policy(tmp_path, on_exit):
+    profile = figure_profile(tmp_path, on_exit=on_exit)
+    jaw = profile.servo("jaw")
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        session = TeachSession(profile, bus, tmp_path / "t.json", joints=["neck", "jaw"])
+        session.begin()
+        sim.inject("absent", servo_id=jaw.id)  # its cable pulled
+        action, unreached = session.end("exit")
+        torque = {s.id: sim.peek(s.id, "torque_enable") for s in profile.servos}
+        sim.clear_faults()
+    assert action == on_exit
+    assert torque.pop(jaw.id) == 0  # limp since begin: nothing reached it
+    if on_exit == "hold":
+        assert set(torque.values()) == {1}  # the taught neck too, held where the hand left it
+        assert unreached == "torque on did not reach bus 'body' servo 3 (jaw) (may be limp)"
+    else:
+        assert set(torque.values()) == {0}
+        assert unreached == ("torque off did not reach bus 'body' servo 3 (jaw) (torque may "
+                             "still be on)")
 
