@@ -14,7 +14,8 @@ servos keep torque and hold. A capture is refused, with what to do, when a
 taught servo is still moving (two reads `SETTLE_S` apart), when the pose is one
 the servos cannot reach inside their limits (the live loop would stop at the
 limit, so the key would never be shown), and when the cursor is outside the
-profile's `[cursor]` box (no input could reach the key).
+profile's `[cursor]` box (no input could reach the key). An edit the disk refuses
+(full, read-only) is refused too: the file and the session keep what they had.
 
 Every ending applies the profile's torque policy to every servo that answers and
 names those that do not (`TeachSession.end`).
@@ -77,7 +78,13 @@ step, with Ctrl or Alt a coarse one):
 
 
 class CaptureRefused(RigError, ValueError):
-    """A capture or edit that would make a key the figure cannot show; says what to do."""
+    """A capture or edit not made (a key the figure cannot show, or one the disk refused);
+    says what to do."""
+
+
+class NotSaved(CaptureRefused):
+    """An edit the disk refused (full, read-only, no permission): nothing changed, neither
+    the key file nor the session's keys; the same edit can be made again."""
 
 
 class DuplicatePosition(CaptureRefused):
@@ -235,10 +242,22 @@ class TeachSession:
         return cursor
 
     def _commit(self, keys: KeyframeSet, what: str) -> KeyframeSet:
-        keys.save(self.path)  # atomic: the old file stays whole if this dies
+        self._save(keys, what)
         self.history.append((self.keys, what))
         self.keys = keys
         return keys
+
+    def _save(self, keys: KeyframeSet, what: str) -> None:
+        """Save `keys` atomically; a disk that refuses (full, read-only, no permission) is
+        `NotSaved`: the file keeps what it had, and so does the session."""
+        try:
+            keys.save(self.path)
+        except OSError as exc:
+            # The atomic writer's own messages name the file; the OS's (a full disk) do not.
+            reason = f"{self.path}: {exc.strerror}" if exc.strerror else str(exc)
+            raise NotSaved(f"{what} was not saved: {reason}. Nothing was lost: {self.path} "
+                           "is as it was and the session goes on; free some space or make "
+                           "the folder writable, then do it again") from None
 
     def same_place(self, cursor) -> str | None:
         """The key already at `cursor`'s position (too close for the RBF), if any."""
@@ -285,8 +304,9 @@ class TeachSession:
         key3 at (...)``), or None if there is nothing to undo."""
         if not self.history:
             return None
-        previous, what = self.history.pop()
-        previous.save(self.path)
+        previous, what = self.history[-1]
+        self._save(previous, f"the undo of {what}")
+        self.history.pop()
         self.keys = previous
         return what
 
@@ -409,7 +429,7 @@ class _Actions:
                 return "not renamed"
             try:
                 session.rename(nearest, new)
-            except KeyframeError as exc:
+            except (KeyframeError, CaptureRefused) as exc:
                 return f"not done: {exc}"
             return f"renamed {nearest} to {new}"
         return None

@@ -5,6 +5,7 @@ import io
 import os
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -392,3 +393,46 @@ def test_a_servo_gone_silent_in_teach_is_named_and_the_others_get_the_policy(tmp
         assert unreached == ("torque off did not reach bus 'body' servo 3 (jaw) (torque may "
                              "still be on)")
 
+
+def test_an_edit_the_disk_refuses_is_refused_and_teach_goes_on(tmp_path, monkeypatch):
+    import errno
+
+    import spatialkey.files
+
+    profile = figure_profile(tmp_path)
+    keys_path = tmp_path / "taught.json"
+    write = spatialkey.files.atomic_write_text
+    on_disk = []  # the file as each save finds it
+
+    def full_disk_at_times(path, text):  # the 2nd and 4th save meet a full disk
+        on_disk.append(Path(path).read_bytes() if Path(path).exists() else None)
+        if len(on_disk) in (2, 4):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        write(path, text)
+
+    monkeypatch.setattr(spatialkey.files, "atomic_write_text", full_disk_at_times)
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        session = TeachSession(profile, bus, keys_path, joints=["neck"])
+        session.begin()
+        session.capture([0.5, 0, 0], "k0")
+        before = keys_path.read_bytes()
+        out = io.StringIO()
+        read_fd, write_fd = os.pipe()
+        os.write(write_fd, b"a k1\na k1\nu\nl\nq\n")
+        os.close(write_fd)
+        with os.fdopen(read_fd) as commands, open_source(
+                f"script:{hold_script(tmp_path, [0, 0, 0])}", input_config(profile)) as src:
+            assert run_teach(session, src, stdin=commands, out=out) == "exit"
+        session.end("exit")
+    text = out.getvalue()
+    assert (f"not done: the capture of k1 at (+0.000, +0.000, +0.000) was not saved: "
+            f"{keys_path}: No space left on device. Nothing was lost: {keys_path} is as it "
+            "was and the session goes on") in text
+    assert on_disk[2] == before  # the refused capture left the file byte for byte
+    assert "captured k1" in text  # the same capture again, once the disk takes it
+    assert ("not done: the undo of the capture of k1 at (+0.000, +0.000, +0.000) was not "
+            "saved") in text
+    assert "2 key(s)" in text  # the undo refused: the session still has k1, as the file does
+    assert KeyframeSet.load(keys_path).names == ("k0", "k1") == session.keys.names
+    assert len(on_disk) == 4
+    assert session.history[-1][1] == "the capture of k1 at (+0.000, +0.000, +0.000)"
