@@ -14,7 +14,11 @@ servos keep torque and hold. A capture is refused, with what to do, when a
 taught servo is still moving (two reads `SETTLE_S` apart), when the pose is one
 the servos cannot reach inside their limits (the live loop would stop at the
 limit, so the key would never be shown), and when the cursor is outside the
-profile's `[cursor]` box (no input could reach the key).
+profile's `[cursor]` box (no input could reach the key). An edit the disk refuses
+(full, read-only) is refused too: the file and the session keep what they had.
+
+Every ending applies the profile's torque policy to every servo that answers and
+names those that do not (`TeachSession.end`).
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from driver.errors import RigError
+from driver.errors import BusError, RigError
+from driver.live import unreached
 from driver.rig import Rig
 from spatialkey import Keyframe, KeyframeError, KeyframeSet
 
@@ -73,7 +78,13 @@ step, with Ctrl or Alt a coarse one):
 
 
 class CaptureRefused(RigError, ValueError):
-    """A capture or edit that would make a key the figure cannot show; says what to do."""
+    """A capture or edit not made (a key the figure cannot show, or one the disk refused);
+    says what to do."""
+
+
+class NotSaved(CaptureRefused):
+    """An edit the disk refused (full, read-only, no permission): nothing changed, neither
+    the key file nor the session's keys; the same edit can be made again."""
 
 
 class DuplicatePosition(CaptureRefused):
@@ -127,27 +138,51 @@ class TeachSession:
 
     def begin(self) -> None:
         """Torque off on the taught joints (back-drivable); the others hold where they are
-        (goal := present first, so turning their torque on cannot make them jump)."""
+        (goal := present first, so turning their torque on cannot make them jump). Goals go
+        to the held servos only: with Drive Mode bit 3 (Torque On by Goal Update) a goal
+        written to a limp servo would turn its torque back on under the hand."""
         self.bus.set_torque(self.limp, False)
         held = [j.name for j in self.profile.joints if j.name not in self.taught]
         if self.profile.root is not None and not self.teach_root:
             held += self.profile.root.servos
         if held:
-            self.bus.write_goals(self.bus.read_positions())
+            self.bus.write_goals(self.bus.read_positions(held))
             self.bus.set_torque(held, True)
 
-    def end(self, event: str) -> str:
+    def end(self, event: str) -> tuple[str, str]:
         """Apply the profile's torque policy for `event` (``exit``, ``estop``, ``interrupt``,
-        ``fault``): ``hold`` stiffens the taught joints where the hand left them, and every
-        other servo too (a `begin` stopped part way may have left some of them limp);
-        returns the action."""
+        ``fault``) to every servo that answers: ``hold`` stiffens the taught joints where
+        the hand left them, and every other servo too (a `begin` stopped part way may have
+        left some of them limp), each with goal := present first, so a servo whose position
+        cannot be read gets no torque on. Returns (the action, what it could not do: the
+        servos, by bus and id, that did not answer or refused; "" when none)."""
         action = self.profile.safety.action_for(event)
-        if action == "torque_off":
-            self.bus.set_torque(None, False)
-        else:
-            self.bus.write_goals(self.bus.read_positions())
-            self.bus.set_torque(None, True)
-        return action
+        failed: dict[str, BaseException] = {}
+        targets = None  # every servo
+        if action == "hold":
+            try:
+                present = self.bus.read_positions()
+            except BusError as exc:  # a silent servo, a vanished port: hold the others
+                present = getattr(exc, "by_name", {})
+                failed = {s.name: exc for s in self.profile.servos if s.name not in present}
+            targets = []
+            for bus in self.profile.buses:  # a bus whose goals fail keeps its torque as is
+                goals = {s.name: present[s.name] for s in self.profile.servos_on(bus.name)
+                         if s.name in present}
+                try:
+                    if goals:
+                        self.bus.write_goals(goals)
+                    targets += goals
+                except BusError as exc:
+                    failed |= dict.fromkeys(goals, exc)
+        if targets != []:
+            try:
+                self.bus.set_torque(targets, action == "hold")
+            except BusError as exc:
+                failed |= getattr(exc, "failures", None) or dict.fromkeys(
+                    targets or self.rig.servo_names, exc)
+        # Teach cannot tell which servos were on before it (a perform may have held them).
+        return action, unreached(self.profile, failed, action, self.rig.servo_names)
 
     def _present_ticks(self) -> np.ndarray:
         present = self.bus.read_positions()
@@ -207,10 +242,22 @@ class TeachSession:
         return cursor
 
     def _commit(self, keys: KeyframeSet, what: str) -> KeyframeSet:
-        keys.save(self.path)  # atomic: the old file stays whole if this dies
+        self._save(keys, what)
         self.history.append((self.keys, what))
         self.keys = keys
         return keys
+
+    def _save(self, keys: KeyframeSet, what: str) -> None:
+        """Save `keys` atomically; a disk that refuses (full, read-only, no permission) is
+        `NotSaved`: the file keeps what it had, and so does the session."""
+        try:
+            keys.save(self.path)
+        except OSError as exc:
+            # The atomic writer's own messages name the file; the OS's (a full disk) do not.
+            reason = f"{self.path}: {exc.strerror}" if exc.strerror else str(exc)
+            raise NotSaved(f"{what} was not saved: {reason}. Nothing was lost: {self.path} "
+                           "is as it was and the session goes on; free some space or make "
+                           "the folder writable, then do it again") from None
 
     def same_place(self, cursor) -> str | None:
         """The key already at `cursor`'s position (too close for the RBF), if any."""
@@ -257,8 +304,9 @@ class TeachSession:
         key3 at (...)``), or None if there is nothing to undo."""
         if not self.history:
             return None
-        previous, what = self.history.pop()
-        previous.save(self.path)
+        previous, what = self.history[-1]
+        self._save(previous, f"the undo of {what}")
+        self.history.pop()
         self.keys = previous
         return what
 
@@ -381,7 +429,7 @@ class _Actions:
                 return "not renamed"
             try:
                 session.rename(nearest, new)
-            except KeyframeError as exc:
+            except (KeyframeError, CaptureRefused) as exc:
                 return f"not done: {exc}"
             return f"renamed {nearest} to {new}"
         return None

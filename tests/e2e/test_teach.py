@@ -5,6 +5,7 @@ import io
 import os
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -110,9 +111,9 @@ def test_teach_edits_refuse_duplicates_and_undo(tmp_path):
         assert "cursor (+0.450, +0.000, +0.000)  nearest key 'a', 0.050 away" in text
         assert KeyframeSet.load(keys_path).names == ("first", "b")
         # The torque policy at the end: on_fault "hold" stiffens the taught joints in place.
-        assert session.end("estop") == "hold"
+        assert session.end("estop") == ("hold", "")
         assert sim.peek(1, "torque_enable") == 1 and sim.peek(3, "torque_enable") == 1
-        assert session.end("exit") == "torque_off"
+        assert session.end("exit") == ("torque_off", "")
         assert all(sim.peek(s.id, "torque_enable") == 0 for s in profile.servos)
 
 
@@ -191,7 +192,7 @@ def test_teach_on_a_rooted_rig_captures_the_root_from_its_servos(tmp_path):
         assert sim.peek(lift.id, "torque_enable") == 1 and sim.peek(pan.id, "torque_enable") == 0
         turn_only.capture([0, 0, 0], "held")
         assert turn_only.keys.get("held").root[2] == pytest.approx(-0.1, abs=1e-3)
-        assert turn_only.end("estop") == "hold" and sim.peek(pan.id, "torque_enable") == 1
+        assert turn_only.end("estop") == ("hold", "") and sim.peek(pan.id, "torque_enable") == 1
 
 
 def _until(out: io.StringIO, start: int, text: str, timeout_s: float = 20.0) -> str:
@@ -349,3 +350,89 @@ def test_with_line_commands_a_moving_cursor_does_not_scroll_the_terminal(tmp_pat
     # (it used to be a line every 0.25 s: six).
     assert len(cursor_lines) == 2, out.getvalue()
     assert "w                  where" in out.getvalue()
+
+
+def test_teach_writes_no_goal_to_a_limp_servo_so_torque_on_by_goal_update_keeps_it_limp(
+        tmp_path):
+    # Drive Mode bit 3 (Torque On by Goal Update): a goal written to a servo with torque off
+    # turns its torque on. Set on every servo after connect (whatever connect checks): the
+    # joints teach makes limp must stay limp, the held ones hold.
+    profile = figure_profile(tmp_path)
+    limp = {s for j in ("neck", "jaw") for s in profile.joint(j).servos}
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        for spec in profile.servos:
+            sim.poke(spec.id, "drive_mode", sim.peek(spec.id, "drive_mode") | 0x08)
+        session = TeachSession(profile, bus, tmp_path / "t.json", joints=["neck", "jaw"])
+        session.begin()
+        torque = {s.name: sim.peek(s.id, "torque_enable") for s in profile.servos}
+        assert torque == {s.name: int(s.name not in limp) for s in profile.servos}
+        _pose_by_hand(sim, profile, POSES["left"][1], ["neck", "jaw"])  # refused if stiff
+        session.capture([0, 0, 0], "a")
+        assert all(sim.peek(profile.servo(s).id, "torque_enable") == 0 for s in limp)
+        assert session.end("exit") == ("torque_off", "")
+
+
+@pytest.mark.parametrize("on_exit", ["hold", "torque_off"])
+def test_a_servo_gone_silent_in_teach_is_named_and_the_others_get_the_policy(tmp_path, on_exit):
+    profile = figure_profile(tmp_path, on_exit=on_exit)
+    jaw = profile.servo("jaw")
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        session = TeachSession(profile, bus, tmp_path / "t.json", joints=["neck", "jaw"])
+        session.begin()
+        sim.inject("absent", servo_id=jaw.id)  # its cable pulled
+        action, unreached = session.end("exit")
+        torque = {s.id: sim.peek(s.id, "torque_enable") for s in profile.servos}
+        sim.clear_faults()
+    assert action == on_exit
+    assert torque.pop(jaw.id) == 0  # limp since begin: nothing reached it
+    if on_exit == "hold":
+        assert set(torque.values()) == {1}  # the taught neck too, held where the hand left it
+        assert unreached == "torque on did not reach bus 'body' servo 3 (jaw) (may be limp)"
+    else:
+        assert set(torque.values()) == {0}
+        assert unreached == ("torque off did not reach bus 'body' servo 3 (jaw) (torque may "
+                             "still be on)")
+
+
+def test_an_edit_the_disk_refuses_is_refused_and_teach_goes_on(tmp_path, monkeypatch):
+    import errno
+
+    import spatialkey.files
+
+    profile = figure_profile(tmp_path)
+    keys_path = tmp_path / "taught.json"
+    write = spatialkey.files.atomic_write_text
+    on_disk = []  # the file as each save finds it
+
+    def full_disk_at_times(path, text):  # the 2nd and 4th save meet a full disk
+        on_disk.append(Path(path).read_bytes() if Path(path).exists() else None)
+        if len(on_disk) in (2, 4):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        write(path, text)
+
+    monkeypatch.setattr(spatialkey.files, "atomic_write_text", full_disk_at_times)
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        session = TeachSession(profile, bus, keys_path, joints=["neck"])
+        session.begin()
+        session.capture([0.5, 0, 0], "k0")
+        before = keys_path.read_bytes()
+        out = io.StringIO()
+        read_fd, write_fd = os.pipe()
+        os.write(write_fd, b"a k1\na k1\nu\nl\nq\n")
+        os.close(write_fd)
+        with os.fdopen(read_fd) as commands, open_source(
+                f"script:{hold_script(tmp_path, [0, 0, 0])}", input_config(profile)) as src:
+            assert run_teach(session, src, stdin=commands, out=out) == "exit"
+        session.end("exit")
+    text = out.getvalue()
+    assert (f"not done: the capture of k1 at (+0.000, +0.000, +0.000) was not saved: "
+            f"{keys_path}: No space left on device. Nothing was lost: {keys_path} is as it "
+            "was and the session goes on") in text
+    assert on_disk[2] == before  # the refused capture left the file byte for byte
+    assert "captured k1" in text  # the same capture again, once the disk takes it
+    assert ("not done: the undo of the capture of k1 at (+0.000, +0.000, +0.000) was not "
+            "saved") in text
+    assert "2 key(s)" in text  # the undo refused: the session still has k1, as the file does
+    assert KeyframeSet.load(keys_path).names == ("k0", "k1") == session.keys.names
+    assert len(on_disk) == 4
+    assert session.history[-1][1] == "the capture of k1 at (+0.000, +0.000, +0.000)"
