@@ -68,11 +68,6 @@ IDLE_ACTIONS = {
     **dict.fromkeys(("pose_prev", "pose_next", "pose_minus", "pose_plus", "pose_minus10",
                      "pose_plus10"), "[ ] , . < > move simulated servos in teach --sim, not here"),
 }
-#: Bytes of a SYNC_WRITE besides the per-servo (id + data) slots: header, id, length,
-#: instruction, address, data length, checksum (DESIGN: 14 + N(1+L), 8 + N(1+L)).
-SYNC_WRITE_OVERHEAD = {"dynamixel2": 14, "feetech-sts": 8, "dynamixel1": 8, "feetech-scs": 8}
-GOAL_BYTES = {"dynamixel2": 4, "feetech-sts": 2, "dynamixel1": 2, "feetech-scs": 2}
-BITS_PER_BYTE = 10  # start, 8 data, stop
 
 
 @dataclass(frozen=True)
@@ -207,12 +202,6 @@ def make_rig(profile, keyframe_sets, keys_paths) -> Rig:
             raise KeyframeError("the keyframe set has no keys; add one (spatialkey teach) "
                                 "before performing with it", path=str(path))
     return Rig(profile, keyframe_sets, sources=keys_paths)
-
-
-def sync_write_wire_s(bus_spec, n_servos: int) -> float:
-    """Wire time of one goal SYNC_WRITE to `n_servos` on a bus."""
-    size = SYNC_WRITE_OVERHEAD[bus_spec.protocol] + n_servos * (1 + GOAL_BYTES[bus_spec.protocol])
-    return size * BITS_PER_BYTE / bus_spec.baudrate
 
 
 class Pacer:
@@ -473,8 +462,7 @@ class LiveLoop:
             end_s = max(ends)  # every input is scripted: stop when the last one ends
         watchdog = safety.Watchdog(self.limits.stall_timeout_s, self.clock)
         period_s = None if self.rate_hz is None else 1.0 / self.rate_hz
-        write_wire_s = max(sync_write_wire_s(self.profile.bus(b), len(self.profile.servos_on(b)))
-                           for b in self.bus.buses)
+        write_wire_s = max(bus.goal_write_wire_s(len(bus.ids)) for bus in self.bus.buses.values())
         read_wire_s = [self._read_wire_s(g) for g in self.feedback_groups]
         t0_s = self.clock()
         pacer = Pacer(period_s, write_wire_s, t0_s)

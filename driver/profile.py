@@ -29,7 +29,7 @@ from driver._toml import Table
 from driver.errors import ProfileError
 from driver.events import EVENTS
 from driver.input.config import parse_input_config
-from driver.models import ServoModel, get_model, get_protocol
+from driver.protocols import ServoModel, get_model, get_protocol
 
 AXIS_LETTERS = "xyz"
 SPACES = ("rotation", "angle")
@@ -374,7 +374,7 @@ def _servo_setup(t: Table, model: ServoModel) -> tuple[int, bool]:
     reverse = t.data.get("drive_reverse", False)
     if not isinstance(reverse, bool):  # driver._toml has no booleans; this is the one
         t.fail("drive_reverse", f"expected true or false, got {reverse!r}")
-    if reverse and model.protocol != "dynamixel2":
+    if reverse and not get_protocol(model.protocol).drive_reverse:
         t.fail("drive_reverse", f"{model.name} has no Drive Mode register to reverse; mirror "
                                 "the servo with direction = -1 instead")
     return offset, reverse

@@ -1,4 +1,4 @@
-"""driver.models and sim.tables keep servo model data twice (the simulator may not import
+"""driver.protocols and sim.tables keep servo model data twice (the simulator may not import
 the driver); here they must agree, figure by figure, with the vendors' manuals.
 
 Where one was wrong: the STS Baud Rate codes follow Feetech's own SMS_STS headers
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import pytest
 
-from driver import models as drv
+from driver import protocols as drv
 from sim import tables as sim
 
 NAMES = sorted(drv.MODELS)

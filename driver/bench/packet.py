@@ -50,7 +50,7 @@ def run(quick: bool = False) -> dict:
     from driver.bench._synthetic import rig_and_keys
     from driver.bench._timing import per_call_us
     from driver.bus.dxl_packet import SyncWriteBuilder
-    from driver.bus.tables import DYNAMIXEL_X
+    from driver.protocols.dynamixel2.table import DYNAMIXEL_X
     from driver.rig import Rig
     from driver.safety import Limits, start, step
 

@@ -6,4 +6,4 @@ diff is shown and the file is replaced atomically.
 
 `line.Line` is the one place that talks to a port with no profile behind it; it
 uses the bus backends' own SDK adapters (driver.bus) and register tables
-(driver.bus.tables)."""
+(driver.protocols)."""

@@ -40,6 +40,7 @@ from pathlib import Path
 
 from driver.bringup.edit import ProfileEdit
 from driver.errors import ProfileError
+from driver.protocols import PROTOCOLS
 
 FIELDS = ("id", "drive_mode", "homing_offset", "range_min", "range_max")
 MARGIN_DEG = 2.0
@@ -130,10 +131,11 @@ def import_calibration(calibration_path: str | Path, profile_path: str | Path, *
                 path=str(profile_path), key=f"servos.{name}.homing_offset")
         shift = 0
         if not offsets_in_servo:
-            shift = m.homing_offset if protocol == "feetech-sts" else -m.homing_offset
+            # Readings with the offset out of the servo: present - sign × offset.
+            shift = -PROTOCOLS[protocol].homing_offset_sign * m.homing_offset
         low, high = m.range_min + shift, m.range_max + shift
         zero = low if name in ZERO_AT_MIN else round((low + high) / 2)
-        reverse = bool(m.drive_mode) and protocol == "dynamixel2"
+        reverse = bool(m.drive_mode) and PROTOCOLS[protocol].drive_reverse
         if reverse and not offsets_in_servo:
             raise ProfileError(
                 f"{calibration_path}: motor {name} was reversed in the servo (drive_mode 1); "
@@ -151,7 +153,7 @@ def import_calibration(calibration_path: str | Path, profile_path: str | Path, *
                       **limits_deg(low, high, zero, direction, servo.ticks_per_deg))
         if has_offset_key:
             values["homing_offset"] = m.homing_offset if offsets_in_servo else 0
-        if protocol == "dynamixel2" and "drive_reverse" in _SUBTABLE_KEYS["servos"]:
+        if PROTOCOLS[protocol].drive_reverse and "drive_reverse" in _SUBTABLE_KEYS["servos"]:
             values["drive_reverse"] = reverse
         edit.set_servo(name, **values)
     skipped = sorted(names - set(motors))

@@ -40,8 +40,8 @@ from driver.bus.sdkport import (
     reply_latency_ms,
 )
 from driver.errors import BusError, PortError
-from driver.models import MODELS, PROTOCOLS
 from driver.profile import BusSpec
+from driver.protocols import MODELS, PROTOCOLS
 
 INST_PING = 0x01
 # The SDK's reply slot per id for a broadcast ping (protocol2_packet_handler.broadcastPing).
@@ -70,7 +70,7 @@ def dxl_ping_packet(servo_id: int) -> bytes:
 
 
 def model_name(protocol: str, model_number: int) -> str | None:
-    """The profile name of the model with this number, None if driver.models lacks it."""
+    """The profile name of the model with this number, None if driver.protocols lacks it."""
     return next((m.name for m in MODELS.values()
                  if m.protocol == protocol and m.model_number == model_number), None)
 
@@ -127,7 +127,7 @@ class Line:
 
     def broadcast_ping(self) -> dict[int, tuple[int, int]]:
         """{id: (model number, firmware)} of every Dynamixel that answered a broadcast PING."""
-        if self.protocol != "dynamixel2":
+        if not PROTOCOLS[self.protocol].broadcast_ping:
             raise BusError(f"{self.protocol} has no broadcast ping; use sweep()")
         port, ph = self._port, self.bus._ph
         found: dict[int, tuple[int, int]] = {}
@@ -182,7 +182,7 @@ class Line:
             for servo_id in ids:
                 # Written as bytes, not through the SDK's txPacket: that clears the input
                 # first, and would drop a late reply to the id before.
-                if self.protocol == "dynamixel2":
+                if PROTOCOLS[self.protocol].framing == "dynamixel2":
                     packet = dxl_ping_packet(servo_id)
                 else:
                     body = bytes([servo_id, 2, INST_PING])
@@ -231,7 +231,7 @@ class Line:
 
     def read_as(self, servo_id: int, protocol: str, name: str) -> int:
         """Register `name` of `protocol`'s table, read over this line's framing (for a
-        protocol that frames its packets alike: see `scan.SAME_FRAMING`)."""
+        protocol that frames its packets alike: see `driver.protocols.same_framing`)."""
         table = backend(protocol).table
         reg = table[name]
         data, _ = self.bus._link.transact(f"read of {name}", servo_id,

@@ -22,64 +22,14 @@ from dataclasses import asdict, dataclass, field
 
 from driver.bringup.line import Line, model_name
 from driver.errors import BusError, PortError
-from driver.models import PROTOCOLS
+from driver.protocols import PROTOCOLS, same_framing
 
-# Factory rates first, then the common fast ones, the slowest (the longest to search) last.
-# Rates the SDK cannot drive stay listed, so a scan says it skipped them.
-BAUDS: dict[str, tuple[int, ...]] = {
-    "dynamixel2": (57_600, 1_000_000, 115_200, 2_000_000, 3_000_000, 4_000_000, 9600),
-    "feetech-sts": (1_000_000, 500_000, 250_000, 128_000, 115_200, 76_800, 57_600, 38_400),
-    # The 1.0 e-manual's usual Baud Rate values and the MX's 3M, 2.5M and 2.25M;
-    # dynamixel_sdk drives 1M, 57600, 115200, 3M, 2.5M, 500k, 19200 and 9600 of them
-    # (not 2.25M, 400k, 250k, 200k).
-    "dynamixel1": (1_000_000, 57_600, 115_200, 3_000_000, 2_500_000, 2_250_000, 500_000,
-                   400_000, 250_000, 200_000, 19_200, 9600),
-    "feetech-scs": (1_000_000, 500_000, 250_000, 128_000, 115_200, 76_800, 57_600, 38_400),
-}
-# How servos leave the factory: id 1 at these rates (1.0: the AX at 1 Mbps, the MX at 57 600).
-FACTORY_BAUDS: dict[str, tuple[int, ...]] = {
-    "dynamixel2": (57_600,), "feetech-sts": (1_000_000,), "dynamixel1": (1_000_000, 57_600),
-    "feetech-scs": (1_000_000,)}
 FACTORY_ID = 1
-
-OPERATING_MODES = {
-    "dynamixel2": {0: "current", 1: "velocity", 3: "position", 4: "extended position",
-                   5: "current-based position", 16: "PWM"},
-    "feetech-sts": {0: "position", 1: "wheel", 2: "PWM", 3: "step"},
-}
-LIMIT_REGISTERS = {"dynamixel2": ("min_position_limit", "max_position_limit"),
-                   "feetech-sts": ("min_angle_limit", "max_angle_limit"),
-                   "dynamixel1": ("cw_angle_limit", "ccw_angle_limit"),
-                   "feetech-scs": ("min_angle_limit", "max_angle_limit")}
-# The registers naming the firmware, where a PING does not carry it.
-FIRMWARE_REGISTERS = {"dynamixel2": ("firmware_version",), "dynamixel1": ("firmware_version",),
-                      "feetech-sts": ("firmware_major_version", "firmware_minor_version"),
-                      "feetech-scs": ("firmware_major_version", "firmware_minor_version")}
-
 
 # A Protocol 1.0 servo at Status Return Level 0 answers PING and nothing else (the e-manual).
 PING_ONLY = ("answers PING but no READ: its Status Return Level (register 16) is 0; set it to 2 "
              "with a tool that writes unconfirmed (e.g. ROBOTIS' Dynamixel Wizard), then scan "
              "again")
-
-# Protocols whose packets are byte for byte alike (Protocol 1.0's framing, which Feetech
-# copied): a servo of one answers the others' PING and READ, from its own register layout.
-SAME_FRAMING = {"dynamixel2": (), "dynamixel1": ("feetech-sts", "feetech-scs"),
-                "feetech-sts": ("dynamixel1", "feetech-scs"),
-                "feetech-scs": ("dynamixel1", "feetech-sts")}
-
-
-def mode_from_limits(protocol: str, low: int | None, high: int | None) -> str:
-    """The mode a 1.0 or SCS servo is in, which its angle-limit pair says (no mode register):
-    both 0 is wheel mode (the SCS's PWM mode), both 4095 the MX's multi-turn mode, anything
-    else the e-manual's joint mode (Feetech's position mode)."""
-    if low is None or high is None:
-        return ""
-    if low == high == 0:
-        return "wheel" if protocol == "dynamixel1" else "PWM"
-    if protocol == "dynamixel1" and low == high == 4095:
-        return "multi-turn"
-    return "joint" if protocol == "dynamixel1" else "position"
 
 
 @dataclass(frozen=True)
@@ -88,7 +38,7 @@ class Found:
     protocol: str
     baud: int
     id: int
-    model: str  # the name profiles use, or "model number N" for one driver.models lacks
+    model: str  # the name profiles use, or "model number N" for one driver.protocols lacks
     model_number: int
     firmware: str
     operating_mode: int | None = None  # None where the mode is the angle-limit pair (1.0, SCS)
@@ -128,14 +78,15 @@ class ScanReport:
 def plan(protocols: Sequence[str] | None = None, bauds: Sequence[int] | None = None
          ) -> list[tuple[str, int]]:
     """(protocol, baud) pairs to search, in order; a baud no protocol asked for uses is an error."""
-    protocols = list(protocols or BAUDS)
+    protocols = list(protocols or PROTOCOLS)
     for p in protocols:
         if p not in PROTOCOLS:
             raise BusError(f"unknown protocol {p!r}; use one of {', '.join(PROTOCOLS)}")
-    pairs = [(p, b) for p in protocols for b in BAUDS[p] if bauds is None or b in bauds]
+    pairs = [(p, b) for p in protocols for b in PROTOCOLS[p].scan_bauds
+             if bauds is None or b in bauds]
     for b in bauds or ():
         if not any(b == pb for _, pb in pairs):
-            known = sorted({x for p in protocols for x in BAUDS[p]})
+            known = sorted({x for p in protocols for x in PROTOCOLS[p].scan_bauds})
             raise BusError(f"no {' or '.join(protocols)} servo runs at {b} baud; use one of "
                            f"{', '.join(map(str, known))}")
     return pairs
@@ -180,7 +131,7 @@ def scan(ports: Iterable[str], protocols: Sequence[str] | None = None,
 def search(line: Line, ids: Sequence[int] | None = None) -> list[Found]:
     """The servos answering on an open `line`, each described (see `describe`)."""
     max_id = PROTOCOLS[line.protocol].max_id
-    if line.protocol == "dynamixel2":
+    if PROTOCOLS[line.protocol].broadcast_ping:
         pinged = line.broadcast_ping()
         answered = sorted(pinged)
     else:
@@ -198,6 +149,7 @@ def describe(line: Line, servo_id: int, ping: tuple[int, int] | None = None) -> 
     """What `servo_id` on `line` says about itself, or None when its Baud Rate register
     names another rate (it answered a rate it is not set to) or it stopped answering."""
     protocol, table = line.protocol, line.table
+    spec = PROTOCOLS[protocol]
 
     def model_and_baud() -> tuple[int, int]:
         number = line.read(servo_id, "model_number") if ping is None else ping[0]
@@ -206,7 +158,7 @@ def describe(line: Line, servo_id: int, ping: tuple[int, int] | None = None) -> 
     try:
         number, code = model_and_baud()
     except BusError:
-        if protocol != "dynamixel1" or not line.answers_ping_only(servo_id):
+        if not spec.ping_answers_silent_level or not line.answers_ping_only(servo_id):
             return None
         try:  # it answers PING: once more, in case those READs were lost to a loaded host
             number, code = model_and_baud()
@@ -221,11 +173,11 @@ def describe(line: Line, servo_id: int, ping: tuple[int, int] | None = None) -> 
     model = model or f"model number {number}"
     values: dict[str, int] = {}
     note = ""
-    low, high = LIMIT_REGISTERS[protocol]
+    low, high = spec.limit_registers
     names = [low, high, "present_position", table.hardware_error]
     names += [n for n in ("operating_mode", "homing_offset", "drive_mode") if n in table.registers]
     if ping is None:
-        names += FIRMWARE_REGISTERS[protocol]
+        names += spec.firmware_registers
     for name in names:
         try:
             values[name] = line.read(servo_id, name)
@@ -235,13 +187,10 @@ def describe(line: Line, servo_id: int, ping: tuple[int, int] | None = None) -> 
     if ping is not None:
         firmware = str(ping[1])
     else:
-        parts = [values.get(n) for n in FIRMWARE_REGISTERS[protocol]]
+        parts = [values.get(n) for n in spec.firmware_registers]
         firmware = "?" if None in parts else ".".join(map(str, parts))
     mode = values.get("operating_mode")
-    if protocol in OPERATING_MODES:
-        mode_name = OPERATING_MODES[protocol].get(mode, "" if mode is None else "unknown")
-    else:
-        mode_name = mode_from_limits(protocol, values.get(low), values.get(high))
+    mode_name = spec.mode_name(mode, values.get(low), values.get(high))
     bits = values.get(table.hardware_error, 0)
     return Found(
         port=line.port, protocol=protocol, baud=line.baudrate, id=servo_id, model=model, model_number=number,
@@ -257,7 +206,7 @@ def _belongs_elsewhere(line: Line, servo_id: int) -> bool:
     of a protocol with the same framing (an STS found by a 1.0 or SCS search reads its
     firmware bytes, or its model number byte-swapped, as a model number): that protocol's
     search lists it, with the right model."""
-    for other in SAME_FRAMING[line.protocol]:
+    for other in same_framing(line.protocol):
         try:
             number = line.read_as(servo_id, other, "model_number")
         except BusError:

@@ -22,9 +22,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from driver.bringup.line import Line
-from driver.bringup.scan import BAUDS, FACTORY_BAUDS, Found, describe, plan, search
+from driver.bringup.scan import Found, describe, plan, search
 from driver.errors import BusError, ServoTimeoutError
-from driver.models import MODELS, PROTOCOLS, get_model
+from driver.protocols import MODELS, PROTOCOLS, get_model
 
 SETTLE_S = 0.05  # an EEPROM write, then the servo listening at its new rate
 ANSWER_TIMEOUT_S = 2.0  # how long the servo may take to answer at its new id and rate
@@ -94,7 +94,7 @@ def setup_servo(port: str, new_id: int, new_baud: int | None = None, *,
     if not 0 <= new_id <= proto.max_id:
         raise SetupError(f"id {new_id} is outside 0..{proto.max_id} for {before.protocol}")
     target_baud = before.baud if new_baud is None else new_baud
-    known = get_model(before.model).baudrates if before.model in MODELS else BAUDS[before.protocol]
+    known = get_model(before.model).baudrates if before.model in MODELS else PROTOCOLS[before.protocol].scan_bauds
     if target_baud not in known:
         raise SetupError(f"a {before.model} cannot run at {target_baud} baud; use one of "
                          f"{', '.join(map(str, known))}")
@@ -176,5 +176,5 @@ def _ping_until(line: Line, servo_id: int, timeout_s: float) -> int:
 
 
 def _factory_first(pairs: list[tuple[str, int]]) -> list[tuple[str, int]]:
-    return sorted(pairs, key=lambda pb: pb[1] not in FACTORY_BAUDS[pb[0]])
+    return sorted(pairs, key=lambda pb: pb[1] not in PROTOCOLS[pb[0]].factory_bauds)
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from driver.bringup.scan import Found
 from driver.errors import ProfileError
-from driver.models import MODELS
+from driver.protocols import MODELS
 from spatialkey.files import atomic_write_text
 
 PLACEHOLDER_LIMIT_DEG = 90.0

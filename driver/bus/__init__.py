@@ -1,12 +1,11 @@
 """Servo bus backends: `open_bus` for one bus, `RigBus` for every bus of a profile.
 
-Backends are named in one table and imported on first use, so a missing vendor
-SDK only fails the rig that needs it.
+Each protocol's unit (driver.protocols) names its backend, imported on first use, so a
+missing vendor SDK only fails the rig that needs it.
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Iterable
 
 from driver.bus.base import (
@@ -20,28 +19,17 @@ from driver.bus.rig import RigBus
 from driver.bus.sdkport import latency_advice, latency_timer_ms
 from driver.bus.servoconfig import Finding, ServoConfigError, ServoConfigWarning, ServoReport
 from driver.errors import BusError
-
-BACKENDS: dict[str, tuple[str, str]] = {
-    "dynamixel2": ("driver.bus.dynamixel", "DynamixelBus"),
-    "feetech-sts": ("driver.bus.feetech", "FeetechBus"),
-    "dynamixel1": ("driver.bus.dynamixel1", "Dynamixel1Bus"),
-    "feetech-scs": ("driver.bus.feetech_scs", "FeetechScsBus"),
-}
+from driver.protocols import PROTOCOLS
 
 
 def backend(protocol: str) -> type[ServoBus]:
-    """The ServoBus class for `protocol`, imported now."""
+    """The ServoBus class for `protocol` (its unit in driver.protocols names it), imported now."""
     try:
-        module_name, class_name = BACKENDS[protocol]
+        spec = PROTOCOLS[protocol]
     except KeyError:
         raise BusError(f"no bus backend for protocol {protocol!r}; "
-                       f"known: {', '.join(sorted(BACKENDS))}") from None
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise BusError(f"the {protocol} backend needs a package that is not installed ({exc}); "
-                       "install spatialkey with its dependencies (pip install -e .)") from exc
-    return getattr(module, class_name)
+                       f"known: {', '.join(sorted(PROTOCOLS))}") from None
+    return spec.bus_class()
 
 
 def open_bus(bus_spec, servo_specs: Iterable, **options) -> ServoBus:
@@ -52,7 +40,7 @@ def open_bus(bus_spec, servo_specs: Iterable, **options) -> ServoBus:
 
 
 __all__ = [
-    "BACKENDS", "BusStats", "Feedback", "FeedbackFault", "FeedbackTimeout", "Finding", "RigBus",
+    "BusStats", "Feedback", "FeedbackFault", "FeedbackTimeout", "Finding", "RigBus",
     "ServoBus", "ServoConfigError", "ServoConfigWarning", "ServoReport", "backend",
     "latency_advice", "latency_timer_ms", "open_bus",
 ]

@@ -39,8 +39,6 @@ from driver.bus.sdkport import (
 )
 from driver.bus.servoconfig import (
     REFUSE,
-    REGISTERS,
-    STATUS_LEVEL,
     WARN,
     Finding,
     ServoConfigError,
@@ -49,19 +47,21 @@ from driver.bus.servoconfig import (
     configure_command,
     review,
 )
-from driver.bus.tables import MODEL_TRAITS, ControlTable, ModelTraits
 from driver.bus.transport import Transport
 from driver.errors import BusError, PortError, SafetyStop, ServoFaultError, ServoTimeoutError
+from driver.protocols import MODELS, ServoModel, get_protocol
+from driver.protocols.table import ControlTable
 
 log = logging.getLogger(__name__)
 
 REBOOT_TIMEOUT_S = 2.0
+BITS_PER_BYTE = 10  # start, 8 data, stop
 
 
 @dataclass(frozen=True)
 class Feedback:
     position_ticks: int
-    load: float  # signed fraction of the model's full-scale load (see tables.ModelTraits)
+    load: float  # signed fraction of the model's full-scale load (see ServoModel.load_full_scale)
     temperature_c: int
     hardware_error: int  # latched hardware error bits; 0 when healthy
     torque_on: bool | None = None  # Torque Enable as read with the rest (None: not read)
@@ -146,7 +146,7 @@ class ServoBus:
         self.latency_timer_ms: int | None = None
         self.warnings: list[str] = []
         self._servos = {}
-        self._traits: dict[int, ModelTraits] = {}
+        self._models: dict[int, ServoModel] = {}
         self._limits: dict[int, tuple[int, int]] = {}
         self._range: dict[int, tuple[int, int]] = {}  # the model's position range
         self._measured: dict[int, int] = {}  # present position as last read
@@ -156,13 +156,13 @@ class ServoBus:
             if servo.id in self._servos:
                 raise ValueError(f"bus {spec.name!r}: servos {self._servos[servo.id].name!r} and "
                                  f"{servo.name!r} share id {servo.id}")
-            traits = MODEL_TRAITS.get(servo.model)
-            if traits is None or traits.table is not self.table:
+            traits = MODELS.get(servo.model)
+            if traits is None or traits.protocol != self.protocol:
                 raise ValueError(f"bus {spec.name!r}: no {self.protocol} control table for model "
                                  f"{servo.model!r} (servo {servo.name!r})")
             model = servo.model_info
             self._servos[servo.id] = servo
-            self._traits[servo.id] = traits
+            self._models[servo.id] = traits
             self._range[servo.id] = (model.min_position_ticks, model.max_position_ticks)
             self._limits[servo.id] = servo.tick_limits
         self.ids = tuple(sorted(self._servos))
@@ -326,7 +326,11 @@ class ServoBus:
 
     def feedback_wire_s(self, n_servos: int) -> float:
         """Wire time of one feedback read of `n_servos`: request, then replies."""
-        return self.feedback_bytes(n_servos) * 10 / self.spec.baudrate
+        return self.feedback_bytes(n_servos) * BITS_PER_BYTE / self.spec.baudrate
+
+    def goal_write_wire_s(self, n_servos: int) -> float:
+        """Wire time of one goal SYNC_WRITE to `n_servos`."""
+        return get_protocol(self.protocol).sync_write_bytes(n_servos) * BITS_PER_BYTE / self.spec.baudrate
 
     def feedback_bytes(self, n_servos: int) -> int:
         """Bytes on the wire of one feedback read of `n_servos` (request and replies)."""
@@ -417,7 +421,7 @@ class ServoBus:
         {id: {register: value}}, None for a servo that answered no read (a Dynamixel at
         Status Return Level 0 answers PING only)."""
         ids = self._ids(ids)
-        names = REGISTERS[self.protocol]
+        names = get_protocol(self.protocol).settings_registers
         start, size = self.table.block(names)
         with self._lock:
             self._link.require_open()  # also inside connect, which reads them
@@ -428,7 +432,8 @@ class ServoBus:
     def review_settings(self, settings: Mapping[int, Mapping[str, int] | None]
                         ) -> dict[int, list[Finding]]:
         """`servoconfig.review` of each servo's `settings` (as `read_settings` gives)."""
-        address = {n: self.table[n].address for n in REGISTERS[self.protocol]}
+        address = {n: self.table[n].address
+                   for n in get_protocol(self.protocol).settings_registers}
         return {i: review(self.protocol, self._servos[i], self._limits[i], values, address)
                 for i, values in settings.items()}
 
@@ -447,7 +452,7 @@ class ServoBus:
         status level go out unanswered (the rest is then confirmed)."""
         self._ids([servo_id])
         guard = self.EEPROM_GUARD
-        level = STATUS_LEVEL[self.protocol][0]
+        level = get_protocol(self.protocol).status_level[0]
         first = dict.fromkeys(("torque_enable", guard), 0)
         with self._lock:
             done = False
@@ -569,7 +574,7 @@ class ServoBus:
             hardware_error = self._read_register(servo_id, self.table.hardware_error)
         else:
             hardware_error = 0
-        return Feedback(values[0], values[1] / self._traits[servo_id].load_full_scale,
+        return Feedback(values[0], values[1] / self._models[servo_id].load_full_scale,
                         values[2], hardware_error, bool(values[-1]) if has_torque else None)
 
     def _timeout(self, missing: Sequence[int], received: Mapping,
@@ -609,8 +614,6 @@ class ServoBus:
                 bus=self.name, servo_id=absent[0])
         if wrong:
             servo_id, expected, found = wrong[0]
-            from driver.models import MODELS
-
             found_name = next((m.name for m in MODELS.values() if m.model_number == found
                                and m.protocol == self.protocol), "an unknown model")
             raise BusError(

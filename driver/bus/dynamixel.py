@@ -13,7 +13,7 @@ a read takes 9 bytes a servo from Indirect Data 1. That is in RAM: a reboot or a
 brown-out points it back at itself, and the block then reads all zero (which
 `_is_reset` reports; 0 °C is no running servo's temperature). Indirect Data 1 is
 at 224 on the X430 models and on an XL330 after firmware v52, but at 208 on an
-XL330 up to v52 (`tables.ModelTraits.indirect_data`), so the address is found per
+XL330 up to v52 (`ServoModel.indirect_data`), so the address is found per
 servo by reading it back, the current layout first, and a bus whose servos differ
 is read by one (Fast) Bulk Read, each servo at its own address: its request costs
 10 + 5N bytes against the sync read's 14 + N. A servo that takes no mapping leaves the
@@ -30,9 +30,9 @@ import dynamixel_sdk as sdk
 from driver.bus.base import ServoBus
 from driver.bus.dxl_packet import SyncWriteBuilder, crc16
 from driver.bus.sdkport import PacketHandlerIO, open_port, read_packet
-from driver.bus.tables import DYNAMIXEL_X
 from driver.bus.transport import RecordedRequests
 from driver.errors import BusError, PortError
+from driver.protocols.dynamixel2.table import DYNAMIXEL_X
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +79,7 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
 
     def _after_connect(self) -> None:
         self._map_feedback()
-        if not all(self._traits[i].fast_sync_read for i in self.ids):
+        if not all(self._models[i].fast_sync_read for i in self.ids):
             return
         at, size = self._fb_at, self._fb_layout.size
         sent = self._link.guard(self._sync_read_tx, at, size, self.ids, True)
@@ -135,7 +135,7 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
             return None
         direct, indirect = table.direct_layout(), table.indirect_layout()
         start, size = table.feedback_block()
-        for address in self._traits[servo_id].indirect_data:
+        for address in self._models[servo_id].indirect_data:
             try:
                 mapped, _ = self._link.transact(
                     "read of Indirect Data", servo_id,

@@ -32,8 +32,8 @@ import dynamixel_sdk as sdk
 from driver.bus.base import Feedback, ServoBus
 from driver.bus.inturn import InTurnReads
 from driver.bus.sdkport import PacketHandlerIO, Protocol1Status, open_port
-from driver.bus.tables import DYNAMIXEL_1, STATUS_ERROR_BYTE
 from driver.errors import BusError
+from driver.protocols.dynamixel1.table import DYNAMIXEL_1, STATUS_ERROR_BYTE
 
 HARDWARE_BITS = 0x01 | 0x04 | 0x20  # input voltage, overheating, overload
 _INSTRUCTION_ERRORS = {
@@ -61,7 +61,7 @@ class Dynamixel1Bus(InTurnReads, PacketHandlerIO, Protocol1Status, ServoBus):
         self._ph = sdk.PacketHandler(1.0)
         goal = self.table["goal_position"]
         self._goal_writer = sdk.GroupSyncWrite(self._port, self._ph, goal.address, goal.size)
-        self.group_read = all(self._traits[i].bulk_read for i in self.ids)
+        self.group_read = all(self._models[i].bulk_read for i in self.ids)
 
     def _group_read_tx(self, start, size: int, ids: Sequence[int]) -> int:
         param = []

@@ -10,7 +10,7 @@ process silently turns STS positions into nonsense (strands-labs/robots PR
 So no value here goes through ``SCS_LOBYTE``/``SCS_MAKEWORD`` or the SDK's
 word readers and writers (nor its ``ping``, which decodes the model number
 with them): registers move as raw bytes, packed and parsed by
-`tables.ControlTable`, whatever ``SCS_END`` holds.
+`ControlTable`, whatever ``SCS_END`` holds.
 
 The STS table's hardware error byte (Status, 65) is inside the feedback block
 and in every status packet's error byte. The STS has no indirect addressing, so
@@ -28,9 +28,9 @@ import scservo_sdk as sdk
 
 from driver.bus.base import ServoBus
 from driver.bus.sdkport import PacketHandlerIO, Protocol1Status, open_port
-from driver.bus.tables import FEETECH_STS
 from driver.bus.transport import RecordedRequests
 from driver.errors import BusError
+from driver.protocols.feetech_sts.table import FEETECH_STS
 
 
 class FeetechBus(PacketHandlerIO, Protocol1Status, ServoBus):

@@ -3,7 +3,7 @@
 The SCS speaks the STS's packets (feetech.py) with every word high byte first. The SDK
 would have that said by ``PacketHandler(1)``, which sets the module-global ``SCS_END``
 for every handler in the process, STS ones included (feetech.py's docstring). Nothing
-here lets the SDK pack or parse a word: `tables.FEETECH_SCS` packs big-endian itself.
+here lets the SDK pack or parse a word: `FEETECH_SCS` (its unit's table) packs big-endian itself.
 So the handler is built with 0 like the STS's and never flips the global under another
 bus. (The PyPI feetech-servo-sdk has no ``scscl`` class; its PacketHandler is all.)
 
@@ -21,8 +21,8 @@ from collections.abc import Sequence
 from driver.bus.feetech import FeetechBus
 from driver.bus.inturn import InTurnReads
 from driver.bus.sdkport import drain
-from driver.bus.tables import FEETECH_SCS
 from driver.errors import BusError
+from driver.protocols.feetech_scs.table import FEETECH_SCS
 
 log = logging.getLogger(__name__)
 

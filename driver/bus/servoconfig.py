@@ -27,13 +27,14 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from driver.errors import BusError
+from driver.protocols import get_protocol
 
 REFUSE = "refuse"
 WARN = "warn"
 CHANGE = "change"
 
 # Hardware error bits of Dynamixel Shutdown / Hardware Error Status and Feetech
-# Unloading Condition / Status alike (see tables.fault_bits).
+# Unloading Condition / Status alike (see ControlTable.fault_bits).
 OVERLOAD = 0x20
 OVERHEATING = 0x04
 # Dynamixel X: PWM Limit's full scale (885 = 100 %); Feetech STS: Max Torque's (1000 = 100 %).
@@ -43,34 +44,6 @@ DXL_RPM_PER_VELOCITY_UNIT = 0.229
 DXL_TIME_BASED_PROFILE = 0x04  # Drive Mode bit 2
 DXL_REVERSE = 0x01  # Drive Mode bit 0
 
-DXL_MODES = {0: "current control", 1: "velocity control", 3: "position control",
-             4: "extended position control", 5: "current-based position control",
-             16: "PWM control"}
-STS_MODES = {0: "position mode", 1: "wheel mode", 2: "open-loop PWM mode", 3: "step mode"}
-
-# What configure writes and connect reads, per protocol, in the order configure
-# writes them: the status level first (so the rest is confirmed), the mode next.
-REGISTERS = {
-    "dynamixel2": ("status_return_level", "operating_mode", "drive_mode", "homing_offset",
-                   "max_position_limit", "min_position_limit", "shutdown", "pwm_limit",
-                   "bus_watchdog", "profile_velocity", "return_delay_time", "torque_enable"),
-    "feetech-sts": ("response_status_level", "operating_mode", "homing_offset",
-                    "max_angle_limit", "min_angle_limit", "max_torque_limit", "torque_limit",
-                    "unloading_condition", "goal_speed", "return_delay_time", "torque_enable",
-                    "lock"),
-    # The mode of these is the angle-limit pair, so the limits come right after the level.
-    "dynamixel1": ("status_return_level", "ccw_angle_limit", "cw_angle_limit", "alarm_shutdown",
-                   "max_torque", "torque_limit", "moving_speed", "return_delay_time",
-                   "torque_enable"),
-    "feetech-scs": ("response_status_level", "max_angle_limit", "min_angle_limit",
-                    "max_torque_limit", "unloading_condition", "goal_speed",
-                    "return_delay_time", "torque_enable", "lock"),
-}
-# (register, the value at which the servo answers every instruction)
-STATUS_LEVEL = {"dynamixel2": ("status_return_level", 2),
-                "feetech-sts": ("response_status_level", 1),
-                "dynamixel1": ("status_return_level", 2),
-                "feetech-scs": ("response_status_level", 1)}
 # Protocol 1.0 Moving Speed unit, rev/min (AX 0.111, MX 0.114: the e-manual pages).
 DXL1_RPM_PER_SPEED_UNIT = {"AX": 0.111, "MX": 0.114}
 DXL1_FULL_TORQUE = 1023
@@ -155,7 +128,7 @@ def review(protocol: str, servo, limits: tuple[int, int], values: Mapping[str, i
     `limits` (ticks), from its registers `values` (None: it answered PING but not a
     READ). `address` gives each register's address, for the messages."""
     if values is None:
-        name, level = STATUS_LEVEL[protocol]
+        name, level = get_protocol(protocol).status_level
         return [Finding(name, address[name], None, "unreadable (the servo answers PING, not "
                         "READ)", f"{level} (a reply to every instruction)", REFUSE, level,
                         "a status level of 0 does that, and configure can write it unanswered")]
@@ -258,7 +231,7 @@ def _dynamixel(r: _Review) -> list[Finding]:
     r.level("status_return_level", 2, f"{level} (replies to PING{' and READ' if level else ''} "
                                       "only)" if level in (0, 1) else str(level))
     ignored = "goals are ignored and the servo drives its Goal {} instead, so it may move as soon as "
-    r.mode("operating_mode", DXL_MODES, 3, {
+    r.mode("operating_mode", get_protocol("dynamixel2").mode_names, 3, {
         0: ignored.format("Current") + "torque is on",
         1: ignored.format("Velocity") + "torque is on",
         16: ignored.format("PWM") + "torque is on",
@@ -300,7 +273,7 @@ def _dynamixel(r: _Review) -> list[Finding]:
 def _feetech(r: _Review) -> list[Finding]:
     r.level("response_status_level", 1, "0 (replies to PING and READ only)"
             if r["response_status_level"] == 0 else str(r["response_status_level"]))
-    r.mode("operating_mode", STS_MODES, 0, {
+    r.mode("operating_mode", get_protocol("feetech-sts").mode_names, 0, {
         1: "goals are ignored and the servo spins at its Goal Speed as soon as torque is on",
         2: "goals are ignored and the servo drives open loop",
         3: "every goal is a move relative to wherever the horn is"})

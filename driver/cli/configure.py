@@ -85,11 +85,12 @@ class _Item:
     """One servo's part of the plan."""
 
     def __init__(self, bus, servo_id, settings, findings):
-        from driver.bus.servoconfig import STATUS_LEVEL, changes
+        from driver.bus.servoconfig import changes
+        from driver.protocols import get_protocol
 
         self.bus, self.servo_id, self.findings = bus, servo_id, findings
         self.changes = changes(findings)
-        level, needed = STATUS_LEVEL[bus.protocol]
+        level, needed = get_protocol(bus.protocol).status_level
         self.readable = settings is not None
         self.replies = self.readable and settings[level] >= needed
         self.torque_on = settings is None or bool(settings["torque_enable"])

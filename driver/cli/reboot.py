@@ -14,10 +14,6 @@ from __future__ import annotations
 
 import sys
 
-# Protocols without a REBOOT instruction, and what their servos are called.
-_NO_REBOOT = {"feetech-sts": "Feetech STS", "feetech-scs": "Feetech SCS",
-              "dynamixel1": "Dynamixel Protocol 1.0"}
-
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -35,6 +31,7 @@ def register(sub) -> None:
 def _run(args) -> int:
     from driver.errors import BusError
     from driver.profile import load_profile
+    from driver.protocols import get_protocol
     from driver.session import connected_rig
 
     profile = load_profile(args.profile)
@@ -52,15 +49,15 @@ def _run(args) -> int:
         rebooted = []
         for name in targets:
             bits = feedback[name].hardware_error
-            protocol = profile.bus(profile.servo(name).bus).protocol
-            if protocol in _NO_REBOOT:
+            protocol = get_protocol(profile.bus(profile.servo(name).bus).protocol)
+            if not protocol.reboot:
                 if bits:
                     failed.append(name)
-                    _say(profile, name, f"{_faults(rig, name, bits)}; {_NO_REBOOT[protocol]} "
+                    _say(profile, name, f"{_faults(rig, name, bits)}; {protocol.label} "
                          "servos have no REBOOT instruction: remove the cause, then power-cycle "
                          "the servo", error=True)
                 else:
-                    _say(profile, name, f"no hardware error ({_NO_REBOOT[protocol]} servos "
+                    _say(profile, name, f"no hardware error ({protocol.label} servos "
                          "cannot be rebooted over the bus)")
                 continue
             try:

@@ -7,9 +7,10 @@ from __future__ import annotations
 import json
 import sys
 
-# Every protocol bring-up searches (driver.models.PROTOCOLS; a literal, so --help imports
-# nothing).
-PROTOCOL_CHOICES = ("dynamixel2", "dynamixel1", "feetech-sts", "feetech-scs")
+from driver.protocols import PROTOCOLS
+
+# Every protocol bring-up searches (pure data: --help stays quick).
+PROTOCOL_CHOICES = tuple(PROTOCOLS)
 
 
 def register(sub) -> None:

@@ -29,6 +29,7 @@ import sys
 import time
 
 from driver import signals
+from driver.cli.scan import PROTOCOL_CHOICES
 
 _SERVO = re.compile(r"^\s*(\d+)\s*:\s*([^@\s]+)\s*(?:@\s*(\d+)\s*)?$")
 _DEG = re.compile(r"^([+-]?(?:\d+(?:\.\d*)?|\.\d+))deg$")
@@ -45,8 +46,7 @@ def register(sub) -> None:
                     "collide into garbage on the wire.")
     serve.add_argument("profile", nargs="?", metavar="PROFILE",
                        help="rig profile (TOML): start every bus it names")
-    serve.add_argument("--protocol", choices=("dynamixel2", "feetech-sts", "dynamixel1",
-                                                 "feetech-scs"))
+    serve.add_argument("--protocol", choices=PROTOCOL_CHOICES)
     serve.add_argument("--baud", type=int, default=None, metavar="B",
                        help="the bus's baud rate, every servo's without its own @BAUD (default "
                             "1000000; with --factory the factory rate: 57600 Dynamixel, "

@@ -674,10 +674,9 @@ def _timing_text(frame: Frame, target_rate_hz) -> str:
 
 
 def _fault_tables(profile) -> dict:
-    from driver.bus.tables import DYNAMIXEL_X, FEETECH_STS
+    from driver.protocols import PROTOCOLS
 
-    by_protocol = {"dynamixel2": DYNAMIXEL_X, "feetech-sts": FEETECH_STS}
-    return {s.name: by_protocol[profile.bus(s.bus).protocol] for s in profile.servos}
+    return {s.name: PROTOCOLS[profile.bus(s.bus).protocol].table for s in profile.servos}
 
 
 def _box_of(keys):

@@ -10,10 +10,8 @@ from driver.live import (
     MAX_OVERSLEEP_S,
     Pacer,
     TickStats,
-    sync_write_wire_s,
     write_jitter_ms,
 )
-from driver.profile import BusSpec
 from driver.session import input_config
 
 FIGURE = Path(__file__).resolve().parents[2] / "hw_profiles" / "dxl_figure.toml"
@@ -48,12 +46,6 @@ def test_tick_stats_ring_keeps_the_latest_window():
     for k in range(20):
         stats.add(0.01 * k, 0.001 * k, read=False)
     assert stats.summary().tick_p50_ms == pytest.approx(15.5)
-
-
-def test_wire_time_of_a_sync_write():
-    # DESIGN: 14 + N(1+L) bytes for Dynamixel 2.0, 8 + N(1+L) for Feetech; 10 bits a byte.
-    assert sync_write_wire_s(BusSpec("b", "dynamixel2", "p", 1_000_000, 4), 6) == 44e-5
-    assert sync_write_wire_s(BusSpec("b", "feetech-sts", "p", 1_000_000, 4), 6) == 26e-5
 
 
 def test_rate_option():

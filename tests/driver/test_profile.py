@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from driver.errors import ProfileError
-from driver.models import MODELS, get_model
 from driver.profile import load_profile
+from driver.protocols import MODELS, get_model
 
 SHIPPED = Path(__file__).resolve().parents[2] / "hw_profiles"
 

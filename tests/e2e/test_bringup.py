@@ -59,7 +59,7 @@ def test_scan_finds_servos_at_mixed_ids_and_bauds_on_both_protocols():
     assert (sts253["protocol"], sts253["model"], sts253["firmware"]) == (
         "feetech-sts", "STS3215", "3.10")
     assert (sts253["min_limit_ticks"], sts253["max_limit_ticks"]) == (1000, 4095)
-    assert sts253["operating_mode_name"] == "position"
+    assert sts253["operating_mode_name"] == "position mode"
     assert "id 253  STS3215" in text and "in " in text.splitlines()[-1]
 
 

@@ -8,7 +8,7 @@ import re
 import pytest
 
 from driver.cli import main
-from driver.models import MODELS
+from driver.protocols import MODELS
 from spatialkey.performance import read_performance
 from tests.e2e.conftest import FIGURE, ROOT
 

@@ -5,16 +5,15 @@ from __future__ import annotations
 
 import pytest
 
-from driver.bringup.scan import BAUDS, FACTORY_BAUDS, SAME_FRAMING, mode_from_limits, plan
+from driver.bringup.scan import plan
 from driver.bringup.setup import _factory_first
 from driver.bus import backend
 from driver.cli.scan import PROTOCOL_CHOICES
 from driver.errors import BusError
-from driver.models import MODELS, PROTOCOLS
+from driver.protocols import MODELS, PROTOCOLS
 
 
 def test_every_protocol_is_searched_and_offered_on_the_command_line():
-    assert set(BAUDS) == set(FACTORY_BAUDS) == set(SAME_FRAMING) == set(PROTOCOLS)
     assert set(PROTOCOL_CHOICES) == set(PROTOCOLS)
     assert {p for p, _ in plan()} == set(PROTOCOLS)
 
@@ -23,8 +22,9 @@ def test_every_protocol_is_searched_and_offered_on_the_command_line():
 def test_each_rate_searched_is_one_the_servos_take_and_the_table_can_write(protocol):
     takes = {b for m in MODELS.values() if m.protocol == protocol for b in m.baudrates}
     codes = set(backend(protocol).table.baud_codes.values())
-    assert set(BAUDS[protocol]) <= takes and set(BAUDS[protocol]) <= codes
-    assert set(FACTORY_BAUDS[protocol]) <= set(BAUDS[protocol])
+    spec = PROTOCOLS[protocol]
+    assert set(spec.scan_bauds) <= takes and set(spec.scan_bauds) <= codes
+    assert set(spec.factory_bauds) <= set(spec.scan_bauds)
 
 
 def test_protocol_1_0_is_searched_at_both_factory_rates_first():
@@ -49,4 +49,4 @@ def test_a_rate_no_protocol_asked_for_uses_is_named():
     ("feetech-scs", None, 1000, ""),  # not read
 ])
 def test_the_angle_limit_pair_is_the_mode(protocol, low, high, mode):
-    assert mode_from_limits(protocol, low, high) == mode
+    assert PROTOCOLS[protocol].mode_name(None, low, high) == mode

@@ -1,4 +1,4 @@
-"""driver.bus.tables (what the driver sends) and sim.tables (what the simulator serves) hold
+"""driver.protocols' tables (what the driver sends) and sim.tables (what the simulator serves) hold
 the same registers twice; every register the driver names must sit at the simulator's
 address and size, and the baud codes bring-up writes must mean the same rates."""
 
@@ -6,13 +6,15 @@ from __future__ import annotations
 
 import pytest
 
-from driver.bus.tables import DYNAMIXEL_1, DYNAMIXEL_X, FEETECH_SCS, FEETECH_STS, MODEL_TRAITS
+from driver.protocols import MODELS, PROTOCOLS
+from driver.protocols.feetech_scs.table import FEETECH_SCS
+from driver.protocols.feetech_sts.table import FEETECH_STS
 from sim import tables as sim
 
 
-@pytest.mark.parametrize("name", sorted(MODEL_TRAITS))
+@pytest.mark.parametrize("name", sorted(MODELS))
 def test_every_driver_register_is_where_the_simulator_has_it(name):
-    table = MODEL_TRAITS[name].table
+    table = PROTOCOLS[MODELS[name].protocol].table
     served = sim.MODELS[name].table
     for reg_name, reg in table.registers.items():
         if reg_name == "present_load" and reg_name not in served.by_name:
@@ -21,7 +23,7 @@ def test_every_driver_register_is_where_the_simulator_has_it(name):
         assert (reg.address, reg.size) == (field.address, field.size), reg_name
 
 
-@pytest.mark.parametrize("table", [DYNAMIXEL_X, FEETECH_STS, DYNAMIXEL_1, FEETECH_SCS],
+@pytest.mark.parametrize("table", [p.table for p in PROTOCOLS.values()],
                          ids=lambda t: t.protocol)
 def test_baud_codes_are_the_simulators(table):
     # The driver's table is the protocol's; the simulator's codes are per model (the MX's
@@ -36,7 +38,7 @@ def test_feetech_homing_offset_is_sign_magnitude_at_bit_11():
     assert FEETECH_STS.encode("homing_offset", -678) == (0x800 | 678).to_bytes(2, "little")
 
 
-@pytest.mark.parametrize("table", [DYNAMIXEL_X, FEETECH_STS, DYNAMIXEL_1, FEETECH_SCS],
+@pytest.mark.parametrize("table", [p.table for p in PROTOCOLS.values()],
                          ids=lambda t: t.protocol)
 def test_bringup_finds_id_and_baud_rate_in_every_table(table):
     # setup writes these two, scan reads them: every protocol has them.

@@ -11,7 +11,8 @@ from typing import ClassVar
 import pytest
 
 from driver.bus import RigBus, ServoConfigError, ServoConfigWarning, backend, open_bus
-from driver.bus.servoconfig import REFUSE, REGISTERS, changes
+from driver.bus.servoconfig import REFUSE, changes
+from driver.protocols import PROTOCOLS
 from sim import SimulatedBus
 from sim import tables as sim_tables
 from tests.driver.bus.conftest import bus_spec, servo_specs
@@ -127,7 +128,7 @@ class SettingsContract:
         sim.poke(2, "torque_enable", 1)
         for pokes, _ in self.CASES:
             for field, value in pokes.items():
-                if field in REGISTERS[self.PROTOCOL] and field != self.LEVEL[0]:
+                if field in PROTOCOLS[self.PROTOCOL].settings_registers and field != self.LEVEL[0]:
                     sim.poke(2, field, value)
         self.fix(sim)
         assert sim.peek(2, "torque_enable") == 0
@@ -305,7 +306,7 @@ class TestFeetech(SettingsContract):
 def test_the_registers_read_agree_with_the_simulators_tables(protocol):
     table = backend(protocol).table
     model = next(m for m in sim_tables.MODELS.values() if m.protocol == protocol)
-    for name in REGISTERS[protocol]:
+    for name in PROTOCOLS[protocol].settings_registers:
         field = model.table[name]
         assert (table[name].address, table[name].size) == (field.address, field.size), name
         signed = field.signed or field.sign_bit is not None
@@ -314,7 +315,7 @@ def test_the_registers_read_agree_with_the_simulators_tables(protocol):
 
 @pytest.mark.parametrize("name", sorted(sim_tables.MODELS))
 def test_the_homing_offset_range_agrees_with_the_simulators_tables(name):
-    from driver.models import MODELS
+    from driver.protocols import MODELS
 
     field = sim_tables.MODELS[name].table.by_name.get("homing_offset")
     if field is None:  # Protocol 1.0 and the SCS have none: a profile may expect none

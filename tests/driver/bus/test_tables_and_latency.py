@@ -10,8 +10,12 @@ from hypothesis import strategies as st
 
 from driver.bus import backend, latency_advice, latency_timer_ms
 from driver.bus.sdkport import ACM_LATENCY_MS, SDK_LATENCY_MS, reply_latency_ms
-from driver.bus.tables import DYNAMIXEL_1, DYNAMIXEL_X, FEETECH_SCS, FEETECH_STS, MODEL_TRAITS
 from driver.errors import BusError
+from driver.protocols import MODELS
+from driver.protocols.dynamixel1.table import DYNAMIXEL_1
+from driver.protocols.dynamixel2.table import DYNAMIXEL_X
+from driver.protocols.feetech_scs.table import FEETECH_SCS
+from driver.protocols.feetech_sts.table import FEETECH_STS
 
 
 @settings(deadline=None)
@@ -43,7 +47,7 @@ def test_feedback_blocks_hold_torque_and_dynamixel_maps_them_small():
     assert [int.from_bytes(sources[k:k + 2], "little") for k in range(0, 18, 2)] == [
         64, 70, 126, 127, 132, 133, 134, 135, 146]
     assert FEETECH_STS.fault_names(0b100001) == ("input_voltage", "overload")
-    assert set(MODEL_TRAITS) == {"XL430-W250", "XM430-W350", "XL330-M288", "STS3215", "AX-12A",
+    assert set(MODELS) == {"XL430-W250", "XM430-W350", "XL330-M288", "STS3215", "AX-12A",
                                  "AX-18A", "MX-28", "MX-64", "MX-106", "SCS0009", "SCS15"}
     # Protocol 1.0: Torque Enable (24) to Present Temperature (43); the SCS as the STS.
     assert DYNAMIXEL_1.feedback_block() == (24, 20)

@@ -1,0 +1,45 @@
+"""Feetech STS/SMS (serial bus servos with a Protocol 1.0-like framing) through
+`scservo_sdk`: models, control table, bus backend and bring-up facts (the Feetech
+STS3215 datasheet and memory table)."""
+
+from __future__ import annotations
+
+from types import MappingProxyType
+
+from driver.protocols.feetech_sts.table import FEETECH_STS
+from driver.protocols.spec import Protocol, ServoModel
+
+BAUDS = (38_400, 57_600, 76_800, 115_200, 128_000, 250_000, 500_000, 1_000_000)
+
+MODELS = (
+    # 0.222 s / 60 deg at 7.4 V; Homing Offset ±2047 (sign at bit 11).
+    ServoModel("STS3215", "feetech-sts", 777, 4096, 0, 4095, 270.0, 1.9, 7.4, BAUDS,
+               load_full_scale=1000, max_homing_offset=2047),
+)
+
+PROTOCOL = Protocol(
+    name="feetech-sts",
+    label="Feetech STS",
+    max_id=253,
+    table=FEETECH_STS,
+    backend=("driver.bus.feetech", "FeetechBus"),
+    models=MODELS,
+    framing="protocol1",
+    scan_bauds=(1_000_000, 500_000, 250_000, 128_000, 115_200, 76_800, 57_600, 38_400),
+    factory_bauds=(1_000_000,),
+    broadcast_ping=False,  # a Feetech servo does not answer a broadcast PING
+    reboot=False,  # RESET would wipe the calibration
+    mode_names=MappingProxyType({0: "position mode", 1: "wheel mode", 2: "open-loop PWM mode",
+                                 3: "step mode"}),
+    limit_registers=("min_angle_limit", "max_angle_limit"),
+    firmware_registers=("firmware_major_version", "firmware_minor_version"),
+    status_level=("response_status_level", 1),
+    settings_registers=("response_status_level", "operating_mode", "homing_offset",
+                        "max_angle_limit", "min_angle_limit", "max_torque_limit",
+                        "torque_limit", "unloading_condition", "goal_speed",
+                        "return_delay_time", "torque_enable", "lock"),
+    # 8 + N(1 + 2): header 2, id, length, instruction, address, data length, checksum.
+    sync_write_overhead=8,
+    goal_bytes=2,
+    homing_offset_sign=-1,
+)
