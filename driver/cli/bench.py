@@ -15,12 +15,39 @@ import sys
 _HIDDEN = ("headlines", "verdict")
 
 
+def section_titles() -> dict[str, str]:
+    """{section name: title} of every bench section, read from the modules' source (not
+    imported: --help stays quick)."""
+    import ast
+    import contextlib
+    from pathlib import Path
+
+    titles = {}
+    for path in sorted((Path(__file__).resolve().parents[1] / "bench").glob("[!_]*.py")):
+        values = {}
+        for node in ast.parse(path.read_text(encoding="utf-8")).body:
+            if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(
+                    node.targets[0], ast.Name) and node.targets[0].id in ("NAME", "TITLE"):
+                with contextlib.suppress(ValueError):
+                    values[node.targets[0].id] = ast.literal_eval(node.value)
+        if "NAME" in values:
+            titles[values["NAME"]] = values.get("TITLE", "")
+    return titles
+
+
 def register(sub) -> None:
+    import argparse
+
+    listed = "\n".join(f"  {name:<11} {title}" for name, title in section_titles().items())
     p = sub.add_parser("bench", help="measure performance: each section's headline figure "
-                                     "against its baseline and goal, then details")
+                                     "against its baseline and goal, then details",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Each section prints its headline figure against a baseline "
+                                   "measured in the same run, the goal and a verdict.\n\n"
+                                   f"sections (--only SECTION, repeatable):\n{listed}")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object: every figure, and each section's headlines")
-    p.add_argument("--only", action="append", metavar="SECTION", help="run only this section")
+    p.add_argument("--only", action="append", metavar="SECTION", help="run only this section (repeatable; the sections are listed above)")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (for smoke tests)")
     p.set_defaults(func=_run)
 

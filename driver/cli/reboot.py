@@ -5,8 +5,9 @@ torque and refuses to turn it back on until it is rebooted. This reads every
 servo's hardware error status and REBOOTs the ones that report one (or the
 servos and joints named), waits for each to answer again, and reads it back to
 show the error is gone. Torque is off after a reboot; `perform` and `teach`
-turn it on again. Feetech STS servos have no REBOOT instruction (RESET would
-wipe their calibration): for those it says so and asks for a power cycle. Exit
+turn it on again. Protocol 1.0, Feetech STS and SCS servos have no REBOOT instruction
+(Feetech's RESET would wipe the calibration): for those it says so and asks for a power
+cycle. Exit
 status 1 when any servo is left with an error (or silent).
 """
 
@@ -19,8 +20,9 @@ def register(sub) -> None:
     p = sub.add_parser(
         "reboot", help="reboot servos to clear a latched hardware error (overload, heat, voltage)",
         description="Reboot every servo that reports a latched hardware error, or the servos "
-                    "and joints named, and check the error is gone. Feetech servos cannot be "
-                    "rebooted over the bus: power-cycle them.")
+                    "and joints named, and check the error is gone. Only Dynamixel Protocol 2.0 "
+                    "(X series) has a REBOOT instruction: Protocol 1.0 (AX, MX), Feetech STS and "
+                    "Feetech SCS servos are named with their error, to be power-cycled.")
     p.add_argument("profile", metavar="PROFILE", help="rig profile (TOML)")
     p.add_argument("servos", metavar="SERVO", nargs="*",
                    help="servo or joint names (default: every servo with a hardware error)")

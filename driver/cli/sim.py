@@ -72,12 +72,14 @@ def register(sub) -> None:
                             "normal: leave it at the default priority")
     serve.set_defaults(func=_serve)
 
+    socket_help = ("the simulator's control socket: the path given to `sim serve --control` "
+                   "or to a --sim command's --control")
     move = sim_sub.add_parser(
         "move", help="turn a simulated servo's horn by hand",
         description="Turn a horn by hand, as a person would: freely when torque is off; with "
                     "torque on, against the motor (load rises, and the overload shutdown "
                     "fires after the model's time) — the hand holds on until `sim clear`.")
-    move.add_argument("socket", metavar="SOCKET")
+    move.add_argument("socket", metavar="SOCKET", help=socket_help)
     move.add_argument("target", metavar="[BUS:]ID")
     move.add_argument("position", metavar="TICKS|ANGLEdeg",
                       help="present-position ticks (an integer), or degrees from the middle of "
@@ -96,32 +98,48 @@ def register(sub) -> None:
                     "input_voltage), brownout, blocked, corrupt_request, supply_sag "
                     "to_v=V volts_per_s=R, line_noise bit_error_rate=P (ID all), "
                     "vanish_port (ID all).")
-    inject.add_argument("socket", metavar="SOCKET")
+    inject.add_argument("socket", metavar="SOCKET", help=socket_help)
     inject.add_argument("target", metavar="[BUS:]ID|all")
     inject.add_argument("fault", metavar="FAULT")
     inject.add_argument("params", nargs="*", metavar="KEY=VALUE")
     inject.set_defaults(func=_inject)
 
-    clear = sim_sub.add_parser("clear", help="clear injected faults (and let go of held horns)")
-    clear.add_argument("socket", metavar="SOCKET")
+    clear = sim_sub.add_parser(
+        "clear", help="clear injected faults (and let go of held horns)",
+        description="Clear the faults `sim inject` set on one servo or all, and let go of a horn "
+                    "`sim move` holds against its motor. A latched hardware error stays latched, "
+                    "as on a real servo: reboot it (or cycle its power).")
+    clear.add_argument("socket", metavar="SOCKET", help=socket_help)
     clear.add_argument("target", nargs="?", default="all", metavar="[BUS:]ID|all")
     clear.set_defaults(func=_clear)
 
-    peek = sim_sub.add_parser("peek", help="read a control-table field of a simulated servo")
-    peek.add_argument("socket", metavar="SOCKET")
+    peek = sim_sub.add_parser(
+        "peek", help="read a control-table field of a simulated servo",
+        description="Print one control-table field of one simulated servo, as the servo holds "
+                    "it now (no bus traffic: the wire is left alone).")
+    peek.add_argument("socket", metavar="SOCKET", help=socket_help)
     peek.add_argument("target", metavar="[BUS:]ID")
     peek.add_argument("field", metavar="FIELD", help="snake_case name, e.g. present_position")
     peek.set_defaults(func=_peek)
 
-    poke = sim_sub.add_parser("poke", help="set a control-table field of a simulated servo")
-    poke.add_argument("socket", metavar="SOCKET")
+    poke = sim_sub.add_parser(
+        "poke", help="set a control-table field of a simulated servo",
+        description="Set one control-table field of one simulated servo behind the bus's back, "
+                    "as another program or a corrupted write would (e.g. operating_mode 1 "
+                    "mid-run).")
+    poke.add_argument("socket", metavar="SOCKET", help=socket_help)
     poke.add_argument("target", metavar="[BUS:]ID")
     poke.add_argument("field", metavar="FIELD")
     poke.add_argument("value", type=int, metavar="VALUE")
     poke.set_defaults(func=_poke)
 
-    state = sim_sub.add_parser("state", help="every simulated servo's registers of interest")
-    state.add_argument("socket", metavar="SOCKET")
+    state = sim_sub.add_parser(
+        "state", help="every simulated servo's registers of interest",
+        description="Print each simulated servo's id, model, baud rate, torque, mode, present "
+                    "and goal position, load, temperature, whether it moves, latched hardware "
+                    "error and injected faults, a line each (--json: every register of "
+                    "interest, as one object).")
+    state.add_argument("socket", metavar="SOCKET", help=socket_help)
     state.add_argument("--json", action="store_true", help="print the state as one JSON object")
     state.set_defaults(func=_state)
 
