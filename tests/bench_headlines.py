@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 from driver.bench import Headline, headlines_of
 from driver.cli.bench import section_lines
@@ -21,4 +22,6 @@ def assert_headlines(section, figures: dict) -> list[Headline]:
             assert head.baseline_name, head
     text = "\n".join(section_lines(section.NAME, section, figures))
     assert text.startswith(f"{section.NAME}: ") and heads[0].name in text
+    # A goal is said in words a user has, not as a project document or issue number.
+    assert not re.search(r"DESIGN|\bissues? \d", text), text
     return heads

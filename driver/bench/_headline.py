@@ -22,7 +22,7 @@ class Goal:
     op: str
     limit: float
     on: str = "value"
-    source: str = ""  # where the goal is set (DESIGN.md, an issue), for the reader
+    source: str = ""  # why the goal is what it is, in words a user has
 
     def __post_init__(self):
         if self.op not in ("<=", ">=") or self.on not in ("value", "ratio"):

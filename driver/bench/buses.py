@@ -5,7 +5,7 @@ the wire's speed), all measured in the same run, round by round in turn.
 - Four buses of 5 servos each, and an uneven four (10 + 4 + 3 + 3) whose busiest
   bus sets the pace: a whole tick (the goal SYNC_WRITE on every bus, then the
   feedback read) against that busiest bus's own tick alone. Ideally the ratio is 1:
-  "a figure with four buses ticks as fast as its busiest bus" (issue 13).
+  a figure with four buses ticks as fast as its busiest bus.
 - The even four at 115 200 baud, where a tick is ~10x longer and the simulators' CPU a
   small share of it.
 - Two buses of 10: the feedback read alone, against one bus and against the two one
@@ -259,7 +259,7 @@ def run(quick: bool = False) -> dict:
 def headline(f: dict):
     from driver.bench import Headline, at_most, detail
 
-    goal = "issue 13: N buses ≤ 1.1× the slowest"
+    goal = "a figure ticks as fast as its busiest bus"
 
     def four(prefix: str, what: str) -> Headline:
         return Headline(

@@ -106,7 +106,7 @@ def headline(f: dict):
         f"pose compute, compiled ({f['keys']} keys, {f['joints']} joints)", f["tick_us"], "µs",
         baseline=f["baseline_us"], baseline_name="scipy RBFInterpolator + SVD per joint",
         ratio=f["ratio"], ratio_name="× faster than the baseline",
-        goal=at_most(10.0, source="DESIGN.md: the whole tick for 32 keys, 20 joints"),
+        goal=at_most(10.0, source="a small share of a 20-servo SYNC_WRITE's 285 µs at 4 Mbps"),
         details=[
             detail("KeyframeSet.pose_at, the public API", f["pose_at_us"], "µs"),
             detail("  pose_at(compiled=False), the numpy reference", f["reference_us"], "µs"),

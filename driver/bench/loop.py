@@ -26,7 +26,7 @@ Each figure is the best of 3 interleaved runs (the machine is shared and noisy).
 - The latency again with each feedback read taking two of the six servos in turn
   (``feedback_group``): a read holds the bus, and a shorter hold is a shorter wait
   (0.50 ms a read, which puts the floor near 0.94 ms).
-- Jitter at a fixed 200 Hz (issue 13's goal: p99 < 0.5 ms), 6 servos (every read
+- Jitter at a fixed 200 Hz (goal: p99 < 0.5 ms), 6 servos (every read
   of all six) and 20 servos (each read of 5 in turn: a read of all 20 at 1 Mbps
   takes 4.3 ms, which with the 1.1 ms write does not fit a 5 ms period), each
   with the loop at its default priority (``auto``: real-time where permitted,
@@ -369,7 +369,7 @@ def headline(f: dict):
 
     from driver.bench import Headline, at_least, at_most, detail
 
-    goal = at_least(0.9, on="ratio", source="issue 13")
+    goal = at_least(0.9, on="ratio", source="the loop keeps the wire busy")
     heads = [Headline(f"--rate max, {n} servos at 1 Mbps", f[f"max_{n}_servos_rate_hz"], "Hz",
                       baseline=f[f"max_{n}_servos_wire_limited_hz"],
                       baseline_name="wire-limited", ratio=f[f"max_{n}_servos_ratio"],
@@ -389,7 +389,7 @@ def headline(f: dict):
                f"{f['lerobot_60hz_latency_p50_ms']:.2f} / {f['lerobot_60hz_latency_p90_ms']:.2f}"
                f" / {f['lerobot_60hz_latency_p99_ms']:.2f} ms"),
     ])
-    jitter_goal = at_most(0.5, source="issue 13: p99 jitter < 0.5 ms at a fixed 200 Hz")
+    jitter_goal = at_most(0.5, source="a tenth of a 200 Hz tick")
     for n in (6, 20):
         normal = f[f"fixed_{n}_servos_normal_write_jitter_p99_ms"]
         value = f[f"fixed_{n}_servos_write_jitter_p99_ms"]

@@ -90,7 +90,7 @@ def headline(f: dict):
         f["full_tick_us"], "µs",
         baseline=f["pose_only_us"], baseline_name="the pose alone, KeyframeSet.compile()",
         ratio=f["ratio"], ratio_name="× the pose alone",
-        goal=at_most(10.0, source="DESIGN.md"),
+        goal=at_most(10.0, source="a small share of a 20-servo SYNC_WRITE's 285 µs at 4 Mbps"),
         details=[
             detail("3-axis inverse kinematics, kinematics.solve", f["euler_solve_us"], "µs"),
             detail("  scipy Rotation.as_euler, same rotations", f["scipy_as_euler_us"], "µs"),

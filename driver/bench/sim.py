@@ -57,7 +57,7 @@ request) the read cost 37 ms of CPU after 1.5 s and 127 ms after 10 s, and 3
 of 3 reads timed out; now 0.34-0.38 ms after any idle, none timed out, the
 slowest answered in 21 ms (the host's scheduling: the wire takes 3.3 ms).
 
-Loaded (issue 13: "outside clients' default timeouts met on a loaded machine"): the
+Loaded (outside clients' default timeouts must hold on a loaded machine): the
 bench loads the machine itself (`driver.bench._load.machine_load`: two CPU burners
 per core at normal priority and a memory-bandwidth hog, started and stopped here), so
 the figure is reproducible. Then:
@@ -611,7 +611,7 @@ def headline(f: dict):
         f"{SERVO_COUNT}-servo sync write + sync read at 4 Mbps", f["cycles_per_s_4mbps"],
         "cycles/s", baseline=f["wire_limit_per_s_4mbps"], baseline_name="the wire limit",
         ratio=f["ratio_4mbps"], ratio_name="of the wire limit",
-        goal=at_least(0.8, on="ratio", source="issue 13"),
+        goal=at_least(0.8, on="ratio", source="the simulator keeps up with the wire"),
         details=[
             detail("ratio at 4 Mbps over the runs, min – max",
                    f"{f['ratio_4mbps_min']:.2f} – {f['ratio_4mbps_max']:.2f}"),
@@ -630,7 +630,7 @@ def headline(f: dict):
     idle = Headline(
         f"{SERVO_COUNT}-servo reads after {f['idle_read_pause_s']:g} s idle that missed the SDK's "
         "default timeout", f["idle_read_failures"], "",
-        goal=at_most(0, source="issue 13: outside clients' timeouts met"),
+        goal=at_most(0, source="outside clients' timeouts met"),
         details=[detail("fastest / slowest answered read",
                         f"{f['idle_read_fastest_ms']:.1f} / {f['idle_read_worst_ms']:.1f} ms "
                         f"(timeout {f['idle_read_sdk_timeout_ms']:.0f} ms, wire "
@@ -651,7 +651,7 @@ def headline(f: dict):
     outside = Headline(
         f"outside clients' {SERVO_COUNT}-servo sync reads answered past the SDK's default "
         "timeout, machine loaded", sum(f[f"outside_{k}_auto_sim_misses"] for k in OUTSIDE),
-        f"of {reads:.0f}", goal=at_most(0, source="issue 13: outside clients' default "
+        f"of {reads:.0f}", goal=at_most(0, source="outside clients' default "
                                                "timeouts met on a loaded machine"),
         details=[
             *(detail(f"{sdks[k]}, --priority auto", per_sdk(k, "auto")) for k in OUTSIDE),

@@ -250,7 +250,7 @@ def headline(f: dict):
 
     kind = "browser" if "100hz_browser_rate_hz" in f else "stage"
     who = "the stage and a browser" if kind == "browser" else "the stage (no browser)"
-    goal = "issue 11: within 5 % of the run without"
+    goal = "watching never slows the loop"
     heads = [
         Headline(f"loop rate at 100 Hz with {who}", f[f"100hz_{kind}_rate_hz"], "Hz",
                  baseline=f["100hz_without_rate_hz"], baseline_name="without the stage",
@@ -265,7 +265,7 @@ def headline(f: dict):
         heads.append(Headline(
             "the page's updates a second at 100 Hz (states sent, as far as the page drew them)",
             f.get("100hz_page_updates_fps", f["100hz_page_fps"]), "fps",
-            goal=at_least(30.0, source="issue 11")))
+            goal=at_least(30.0, source="smooth to the eye")))
     rows = [
         detail("with the stage alone (no browser): rate × / tick p99 ×, 100 Hz; max",
                f"{f['100hz_stage_rate_hz_ratio']:.2f} / {f['100hz_stage_tick_p99_ms_ratio']:.2f}; "

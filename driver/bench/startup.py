@@ -154,9 +154,9 @@ def headline(f: dict):
     return [
         Headline("cold start (empty JIT cache) to the first goal on the wire",
                  f["cold_first_goal_s"], "s", ratio=f["cold_ratio"],
-                 goal=at_most(f["cold_goal_s"], source="issue 9, quiet machine"), **base),
+                 goal=at_most(f["cold_goal_s"], source="first run after install, quiet machine"), **base),
         Headline("warm start to the first goal on the wire", f["warm_first_goal_s"], "s",
-                 ratio=f["warm_ratio"], goal=at_most(f["warm_goal_s"], source="issue 9"),
+                 ratio=f["warm_ratio"], goal=at_most(f["warm_goal_s"], source="a restart mid-show"),
                  **base, details=[
                      detail("first → second goal (torque on), cold / warm",
                             f"{f['cold_first_to_second_goal_ms']:.0f} / "
