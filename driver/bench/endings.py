@@ -19,7 +19,7 @@ sent, and from that moment:
   simulator (``sim serve`` and its bus server) is gone too (`driver.cli.sim`'s
   parent watch).
 
-One run per signal (``--quick``: SIGTERM only, no SIGKILL check); each run
+One run per signal (``--quick``: SIGTERM only, then the SIGKILL check); each run
 starts a fresh interpreter, so a busy machine shows in every figure: read them
 with ``load_avg_1min``. Measured on the shared 2-core machine at load 7: torque
 off 8-41 ms after the signal (the policy's wire time is 2.2 ms), exit 0.45-1.0 s
@@ -141,6 +141,28 @@ def _running(pid: int) -> bool:
         return False
 
 
+def _until_running(proc: subprocess.Popen) -> None:
+    """Read `proc`'s output until its first status line (a rate in Hz): the progress lines
+    before it (loading, connecting) are passed over."""
+    import selectors
+
+    deadline = time.monotonic() + READY_S
+    seen: list[str] = []
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        while (left := deadline - time.monotonic()) > 0:
+            if not sel.select(left):
+                continue
+            line = proc.stdout.readline()
+            if not line:
+                break
+            if " Hz" in line:
+                return
+            seen.append(line.strip())
+    raise RuntimeError(f"bench endings: perform --sim gave no status line (exit {proc.poll()}; "
+                       f"it said: {' / '.join(seen[-3:]) or 'nothing'})")
+
+
 def _orphan_check(folder: Path) -> float:
     """ms from SIGKILL of ``perform --sim`` until its simulator processes are gone."""
     path = _figure(folder, None).path
@@ -151,9 +173,7 @@ def _orphan_check(folder: Path) -> float:
         env=_env(), text=True)
     sims: set[int] = set()
     try:
-        line = proc.stdout.readline()  # the first status line: running
-        if "Hz" not in line:
-            raise RuntimeError(f"bench endings: perform --sim did not start ({line!r})")
+        _until_running(proc)
         sims = _descendants(proc.pid)
         proc.kill()
         killed = time.monotonic()
@@ -178,7 +198,7 @@ def run(quick: bool = False) -> dict:
             out[f"{name}_exit_ms"] = exit_ms
             out[f"{name}_ratio"] = off_ms / wire_ms
             out["policy_wire_ms"] = wire_ms
-        if not quick and Path("/proc/self/stat").exists():
+        if Path("/proc/self/stat").exists():
             out["sigkill_sim_gone_ms"] = _orphan_check(Path(tmp))
     out["ratio"] = out["sigterm_ratio"]
     return out
