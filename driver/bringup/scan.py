@@ -66,13 +66,25 @@ class ScanReport:
     tried: list[tuple[str, str, int]] = field(default_factory=list)  # (port, protocol, baud)
     skipped: list[str] = field(default_factory=list)  # rates the SDK cannot drive, and why
     garbled: dict[tuple[str, str, int], int] = field(default_factory=dict)
+    # (port, protocol, baud) where a ping of the factory id came back garbled: several
+    # servos answer as that id at once (a bag of factory-fresh servos).
+    shared_factory_id: set[tuple[str, str, int]] = field(default_factory=set)
 
     def collisions(self) -> list[str]:
         """What the garbled replies suggest, one line per (port, protocol, baud)."""
-        return [f"{n} garbled repl{'y' if n == 1 else 'ies'} on {port} ({protocol} at {baud} "
-                "baud): two servos with one id answer at once. Connect them one at a time and "
-                "give each its own id with `spatialkey setup`"
-                for (port, protocol, baud), n in self.garbled.items() if n]
+        out = []
+        for (port, protocol, baud), n in self.garbled.items():
+            if (port, protocol, baud) in self.shared_factory_id:
+                out.append(f"several servos answer as id {FACTORY_ID} on {port} ({protocol} at "
+                           f"{baud} baud), as servos fresh from the factory all do: their "
+                           "replies collide, so none can be told apart. Connect them one at a "
+                           f"time and give each its own id (`spatialkey setup {port} --id N`), "
+                           "or let `spatialkey setup PROFILE` walk the figure servo by servo")
+            elif n:
+                out.append(f"{n} garbled repl{'y' if n == 1 else 'ies'} on {port} ({protocol} "
+                           f"at {baud} baud): two servos with one id answer at once. Connect "
+                           "them one at a time and give each its own id with `spatialkey setup`")
+        return out
 
 
 def plan(protocols: Sequence[str] | None = None, bauds: Sequence[int] | None = None
@@ -122,7 +134,13 @@ def scan(ports: Iterable[str], protocols: Sequence[str] | None = None,
                 continue
             with line:
                 report.tried.append((port, protocol, baud))
-                report.found.extend(search(line, ids))
+                found = search(line, ids)
+                report.found.extend(found)
+                if line.garbled and FACTORY_ID not in {f.id for f in found}:
+                    before = line.garbled
+                    line.sweep([FACTORY_ID])
+                    if line.garbled > before:
+                        report.shared_factory_id.add((port, protocol, baud))
                 report.garbled[port, protocol, baud] = line.garbled
     report.elapsed_s = clock() - start
     return report

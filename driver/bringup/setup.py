@@ -2,8 +2,10 @@
 setup-motors does (one servo connected at a time, daisy-chained after).
 
 The line is searched first (`scan.search` at the asked protocol and rates, the
-factory rate first); exactly one servo must answer, and no garbled reply may be
-heard (two servos sharing an id collide), else nothing is written. The ID is
+factory rate first) until a rate where servos answer; there exactly one servo must
+answer, and no garbled reply may be heard (two servos sharing an id collide), else
+nothing is written. Servos at other rates cannot hear the writes; the one rate that
+matters besides, the new one, is checked for a servo already answering as the new id. The ID is
 written first (acknowledged under the old id), then the Baud Rate (after which the
 servo is at the new rate); then the servo is looked for at the new id and rate.
 Feetech EEPROM (STS and SCS) needs Lock 0 while it is written and 1 after, Dynamixel
@@ -43,10 +45,13 @@ class SetupResult:
 def find_one(port: str, protocols: Sequence[str] | None = None,
              bauds: Sequence[int] | None = None,
              progress: Callable[[str], None] | None = None) -> Found:
-    """The single servo on `port`; SetupError (naming what answered) if none or several."""
+    """The single servo on `port`, searched rate by rate (the factory rates first) up to the
+    first rate where anything answers; SetupError (naming what answered) if none or several."""
     found: list[Found] = []
     garbled: list[str] = []
     for protocol, baud in _factory_first(plan(protocols, bauds)):
+        if found or garbled:
+            break  # a servo is found: one at another rate cannot hear this one's writes
         if progress:
             progress(f"{protocol} at {baud} baud")
         try:
@@ -59,8 +64,6 @@ def find_one(port: str, protocols: Sequence[str] | None = None,
             found += search(line)
             if line.garbled:
                 garbled.append(f"{protocol} at {baud} baud")
-        if len(found) > 1:
-            break  # already too many: no need to search further
     where = f"on {port}"
     if garbled:
         raise SetupError(
@@ -100,6 +103,8 @@ def setup_servo(port: str, new_id: int, new_baud: int | None = None, *,
                          f"{', '.join(map(str, known))}")
     if target_baud != before.baud:
         _check_drivable(port, before.protocol, target_baud, known)
+    if (new_id, target_baud) != (before.id, before.baud):
+        _check_free(port, before.protocol, new_id, target_baud)
     with Line(port, before.protocol, before.baud) as line:
         code = line.baud_code(target_baud)
         if line.bus.EEPROM_GUARD != "lock" and "lock" in line.table.registers and line.read(
@@ -152,6 +157,17 @@ def _check_drivable(port: str, protocol: str, baudrate: int, known: Sequence[int
     raise SetupError(f"the {protocol} vendor SDK cannot drive {baudrate} baud, so the servo "
                      "could not be reached there; nothing was written. Choose one of "
                      f"{', '.join(map(str, usable))} with --baud")
+
+
+def _check_free(port: str, protocol: str, servo_id: int, baudrate: int) -> None:
+    """Refuse, before anything is written, an id and rate another servo on the line already
+    answers as: the two would collide there."""
+    with Line(port, protocol, baudrate) as line:
+        answered = line.sweep([servo_id])
+        if answered or line.garbled:
+            raise SetupError(f"another servo already answers as id {servo_id} at {baudrate} "
+                             f"baud on {port}; nothing was written. Unplug it (connect only "
+                             "the servo to set up), or choose another id")
 
 
 def _drivable(port: str, protocol: str, baudrate: int) -> bool:

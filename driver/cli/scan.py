@@ -51,6 +51,10 @@ def _run(args) -> int:
         print(json.dumps([f.as_json() for f in report.found], indent=2))
     else:
         print(render(report))
+    if not report.found and report.shared_factory_id:
+        print("spatialkey scan: servos answered, but several share one id, so none could be "
+              "read; set them up one at a time (see the warning above)", file=sys.stderr)
+        return 1
     if not report.found:
         print("spatialkey scan: no servo answered; check that the servos are powered (they need "
               "their own supply: USB does not power them), that the cable is plugged into the "

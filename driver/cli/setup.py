@@ -37,9 +37,11 @@ def _run(args) -> int:
         raise ValueError("give the new id with --id N (or a PROFILE to walk through its servos)")
     from driver.bringup.setup import setup_servo
 
-    result = setup_servo(args.target, args.id, args.baud, protocol=args.protocol,
-                         baud=args.from_baud, progress=_progress())
-    _clear_progress()
+    try:
+        result = setup_servo(args.target, args.id, args.baud, protocol=args.protocol,
+                             baud=args.from_baud, progress=_progress())
+    finally:
+        _clear_progress()  # an error is printed on a line of its own
     b, a = result.before, result.after
     print(f"{a.model} ({a.protocol}): id {b.id} -> {a.id}, {b.baud} -> {a.baud} baud; "
           f"it answers at the new ones")
@@ -83,7 +85,8 @@ def _walk_profile(args) -> int:
                 print(f"not done: {exc}\nfix that and press Enter to try again (s skips, q "
                       "stops)", flush=True)
                 continue
-            _clear_progress()
+            finally:
+                _clear_progress()  # whatever ends the search, the next line starts clean
             print(f"{servo.name}: id {result.before.id} -> {servo.id}, {result.before.baud} -> "
                   f"{baud} baud; ok", flush=True)
             done += 1

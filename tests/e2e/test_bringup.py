@@ -343,4 +343,6 @@ def test_setup_renumbers_a_servo_out_of_the_box_and_refuses_two():
         assert run.returncode == 1
         assert "garbled replies" in run.stderr and "Nothing was written" in run.stderr
         scan = cli("scan", port, "--protocol", "dynamixel2", "--baud", 57_600)
-        assert "two servos with one id answer at once" in scan.stdout
+        # What was found is said: servos sharing the factory id, and how to set them up.
+        assert "several servos answer as id 1" in scan.stdout and "setup" in scan.stdout
+        assert "no servo answered" not in scan.stderr and "share one id" in scan.stderr
