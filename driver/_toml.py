@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from typing import Any
 
 from driver.errors import ProfileError
@@ -88,3 +89,21 @@ def convert(value: Any, kind) -> Any:
     item_kind = kind.__args__[0]
     items = [convert(v, item_kind) for v in value]
     return None if any(i is None for i in items) else items
+
+
+def too_deep(where: str | None, text: str) -> ProfileError:
+    """The error for a TOML text whose arrays or inline tables nest so deep that the parser
+    ran out of stack (tomllib and tomlkit raise RecursionError), naming the line where the
+    nesting is deepest (brackets in strings and comments are not counted, roughly)."""
+    depth, deepest, line = 0, 0, 1
+    for n, raw in enumerate(text.splitlines(), start=1):
+        bare = re.sub(r"\"(?:[^\"\\]|\\.)*\"|'[^']*'", "", raw).split("#", 1)[0]
+        for ch in bare:
+            if ch in "[{":
+                depth += 1
+                if depth > deepest:
+                    deepest, line = depth, n
+            elif ch in "]}":
+                depth = max(0, depth - 1)
+    return ProfileError(f"arrays or inline tables nested too deep ({deepest} levels, at line "
+                        f"{line}); a rig profile needs two or three", path=where)

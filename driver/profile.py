@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from driver._toml import Table
+from driver._toml import Table, too_deep
 from driver.errors import ProfileError
 from driver.events import EVENTS
 from driver.input.config import parse_input_config
@@ -240,7 +240,10 @@ def load_profile(path: str | Path) -> Profile:
     path = Path(path)
     where = str(path)
     try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+        raw = tomllib.loads(text)
+    except RecursionError:
+        raise too_deep(where, text) from None
     except FileNotFoundError:
         raise ProfileError("no such profile file; check the path", path=where) from None
     except UnicodeDecodeError as exc:

@@ -9,7 +9,10 @@ rotation entries hold exactly one of ``quat_xyzw`` (scalar last; unit length to
 within `QUAT_NORM_TOL`, then normalised) or ``matrix`` (rows; must be a rotation to
 within `spatialkey.keyframes.ROTATION_TOL`). ``root`` may be left out (zero). A file
 that cannot be opened or decoded, or whose JSON is cut off, is a `KeyframeError`
-too, naming the file and what to do. A UTF-8 byte order mark is allowed.
+too, naming the file and what to do. A UTF-8 byte order mark is allowed. Every JSON
+file the project reads goes through `parse_json`, which refuses nesting deeper than
+`MAX_JSON_DEPTH` as a `json.JSONDecodeError` at its line and column (so no reader or
+writer of what it returns can run out of stack).
 
 Writing is atomic: a temporary file in the same folder, flushed and fsynced,
 then `os.replace`d over the target, so a crash or a full disk leaves the old
@@ -41,6 +44,10 @@ FORMAT = "spatialkey.keyframes/1"
 ROTATION_FORMATS = ("quat_xyzw", "matrix")
 _KNOWN_TOP = ("format", "joints", "keyframes")
 _KNOWN_KEY = ("name", "cursor", "root", "rotations", "angles_deg")
+#: Arrays and objects inside each other: a keyframe file needs 7 levels, a recording 3.
+MAX_JSON_DEPTH = 64
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_JSON_BRACKET = re.compile(r"[\[\]{}]")
 #: A quaternion's length may be off 1 by this much: text exports round to ~7 digits (the
 #: seed's Unity values are unit to 2e-7), while a length of 0.9 or 2 is a wrong number.
 QUAT_NORM_TOL = 1e-3
@@ -182,6 +189,27 @@ def _has_non_number(value) -> bool:
     return isinstance(value, bool) or not isinstance(value, int | float)
 
 
+def parse_json(text: str, max_depth: int = MAX_JSON_DEPTH):
+    """`json.loads`, refusing arrays and objects nested over `max_depth` deep with a
+    `json.JSONDecodeError` at the bracket that goes too deep (json.loads would raise
+    RecursionError, and what it returns a few levels short of that still overflows the
+    stack of whoever walks it). A text with fewer brackets than that is not scanned."""
+    if text.count("[") + text.count("{") > max_depth:
+        depth = 0
+        # Brackets inside strings do not nest: blank the strings out (same length, so
+        # positions stay), then count.
+        bare = _JSON_STRING.sub(lambda m: " " * len(m[0]), text)
+        for m in _JSON_BRACKET.finditer(bare):
+            depth += 1 if m[0] in "[{" else -1
+            if depth > max_depth:
+                raise json.JSONDecodeError(
+                    f"arrays or objects nested more than {max_depth} deep", text, m.start())
+    try:
+        return json.loads(text)
+    except RecursionError:  # a caller already deep in its stack; not with the default depth
+        raise json.JSONDecodeError("arrays or objects nested too deep", text, 0) from None
+
+
 def read_keyframes(path: str | Path) -> KeyframeSet:
     """Load a keyframe file (see the module docstring for what is checked)."""
     path = str(path)
@@ -205,7 +233,7 @@ def read_keyframes(path: str | Path) -> KeyframeSet:
         raise reader.fail(None, "is empty; a keyframe file holds a JSON object with format, "
                                 "joints and keyframes")
     try:
-        doc = json.loads(text)
+        doc = parse_json(text)
     except json.JSONDecodeError as exc:
         # The text ends inside a string or before the JSON does: an interrupted copy or a
         # write by a tool that is not atomic.

@@ -45,6 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
+from spatialkey.files import parse_json
+
 FORMAT = "spatialkey.performance/1"
 
 
@@ -359,7 +361,7 @@ def read_performance(path: str | os.PathLike) -> Performance:
         if not raw.strip():
             raise PerformanceError("empty line", path=path, line=number)
         try:
-            obj = json.loads(raw)
+            obj = parse_json(raw)
         except json.JSONDecodeError as exc:
             if last and unfinished and number > 1:
                 warnings.warn(f"{path}, line {number}: the last line is cut off (the "

@@ -40,6 +40,7 @@ from pathlib import Path
 
 from driver.bringup.edit import ProfileEdit
 from driver.errors import ProfileError
+from spatialkey.files import parse_json
 
 FIELDS = ("id", "drive_mode", "homing_offset", "range_min", "range_max")
 MARGIN_DEG = 2.0
@@ -60,7 +61,7 @@ def read_calibration(path: str | Path) -> dict[str, MotorCalibration]:
     path = Path(path)
     where = str(path)
     try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
+        raw = parse_json(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ProfileError("no such calibration file; LeRobot keeps them under "
                            "~/.cache/huggingface/lerobot/calibration/", path=where) from None

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 
 from driver import realtime
+from driver.stage import view_port
 
 
 def register(sub) -> None:
@@ -27,7 +28,7 @@ def register(sub) -> None:
                    help="terminal status as well (default off: the page shows it)")
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
     realtime.add_argument(p)
-    p.add_argument("--view", type=int, default=8080, metavar="PORT",
+    p.add_argument("--view", type=view_port, default=8080, metavar="PORT",
                    help="the stage's port (default 8080)")
     p.add_argument("--view-host", default="127.0.0.1", metavar="HOST",
                    help="where the stage listens (0.0.0.0: the LAN too)")

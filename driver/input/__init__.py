@@ -401,6 +401,8 @@ def load_script(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     sample; JSON Lines: one object per line with those keys. Lines starting
     with ``#`` and blank lines are skipped. Times must increase.
     """
+    from spatialkey.files import parse_json
+
     path = Path(path)
     try:
         text = path.read_text()
@@ -414,7 +416,7 @@ def load_script(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if lines[0][1].startswith("{"):
         for n, s in lines:
             try:
-                row = json.loads(s)
+                row = parse_json(s)
             except json.JSONDecodeError as exc:
                 raise InputError(f"{path} line {n}: not valid JSON ({exc.msg})") from exc
             if not isinstance(row, dict):
@@ -432,6 +434,9 @@ def load_script(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                 raise InputError(f"{path} line {n}: {len(cells)} values, the header has "
                                  f"{len(header)}")
             rows.append((n, dict(zip(header, cells, strict=True))))
+        if not rows:
+            raise InputError(f"{path}: the cursor script has a header but no samples; add "
+                             f"lines of {', '.join(header)} after it")
     t, xyz, buttons = [], [], []
     for n, row in rows:
         try:

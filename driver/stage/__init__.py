@@ -13,6 +13,7 @@ The commands' side, kept here so each command adds one argument and one call:
 
 from __future__ import annotations
 
+import argparse
 import atexit
 import contextlib
 import os
@@ -28,8 +29,21 @@ TEACH_READ_EVERY_S = 0.05
 TEACH_READS_MISSED = 20
 
 
+def view_port(text: str) -> int:
+    """The argparse type of ``--view PORT``: 1 to 65535, or 0 for any free port. Checked
+    as the command line is read, before a bus, simulator or stage starts."""
+    try:
+        port = int(text)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is no TCP port; give 1 to 65535 (or 0: any free port)")
+    return port
+
+
 def add_view_arguments(parser) -> None:
-    parser.add_argument("--view", nargs="?", const=DEFAULT_PORT, type=int, metavar="PORT",
+    parser.add_argument("--view", nargs="?", const=DEFAULT_PORT, type=view_port, metavar="PORT",
                         help="show the stage, a live 3D view in the browser, at "
                              f"http://127.0.0.1:PORT (default {DEFAULT_PORT}; write --view=PORT)")
     parser.add_argument("--view-host", default="127.0.0.1", metavar="HOST",

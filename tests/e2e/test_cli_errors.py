@@ -1,10 +1,12 @@
 """The product's commands refuse bad input before touching a bus, naming what to fix."""
 
+import json
 import re
 
 import pytest
 
 from driver.cli import main
+from spatialkey.performance import RecordedLayer, new_header
 from tests.e2e.conftest import FIGURE, ROOT
 
 SO101 = ROOT / "hw_profiles" / "so101_follower.toml"
@@ -133,3 +135,68 @@ def test_the_shipped_seed_sample_imports(tmp_path, capsys):
     out = tmp_path / "seed.json"
     assert main(["import-seed", str(sample), str(out), "--joint", "head"]) == 0
     assert f"{out}: " in capsys.readouterr().out and out.exists()
+
+
+def _deep(depth: int = 5000) -> str:
+    return "[" * depth + "]" * depth
+
+
+def _garbage(tmp_path, what: str) -> tuple[list[str], str]:
+    """A command line given `what` garbage, and the error it must print."""
+    if what == "keys nested":
+        keys = tmp_path / "keys.json"
+        keys.write_text(FIGURE_KEYS.read_text().rstrip()[:-1] + f', "junk": {_deep()}}}\n')
+        return ["keys", str(keys)], f"{keys}: is not valid JSON \\(line \\d+, column \\d+: arrays " \
+                                    "or objects nested more than 64 deep\\)"
+    if what == "keys nested short":  # parses, but walking it ran out of stack
+        keys = tmp_path / "keys.json"
+        doc = FIGURE_KEYS.read_text().replace('"angles_deg": {', '"angles_deg": {"zz": '
+                                              + _deep(300) + ", ", 1)
+        keys.write_text(doc)
+        return ["keys", str(keys)], f"{keys}: is not valid JSON .*nested more than 64 deep"
+    if what == "recording line":
+        take = tmp_path / "take.jsonl"
+        header = json.dumps(new_header(profile="dxl_figure", rate_hz=100.0, servos=[],
+                                       layers=[RecordedLayer("figure", "k.json", "0" * 64,
+                                                             ("neck",), "figure8")]).to_json())
+        take.write_text(f'{header}\n{{"t": 0.0, "cursor": {_deep()}}}\n')
+        return ["play", str(FIGURE), str(FIGURE_KEYS), str(take), "--no-drive"], \
+            f"{take}, line 2: not valid JSON \\(arrays or objects nested more than 64 deep"
+    if what in ("profile array", "profile table"):
+        rig = tmp_path / "rig.toml"
+        value = _deep() if what == "profile array" else "{a = " * 5000 + "1" + "}" * 5000
+        rig.write_text(FIGURE.read_text() + f"\n[figure]\nurdf = {value}\n")
+        return ["profile", str(rig)], f"{rig}: arrays or inline tables nested too deep " \
+                                      "\\(5000 levels, at line \\d+\\)"
+    if what == "script nested":
+        script = tmp_path / "s.jsonl"
+        script.write_text(f'{{"t": 0, "x": {_deep()}}}\n')
+        return ["perform", str(FIGURE), str(FIGURE_KEYS), "--input", f"script:{script}"], \
+            f"{script} line 1: not valid JSON \\(arrays or objects nested more than 64 deep"
+    script = tmp_path / "s.csv"
+    script.write_text("t,x,y,z\n")
+    return ["perform", str(FIGURE), str(FIGURE_KEYS), "--input", f"script:{script}"], \
+        f"{script}: the cursor script has a header but no samples; add lines of t, x, y, z"
+
+
+@pytest.mark.parametrize("what", ["keys nested", "keys nested short", "recording line",
+                                  "profile array", "profile table", "script nested",
+                                  "script header only"])
+def test_garbage_input_is_a_clear_error_not_a_traceback(tmp_path, capsys, what):
+    argv, message = _garbage(tmp_path, what)
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"spatialkey {argv[0]}: error: ") and "Traceback" not in err
+    assert re.search(message, err), err
+
+
+@pytest.mark.parametrize("port", ["99999", "-1", "http"])
+def test_a_view_port_out_of_range_is_refused_as_the_command_line_is_read(capsys, port):
+    # Refused by the parser: before the profile is read or a bus or simulator starts (the
+    # stage used to raise in its server's thread and hang a minute with the bus open).
+    for command in (["perform", str(FIGURE), str(FIGURE_KEYS)], ["view", str(FIGURE)]):
+        with pytest.raises(SystemExit) as info:
+            main([*command, "--sim", f"--view={port}"])
+        assert info.value.code == 2
+        assert (f"argument --view: {port!r} is no TCP port; give 1 to 65535 (or 0: any free "
+                "port)") in capsys.readouterr().err

@@ -474,3 +474,14 @@ def test_error_angles_deg_in_python_names_the_key_and_joint():
         ks.add("k", [0, 0, 0], np.eye(3)[None], angles_deg={"tail": [1]})
     with pytest.raises(KeyframeError, match=r"keyframe 'k' angles_deg of joint 'neck' must be"):
         ks.add("k", [0, 0, 0], np.eye(3)[None], angles_deg={"neck": [np.nan]})
+
+
+def test_parse_json_bounds_nesting_but_not_brackets_in_strings():
+    from spatialkey.files import MAX_JSON_DEPTH, parse_json
+
+    deep = "[" * MAX_JSON_DEPTH + "]" * MAX_JSON_DEPTH
+    assert parse_json(deep) == json.loads(deep)
+    text = '{"a": "[[[[\\"{{{{", "b": [' + '"[[[[[[[[", ' * 40 + '1]}'
+    assert parse_json(text, max_depth=2) == json.loads(text)
+    with pytest.raises(json.JSONDecodeError, match=r"nested more than 2 deep: line 2 column 7"):
+        parse_json('{"a":\n  [1, [[2]]]}', max_depth=2)
