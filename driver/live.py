@@ -284,6 +284,42 @@ def _gc_frozen():
         gc.unfreeze()
 
 
+def check_timing(profile, rate_hz: float | None, feedback_every: int | None = None,
+                 feedback_group: int | None = None, *, rate_from: str = "--rate") -> None:
+    """Refuse a rate, or a spacing of feedback reads, under which a safety check would be
+    meaningless (a ValueError naming the flag and the bound; `rate_from` names where the
+    rate came from). At a fixed rate: a tick period over half the profile's
+    stall_timeout_ms would make every tick a stall; a servo read less often than its
+    tracking_timeout_ms would leave the running checks a read too late. ``rate_hz=None``
+    (as fast as the bus allows) has no period to check. Commands call it before anything
+    opens; `LiveLoop` again."""
+    if rate_hz is None:
+        return
+    safety = profile.safety
+    period_s = 1.0 / rate_hz
+    if period_s > safety.stall_timeout_s / 2:
+        raise ValueError(
+            f"{rate_from} {rate_hz:g}: a tick every {period_s * 1000:.0f} ms is over half the "
+            f"profile's stall_timeout_ms {safety.stall_timeout_s * 1000:g}, so the stall check "
+            f"would stop the run at its first late tick; give a rate of at least "
+            f"{2 / safety.stall_timeout_s:g} Hz, or raise [safety] stall_timeout_ms")
+    every = feedback_every or min(b.feedback_every for b in profile.buses)
+    group = feedback_group or len(profile.servos)
+    turns = -(-len(profile.servos) // group)  # reads until a servo's turn comes again
+    read_s = every * turns * period_s
+    if read_s > safety.tracking_timeout_s:
+        every_from = f"--feedback-every {every}" if feedback_every else \
+            f"the profile's feedback_every {every}"
+        raise ValueError(
+            f"{every_from} at {rate_from} {rate_hz:g}"
+            + (f" with --feedback-group {group} ({turns} reads in turn)" if turns > 1 else "")
+            + f": each servo is read every {read_s * 1000:.0f} ms, longer than the profile's "
+            f"tracking_timeout_ms {safety.tracking_timeout_s * 1000:g}, so the running checks "
+            f"would act a read late; read each servo at least every "
+            f"{safety.tracking_timeout_s * 1000:g} ms (a smaller feedback_every, a larger "
+            f"--feedback-group or a higher rate)")
+
+
 class LiveLoop:
     """One performance run on a connected `RigBus`. `run()` returns a `RunResult`.
 
@@ -315,6 +351,7 @@ class LiveLoop:
             raise ValueError(f"rate must be a positive number of Hz or 'max', got {rate_hz!r}")
         if priority not in realtime.MODES:
             raise ValueError(f"priority {priority!r}: choose {' or '.join(realtime.MODES)}")
+        check_timing(profile, rate_hz, feedback_every, feedback_group)
         self.priority, self.announce = priority, announce
         self.profile, self.bus, self.layers = profile, bus, tuple(layers)
         self.rig = make_rig(profile, [la.keys for la in self.layers],

@@ -34,6 +34,12 @@ from driver.models import ServoModel, get_model, get_protocol
 AXIS_LETTERS = "xyz"
 SPACES = ("rotation", "angle")
 ACTIONS = ("hold", "torque_off")
+#: Upper bounds of the [safety] and feedback settings: past them a check never acts (a
+#: read every 100 ticks is a second apart at 100 Hz; a stall of 10 s or a tracking error
+#: held 10 s is no longer a safety stop; no servo gets a turn from its goal or its limits).
+MAX_FEEDBACK_EVERY = 100
+MAX_TIMEOUT_MS = 10_000.0
+MAX_ANGLE_DEG = 360.0
 
 
 @dataclass(frozen=True)
@@ -308,8 +314,9 @@ def _bus(name: str, t: Table) -> BusSpec:
     feedback_every = t.get("feedback_every", int, default=10)
     if baudrate <= 0:
         t.fail("baudrate", f"baudrate must be positive, got {baudrate}")
-    if feedback_every < 1:
-        t.fail("feedback_every", f"must be at least 1 (ticks between feedback reads), "
+    if not 1 <= feedback_every <= MAX_FEEDBACK_EVERY:
+        t.fail("feedback_every", f"must be 1 to {MAX_FEEDBACK_EVERY} (ticks between feedback "
+                                 f"reads, on which the running checks act), "
                                  f"got {feedback_every}")
     return BusSpec(name, protocol, t.get("port", str), baudrate, feedback_every)
 
@@ -478,24 +485,30 @@ def _safety(t: Table) -> SafetyPolicy:
         if actions[key] not in ACTIONS:
             t.fail(key, f"{actions[key]!r} must be one of {', '.join(ACTIONS)}")
     stall_ms = t.get("stall_timeout_ms", float, default=250.0)
-    if stall_ms <= 0:
-        t.fail("stall_timeout_ms", f"must be positive, got {stall_ms:g}")
+    if not 0 < stall_ms <= MAX_TIMEOUT_MS:
+        t.fail("stall_timeout_ms", f"must be over 0 and at most {MAX_TIMEOUT_MS:g} ms (a longer "
+                                   f"stall is no longer caught), got {stall_ms:g}")
     return SafetyPolicy(stall_timeout_s=stall_ms / 1000.0, **actions, **_running_checks(t))
 
 
 def _running_checks(t: Table) -> dict[str, float]:
     """The [safety] keys of the checks on every feedback read (see SafetyPolicy)."""
     margin = t.get("limit_margin_deg", float, default=SafetyPolicy.limit_margin_deg)
-    if margin < 0:
-        t.fail("limit_margin_deg", f"must be 0 or more degrees outside min_deg/max_deg, "
-                                   f"got {margin:g}")
+    if not 0 <= margin < MAX_ANGLE_DEG:
+        t.fail("limit_margin_deg", f"must be 0 or more degrees outside min_deg/max_deg, and "
+                                   f"under {MAX_ANGLE_DEG:g} (a turn: no servo gets that far "
+                                   f"outside), got {margin:g}")
     error = t.get("tracking_error_deg", float, default=SafetyPolicy.tracking_error_deg)
-    if error <= 0:
-        t.fail("tracking_error_deg", f"must be a positive number of degrees, got {error:g}")
+    if not 0 < error < MAX_ANGLE_DEG:
+        t.fail("tracking_error_deg", f"must be a positive number of degrees under "
+                                     f"{MAX_ANGLE_DEG:g} (a turn: no servo gets that far from "
+                                     f"its goal), got {error:g}")
     tracking_ms = t.get("tracking_timeout_ms", float,
                         default=SafetyPolicy.tracking_timeout_s * 1000.0)
-    if tracking_ms <= 0:
-        t.fail("tracking_timeout_ms", f"must be positive, got {tracking_ms:g}")
+    if not 0 < tracking_ms <= MAX_TIMEOUT_MS:
+        t.fail("tracking_timeout_ms", f"must be over 0 and at most {MAX_TIMEOUT_MS:g} ms (an "
+                                      f"error held longer is no longer caught), got "
+                                      f"{tracking_ms:g}")
     return {"limit_margin_deg": margin, "tracking_error_deg": error,
             "tracking_timeout_s": tracking_ms / 1000.0}
 

@@ -59,7 +59,7 @@ def parse_rate(text: str) -> float | None:
 def _run(args) -> int:
     say = phases("perform", args.status != "off")
     say("loading the profile and keys")
-    from driver.live import Layer, LiveLoop, make_rig
+    from driver.live import Layer, LiveLoop, check_timing, make_rig
     from driver.profile import load_profile
     from driver.session import connected_rig, layer_name, open_input, recording_header
     from driver.stage import watch
@@ -74,6 +74,7 @@ def _run(args) -> int:
         raise ValueError(f"{len(args.keys)} KEYS file(s) take one --input each, or one for all; "
                          f"got {len(specs)}")
     profile = load_profile(args.profile)
+    check_timing(profile, rate_hz, args.feedback_every, args.feedback_group)
     sets = [KeyframeSet.load(k) for k in args.keys]
     make_rig(profile, sets, args.keys)  # a set that does not fit fails before the bus opens
     with contextlib.ExitStack() as stack:

@@ -52,7 +52,7 @@ def _run(args) -> int:
     from driver import signals
     from driver.cli.perform import exit_code, legend, parse_rate, phases, summary
     from driver.input import QuitKey
-    from driver.live import Layer, LiveLoop, make_rig
+    from driver.live import Layer, LiveLoop, check_timing, make_rig
     from driver.play import (
         check_reach,
         check_speed,
@@ -95,6 +95,8 @@ def _run(args) -> int:
                              "or drop --no-drive to play the recording on the figure")
         return 0
     rate_hz = parse_rate(args.rate) if args.rate else header.rate_hz
+    check_timing(profile, rate_hz, rate_from="--rate" if args.rate else
+                 f"{recorded[0][0].path}'s rate_hz")
     with contextlib.ExitStack() as stack:
         quit_key = stack.enter_context(QuitKey())
         say = phases("play", args.status != "off")

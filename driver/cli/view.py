@@ -65,7 +65,7 @@ class PageCursor:
 
 def _run(args) -> int:
     from driver.cli.perform import parse_rate, phases, summary
-    from driver.live import Layer, LiveLoop, make_rig
+    from driver.live import Layer, LiveLoop, check_timing, make_rig
     from driver.profile import load_profile
     from driver.session import connected_rig, layer_name, open_input
     from driver.stage import open_stage
@@ -80,6 +80,7 @@ def _run(args) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration}: give a positive number")
     profile = load_profile(args.profile)
+    check_timing(profile, rate_hz)
     sets = [KeyframeSet.load(k) for k in args.keys]
     make_rig(profile, sets, args.keys)
     names: list[str] = []

@@ -38,6 +38,16 @@ def test_perform_refuses(capsys, argv, message):
     (["--record", "EXISTING"], "exists; record to a new file, or give --force to replace it"),
     (["--duration", "-1"], "--duration -1.0: give a positive number"),
     (["--feedback-every", "0"], "--feedback-every 0: give a positive number"),
+    # Values under which a safety check would mean nothing (the figure's stall_timeout_ms
+    # is 250, tracking_timeout_ms 500, feedback_every 10, 9 servos):
+    (["--rate", "3"], "--rate 3: a tick every 333 ms is over half the profile's "
+                      "stall_timeout_ms 250, so the stall check would stop the run at its "
+                      "first late tick; give a rate of at least 8 Hz"),
+    (["--feedback-every", "80"], "--feedback-every 80 at --rate 100: each servo is read every "
+                                 "800 ms, longer than the profile's tracking_timeout_ms 500"),
+    (["--feedback-group", "1"], "the profile's feedback_every 10 at --rate 100 with "
+                                "--feedback-group 1 (9 reads in turn): each servo is read "
+                                "every 900 ms"),
 ])
 def test_perform_refuses_options_that_lose_a_file_or_make_no_sense(tmp_path, capsys, extra,
                                                                     message):
