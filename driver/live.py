@@ -206,6 +206,18 @@ def make_rig(profile, keyframe_sets, keys_paths) -> Rig:
 
             raise KeyframeError("the keyframe set has no keys; add one (spatialkey teach) "
                                 "before performing with it", path=str(path))
+    from driver.session import cursor_box
+
+    for path, kset in zip(keys_paths, keyframe_sets, strict=True):
+        box = cursor_box(profile, [kset])  # the profile's [cursor] box, else around the keys
+        why = kset.box_beyond_reach(*box)
+        if why:
+            from spatialkey import KeyframeError
+
+            raise KeyframeError(f"{why}: the cursor box {np.round(box[0], 6).tolist()}.."
+                                f"{np.round(box[1], 6).tolist()} (the profile's [cursor]) "
+                                "reaches further than these keys allow; spread the keys' "
+                                "cursors over more of it, or shrink the box", path=str(path))
     return Rig(profile, keyframe_sets, sources=keys_paths)
 
 

@@ -328,6 +328,17 @@ class KeyframeSet:
         return rbf.fit(np.stack([np.concatenate([k.rotations.reshape(-1), k.root])
                                  for k in self.keys]))
 
+    def box_beyond_reach(self, lo, hi, name: str = "cursor box corner") -> str | None:
+        """Why a cursor kept in the box `lo`..`hi` could leave the keys' reach (the refusal
+        `pose_at` and the live tick give a cursor more than `rbf.REACH_RATIO` layout sizes
+        from them, worded the same), or None: asked before a run, not at its first tick."""
+        corners = np.array(np.meshgrid(*zip(lo, hi, strict=True))).reshape(3, -1).T
+        try:
+            self._rbf.check_reach(corners, name)
+        except ValueError as exc:
+            return str(exc).removesuffix("; pass one near them")
+        return None
+
     def key_at(self, cursor) -> Keyframe | None:
         """The key an `add` at `cursor` would clash with (`same_place`), if any."""
         x = _vector3(cursor, "cursor")

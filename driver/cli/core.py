@@ -171,6 +171,11 @@ def layout_lines(ks) -> list[str]:
         lines.append(f"closest pair: {a} and {b}, {dist:.3g} apart ({share:.1%} of the size)"
                      + ("  -- very close: the blend between them will be abrupt"
                         if share < CLOSE_SHARE else ""))
+    why = ks.box_beyond_reach(-np.ones(3), np.ones(3), "the -1..1 box's corner")
+    if why:
+        lines.append(f"reach -- too small: {why}; a run whose cursor goes there stops (teach's "
+                     "box and an input's default range are -1..1): spread the keys' cursors, "
+                     "or give the profile a [cursor] box near the keys")
     cond = layout.condition_number
     if cond <= 1e6:
         verdict = "  (fine)"

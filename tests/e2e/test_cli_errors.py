@@ -210,3 +210,28 @@ def test_a_view_port_out_of_range_is_refused_as_the_command_line_is_read(capsys,
         assert info.value.code == 2
         assert (f"argument --view: {port!r} is no TCP port; give 1 to 65535 (or 0: any free "
                 "port)") in capsys.readouterr().err
+
+
+def test_keys_too_close_for_the_cursor_box_are_refused_at_load_and_named_by_keys(tmp_path,
+                                                                                 capsys):
+    # Keys spread over 2e-7: the figure's [cursor] box (-1..1) goes beyond their reach
+    # (1e6 layout sizes). The run used to start, switch torque on and stop at the first tick.
+    doc = json.loads(FIGURE_KEYS.read_text())
+    for key in doc["keyframes"]:
+        key["cursor"] = [c * 1e-7 for c in key["cursor"]]
+    tiny = tmp_path / "tiny.json"
+    tiny.write_text(json.dumps(doc))
+    reason = (r"cursor box corner \[-1.0, -1.0, -1.0\] is more than 1e\+06 times the layout's "
+              r"size \(2.32e-07\) from the keys")
+    assert main(["perform", str(FIGURE), str(tiny), "--input", "figure8", "--sim"]) == 1
+    out = capsys.readouterr()
+    assert re.search(f"spatialkey perform: error: {tiny}: {reason}: the cursor box "
+                     r"\[-1.0, -1.0, -1.0\]..\[1.0, 1.0, 1.0\]", out.err), out.err
+    assert "connecting" not in out.out + out.err  # refused before the bus opened
+    assert main(["keys", str(tiny)]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"reach -- too small: the -1..1 box's corner \[-1.0, -1.0, -1.0\] is more "
+                     r"than 1e\+06 times the layout's size \(2.32e-07\) from the keys; a run "
+                     "whose cursor goes there stops", out), out
+    assert main(["keys", str(FIGURE_KEYS)]) == 0
+    assert "reach" not in capsys.readouterr().out
