@@ -21,8 +21,9 @@ the path Ctrl-C takes, in one of three ways, chosen by the code it lands in:
 
 Once one stop signal has raised or set a flag, the command is ending: later
 stop signals are counted and absorbed, so a second Ctrl-C cannot cut the
-torque policy or the recording's stop line short. (SIGKILL still ends the
-process at once, as it must.) The exit status follows the shell: 128 + the
+torque policy or the recording's stop line short, and (`stop_signals(exiting=True)`,
+as `spatialkey` runs every command) they stay absorbed through the process's exit.
+(SIGKILL still ends the process at once, as it must.) The exit status follows the shell: 128 + the
 signal's number (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP), `exit_status`.
 
 A closed terminal also makes every write to it fail (EIO): `printed` writes
@@ -131,7 +132,7 @@ def _main_thread() -> bool:
 
 
 @contextlib.contextmanager
-def _region(frame: Stop) -> Iterator[Stop]:
+def _region(frame: Stop, exiting: bool = False) -> Iterator[Stop]:
     if not _main_thread():  # signals reach the main thread only: nothing to catch here
         yield frame
         return
@@ -148,8 +149,12 @@ def _region(frame: Stop) -> Iterator[Stop]:
     finally:
         st.frames.pop()
         if outermost:
+            # `exiting`, and a stop signal ended the command: the process only has its exit
+            # left, so later stop signals stay absorbed to the end (the default handlers
+            # would kill it there, -2 or -15 instead of 128 + the first signal).
+            keep_absorbing = exiting and st.ending
             for s, previous in st.saved.items():
-                signal.signal(s, previous)
+                signal.signal(s, signal.SIG_IGN if keep_absorbing else previous)
             st.saved = {}
 
 
@@ -174,10 +179,13 @@ def _deliver(signum: int, unwinding: bool) -> None:
 
 
 @contextlib.contextmanager
-def stop_signals() -> Iterator[Stop]:
+def stop_signals(exiting: bool = False) -> Iterator[Stop]:
     """Within: the first of SIGINT, SIGTERM, SIGHUP raises `Interrupted`; later ones are
-    absorbed (the command is already ending). Main thread only; elsewhere a no-op."""
-    with _region(Stop("raise")) as frame:
+    absorbed (the command is already ending). Main thread only; elsewhere a no-op.
+    `exiting` (the process ends with the region, as `spatialkey` does): once a stop
+    signal ended it, later ones are still ignored after it, through the interpreter's exit,
+    so the exit status stays 128 + the first."""
+    with _region(Stop("raise"), exiting) as frame:
         yield frame
 
 

@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # Ctrl-C, SIGTERM and SIGHUP (a closed terminal) all end every command as Ctrl-C
         # does: `driver.signals`.
-        with warnings.catch_warnings(), signals.stop_signals():
+        with warnings.catch_warnings(), signals.stop_signals(exiting=True):
             warnings.showwarning = _warning_printer(args.command)
             code = int(func(args) or 0)
             with signals.unless_terminal_gone():

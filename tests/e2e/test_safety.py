@@ -1,6 +1,7 @@
 """Safety end to end: each stop ends the run cleanly under the profile's policy, and the
 recording made so far stays readable."""
 
+import contextlib
 import errno
 import os
 import signal
@@ -258,3 +259,42 @@ def test_a_servo_silent_for_a_moment_does_not_end_the_run(tmp_path):
         result, perf = _run(profile, sim, tmp_path, during=blip, duration_s=1.0)
         assert result.event == "exit", result.message
         assert perf.ticks[-1].t > 0.9
+
+
+def test_a_storm_of_signals_after_ctrl_c_still_exits_130_without_a_traceback(tmp_path):
+    # Ctrl-C, then SIGINT and SIGTERM every millisecond until the process is gone: the
+    # ones after the stop region ended (the policy applied, the summary printed, the
+    # interpreter exiting) used to find the default handlers again and kill it (-2).
+    profile = figure_profile(tmp_path, on_fault="torque_off")
+    keys_path = tmp_path / "keys.json"
+    keyset(profile).save(keys_path)
+    record = tmp_path / "run.jsonl"
+    with start_sim(profile) as sim:
+        profile_path = figure_profile(tmp_path, on_fault="torque_off", port=sim.port).path
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        child = subprocess.Popen(
+            [sys.executable, "-m", "driver.cli", "perform", str(profile_path), str(keys_path),
+             "--input", "figure8", "--record", str(record), "--status", "off"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        try:
+            deadline = time.monotonic() + 60
+            while not record.exists() or len(record.read_text().splitlines()) < 30:
+                assert child.poll() is None, child.communicate()
+                assert time.monotonic() < deadline, "the performance never got going"
+                time.sleep(0.05)
+            child.send_signal(signal.SIGINT)
+            storm_until = time.monotonic() + 30
+            while child.poll() is None and time.monotonic() < storm_until:
+                with contextlib.suppress(ProcessLookupError):
+                    child.send_signal(signal.SIGINT)
+                    child.send_signal(signal.SIGTERM)
+                time.sleep(0.001)
+            _, err = child.communicate(timeout=30)
+        finally:
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+        assert child.returncode == 130, (child.returncode, err)
+        assert "Traceback" not in err and "Exception ignored" not in err, err
+        assert read_performance(record).stop["stop"] == "interrupt"
+        assert _torque(sim, profile) == {0}
