@@ -8,6 +8,7 @@ import sys
 import numpy as np
 
 from driver import realtime
+from driver.stage import view_port
 
 
 def register(sub) -> None:
@@ -27,7 +28,7 @@ def register(sub) -> None:
                    help="terminal status as well (default off: the page shows it)")
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
     realtime.add_argument(p)
-    p.add_argument("--view", type=int, default=8080, metavar="PORT",
+    p.add_argument("--view", type=view_port, default=8080, metavar="PORT",
                    help="the stage's port (default 8080)")
     p.add_argument("--view-host", default="127.0.0.1", metavar="HOST",
                    help="where the stage listens (0.0.0.0: the LAN too)")
@@ -64,7 +65,7 @@ class PageCursor:
 
 def _run(args) -> int:
     from driver.cli.perform import parse_rate, phases, summary
-    from driver.live import Layer, LiveLoop, make_rig
+    from driver.live import Layer, LiveLoop, check_timing, make_rig
     from driver.profile import load_profile
     from driver.session import connected_rig, layer_name, open_input
     from driver.stage import open_stage
@@ -79,6 +80,7 @@ def _run(args) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration}: give a positive number")
     profile = load_profile(args.profile)
+    check_timing(profile, rate_hz)
     sets = [KeyframeSet.load(k) for k in args.keys]
     make_rig(profile, sets, args.keys)
     names: list[str] = []

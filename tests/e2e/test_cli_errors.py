@@ -1,10 +1,12 @@
 """The product's commands refuse bad input before touching a bus, naming what to fix."""
 
+import json
 import re
 
 import pytest
 
 from driver.cli import main
+from spatialkey.performance import RecordedLayer, new_header
 from tests.e2e.conftest import FIGURE, ROOT
 
 SO101 = ROOT / "hw_profiles" / "so101_follower.toml"
@@ -36,6 +38,16 @@ def test_perform_refuses(capsys, argv, message):
     (["--record", "EXISTING"], "exists; record to a new file, or give --force to replace it"),
     (["--duration", "-1"], "--duration -1.0: give a positive number"),
     (["--feedback-every", "0"], "--feedback-every 0: give a positive number"),
+    # Values under which a safety check would mean nothing (the figure's stall_timeout_ms
+    # is 250, tracking_timeout_ms 500, feedback_every 10, 9 servos):
+    (["--rate", "3"], "--rate 3: a tick every 333 ms is over half the profile's "
+                      "stall_timeout_ms 250, so the stall check would stop the run at its "
+                      "first late tick; give a rate of at least 8 Hz"),
+    (["--feedback-every", "80"], "--feedback-every 80 at --rate 100: each servo is read every "
+                                 "800 ms, longer than the profile's tracking_timeout_ms 500"),
+    (["--feedback-group", "1"], "the profile's feedback_every 10 at --rate 100 with "
+                                "--feedback-group 1 (9 reads in turn): each servo is read "
+                                "every 900 ms"),
 ])
 def test_perform_refuses_options_that_lose_a_file_or_make_no_sense(tmp_path, capsys, extra,
                                                                     message):
@@ -133,3 +145,93 @@ def test_the_shipped_seed_sample_imports(tmp_path, capsys):
     out = tmp_path / "seed.json"
     assert main(["import-seed", str(sample), str(out), "--joint", "head"]) == 0
     assert f"{out}: " in capsys.readouterr().out and out.exists()
+
+
+def _deep(depth: int = 5000) -> str:
+    return "[" * depth + "]" * depth
+
+
+def _garbage(tmp_path, what: str) -> tuple[list[str], str]:
+    """A command line given `what` garbage, and the error it must print."""
+    if what == "keys nested":
+        keys = tmp_path / "keys.json"
+        keys.write_text(FIGURE_KEYS.read_text().rstrip()[:-1] + f', "junk": {_deep()}}}\n')
+        return ["keys", str(keys)], f"{keys}: is not valid JSON \\(line \\d+, column \\d+: arrays " \
+                                    "or objects nested more than 64 deep\\)"
+    if what == "keys nested short":  # parses, but walking it ran out of stack
+        keys = tmp_path / "keys.json"
+        doc = FIGURE_KEYS.read_text().replace('"angles_deg": {', '"angles_deg": {"zz": '
+                                              + _deep(300) + ", ", 1)
+        keys.write_text(doc)
+        return ["keys", str(keys)], f"{keys}: is not valid JSON .*nested more than 64 deep"
+    if what == "recording line":
+        take = tmp_path / "take.jsonl"
+        header = json.dumps(new_header(profile="dxl_figure", rate_hz=100.0, servos=[],
+                                       layers=[RecordedLayer("figure", "k.json", "0" * 64,
+                                                             ("neck",), "figure8")]).to_json())
+        take.write_text(f'{header}\n{{"t": 0.0, "cursor": {_deep()}}}\n')
+        return ["play", str(FIGURE), str(FIGURE_KEYS), str(take), "--no-drive"], \
+            f"{take}, line 2: not valid JSON \\(arrays or objects nested more than 64 deep"
+    if what in ("profile array", "profile table"):
+        rig = tmp_path / "rig.toml"
+        value = _deep() if what == "profile array" else "{a = " * 5000 + "1" + "}" * 5000
+        rig.write_text(FIGURE.read_text() + f"\n[figure]\nurdf = {value}\n")
+        return ["profile", str(rig)], f"{rig}: arrays or inline tables nested too deep " \
+                                      "\\(5000 levels, at line \\d+\\)"
+    if what == "script nested":
+        script = tmp_path / "s.jsonl"
+        script.write_text(f'{{"t": 0, "x": {_deep()}}}\n')
+        return ["perform", str(FIGURE), str(FIGURE_KEYS), "--input", f"script:{script}"], \
+            f"{script} line 1: not valid JSON \\(arrays or objects nested more than 64 deep"
+    script = tmp_path / "s.csv"
+    script.write_text("t,x,y,z\n")
+    return ["perform", str(FIGURE), str(FIGURE_KEYS), "--input", f"script:{script}"], \
+        f"{script}: the cursor script has a header but no samples; add lines of t, x, y, z"
+
+
+@pytest.mark.parametrize("what", ["keys nested", "keys nested short", "recording line",
+                                  "profile array", "profile table", "script nested",
+                                  "script header only"])
+def test_garbage_input_is_a_clear_error_not_a_traceback(tmp_path, capsys, what):
+    argv, message = _garbage(tmp_path, what)
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f"spatialkey {argv[0]}: error: ") and "Traceback" not in err
+    assert re.search(message, err), err
+
+
+@pytest.mark.parametrize("port", ["99999", "-1", "http"])
+def test_a_view_port_out_of_range_is_refused_as_the_command_line_is_read(capsys, port):
+    # Refused by the parser: before the profile is read or a bus or simulator starts (the
+    # stage used to raise in its server's thread and hang a minute with the bus open).
+    for command in (["perform", str(FIGURE), str(FIGURE_KEYS)], ["view", str(FIGURE)]):
+        with pytest.raises(SystemExit) as info:
+            main([*command, "--sim", f"--view={port}"])
+        assert info.value.code == 2
+        assert (f"argument --view: {port!r} is no TCP port; give 1 to 65535 (or 0: any free "
+                "port)") in capsys.readouterr().err
+
+
+def test_keys_too_close_for_the_cursor_box_are_refused_at_load_and_named_by_keys(tmp_path,
+                                                                                 capsys):
+    # Keys spread over 2e-7: the figure's [cursor] box (-1..1) goes beyond their reach
+    # (1e6 layout sizes). The run used to start, switch torque on and stop at the first tick.
+    doc = json.loads(FIGURE_KEYS.read_text())
+    for key in doc["keyframes"]:
+        key["cursor"] = [c * 1e-7 for c in key["cursor"]]
+    tiny = tmp_path / "tiny.json"
+    tiny.write_text(json.dumps(doc))
+    reason = (r"cursor box corner \[-1.0, -1.0, -1.0\] is more than 1e\+06 times the layout's "
+              r"size \(2.32e-07\) from the keys")
+    assert main(["perform", str(FIGURE), str(tiny), "--input", "figure8", "--sim"]) == 1
+    out = capsys.readouterr()
+    assert re.search(f"spatialkey perform: error: {tiny}: {reason}: the cursor box "
+                     r"\[-1.0, -1.0, -1.0\]..\[1.0, 1.0, 1.0\]", out.err), out.err
+    assert "connecting" not in out.out + out.err  # refused before the bus opened
+    assert main(["keys", str(tiny)]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"reach -- too small: the -1..1 box's corner \[-1.0, -1.0, -1.0\] is more "
+                     r"than 1e\+06 times the layout's size \(2.32e-07\) from the keys; a run "
+                     "whose cursor goes there stops", out), out
+    assert main(["keys", str(FIGURE_KEYS)]) == 0
+    assert "reach" not in capsys.readouterr().out
