@@ -3,7 +3,8 @@
 The base owns the servo level: the id → model lookup, units, limits,
 statistics, the connect sequence (open, latency check, ping, model check, the
 servos' own settings read and judged by `servoconfig.review`, Return Delay Time
-0), the writes of `spatialkey configure`, feedback decoding, torque, reboot,
+0 where no held servo's torque must drop for it: connect never turns torque off or
+on), the writes of `spatialkey configure`, feedback decoding, torque, reboot,
 the context manager and an idempotent `close()`. A backend (`dynamixel.py`,
 `feetech.py`) supplies a port handler and a few primitives over its vendor SDK
 (the `transport.Wire` framing ones, and the rest below the "backend
@@ -38,24 +39,32 @@ from driver.bus.sdkport import (
     reply_latency_ms,
 )
 from driver.bus.servoconfig import (
+    POSITION_LIMITS,
     REFUSE,
     REGISTERS,
     STATUS_LEVEL,
     WARN,
+    WIDE,
     Finding,
     ServoConfigError,
     ServoConfigWarning,
     ServoReport,
     configure_command,
     review,
+    wide_limits_warning,
 )
 from driver.bus.tables import MODEL_TRAITS, ControlTable, ModelTraits
-from driver.bus.transport import Transport
+from driver.bus.transport import NOISE, Transport
 from driver.errors import BusError, PortError, SafetyStop, ServoFaultError, ServoTimeoutError
 
 log = logging.getLogger(__name__)
 
 REBOOT_TIMEOUT_S = 2.0
+# Reads more of a servo's settings (after the bus's own retries), when its replies came
+# corrupted, before it is diagnosed: on a noisy line, at a bit error rate of 7e-4, a
+# Protocol 1.0 settings reply comes whole about 3 times in 4.
+SETTINGS_TRIES = 8
+_CORRUPT = object()  # `_read_again`: every reply came corrupted
 
 
 @dataclass(frozen=True)
@@ -125,6 +134,9 @@ class ServoBus:
     # Whether `write_settings` sets the guard back to 1 after (Feetech's Lock: yes;
     # Dynamixel's Torque Enable: no, configure leaves torque off).
     EEPROM_RELOCK: ClassVar[bool] = False
+    # Whether EEPROM takes writes only with torque off (Dynamixel X), so connect, which
+    # never turns a held servo's torque off, leaves such registers of a held servo alone.
+    EEPROM_TORQUE_OFF: ClassVar[bool] = False
     # A status packet's first bytes, up to its sender's id (which follows).
     STATUS_HEAD: ClassVar[bytes]
 
@@ -183,7 +195,8 @@ class ServoBus:
     def connect(self) -> ServoBus:
         """Open the port, ping every servo and check its model, read and check its own
         settings (`servoconfig`: a ServoConfigError names every servo that is not set up
-        as the profile needs, and nothing is written), set Return Delay Time to 0."""
+        as the profile needs, and nothing is written), set Return Delay Time to 0 (not on
+        a servo found with torque on whose EEPROM needs torque off: a warning says so)."""
         with self._lock:
             if self._link.closed:
                 raise BusError("this bus was closed; open a new one", bus=self.name)
@@ -216,8 +229,7 @@ class ServoBus:
                 if self.check_settings:
                     settings = self._check_settings()
                     for servo_id in self.ids:
-                        if settings[servo_id]["return_delay_time"]:
-                            self._write_eeprom(servo_id, "return_delay_time", 0)
+                        self._zero_return_delay(servo_id, settings[servo_id])
                 self._after_connect()
             except BaseException:
                 self.close()
@@ -415,15 +427,49 @@ class ServoBus:
     def read_settings(self, ids: Sequence[int] | None = None) -> dict[int, dict[str, int] | None]:
         """The registers `servoconfig` judges, of `ids` (default all), by one sync read:
         {id: {register: value}}, None for a servo that answered no read (a Dynamixel at
-        Status Return Level 0 answers PING only)."""
+        Status Return Level 0 answers PING only). A servo whose replies come corrupted is
+        read again, up to `SETTINGS_TRIES` times; if none comes whole, a BusError names
+        every such servo and says so (noise is not a setting `configure` can fix)."""
         ids = self._ids(ids)
         names = REGISTERS[self.protocol]
         start, size = self.table.block(names)
+        noisy = []
         with self._lock:
             self._link.require_open()  # also inside connect, which reads them
-            got, _ = self._link.sync_read(start, size, ids)
+            got, missing = self._link.sync_read(start, size, ids)
+            for servo_id in missing:
+                reply = self._read_again(servo_id, start, size)
+                if reply is _CORRUPT:
+                    noisy.append(servo_id)
+                elif reply is not None:
+                    got[servo_id] = reply
+        if noisy:
+            servos = ", ".join(f"{i} ({self.servo_name(i)})" for i in noisy)
+            raise BusError(f"servo(s) {servos}: no read of their settings came whole in "
+                           f"{self.retries + 1 + SETTINGS_TRIES} tries: {NOISE}", bus=self.name,
+                           servo_id=noisy[0])
         return {i: ({n: self.table.decode(n, got[i][0], self.table[n].address - start)
                      for n in names} if i in got else None) for i in ids}
+
+    def _read_again(self, servo_id: int, start: int, size: int):
+        """A settings read that failed, tried again: its (data, error byte); None when the
+        servo stays silent (no corrupted reply in as many tries as the bus retries); else
+        `_CORRUPT` once `SETTINGS_TRIES` tries brought no whole reply."""
+        silent = corrupt = 0
+        for _ in range(SETTINGS_TRIES):
+            try:
+                return self._link.transact("read of its settings", servo_id,
+                                           lambda: self._link.read(servo_id, start, size),
+                                           attempts=1, retrying=True)
+            except ServoTimeoutError:
+                silent += 1
+            except PortError:
+                raise
+            except BusError:
+                corrupt += 1
+            if not corrupt and silent > self.retries:
+                return None
+        return _CORRUPT if corrupt else None
 
     def review_settings(self, settings: Mapping[int, Mapping[str, int] | None]
                         ) -> dict[int, list[Finding]]:
@@ -531,19 +577,25 @@ class ServoBus:
         self._link.write_blind(servo_id, reg.address, self.table.encode(name, value))
 
     def _write_eeprom(self, servo_id: int, name: str, value: int) -> None:
-        """Write an EEPROM register past the backend's write protection: its
-        `EEPROM_GUARD` register is set to 0 for the write and back to 1 after: 1,
-        the one valid "on" of Torque Enable and Lock, not whatever odd value was
-        read, which written back may mean something else."""
+        """Write an EEPROM register past Feetech's Lock: 0 for the write and back to 1
+        after (1, the one valid "on", not whatever odd value was read), however the write
+        ends. Torque is never touched: where the EEPROM needs it off (`EEPROM_TORQUE_OFF`)
+        the caller checked that it is."""
         guard = self.EEPROM_GUARD
-        guarded = self._read_register(servo_id, guard)
-        if guarded:
-            self._write_register(servo_id, guard, 0)
+        guarded = guard != "torque_enable" and self._read_register(servo_id, guard)
+        done = False
         try:
+            if guarded:
+                self._write_register(servo_id, guard, 0)
             self._write_register(servo_id, name, value)
+            done = True
         finally:
             if guarded:
-                self._write_register(servo_id, guard, 1)
+                try:
+                    self._write_register(servo_id, guard, 1)
+                except BusError:
+                    if done:  # else the first failure is the one to report
+                        raise
 
     def _sync_read_rx(self, start, size: int, ids: Sequence[int], sent: int):
         """The replies to one SYNC_READ (`Transport.collect_replies`); a backend with
@@ -620,21 +672,48 @@ class ServoBus:
                 bus=self.name, servo_id=servo_id)
 
     def _check_settings(self) -> dict[int, dict[str, int]]:
-        """Read every servo's settings; warn about what only slows the figure, raise a
-        ServoConfigError naming every servo whose settings refuse the start. The settings,
-        when none does."""
+        """Read every servo's settings; warn about what only slows the figure or leaves it
+        less guarded, raise a ServoConfigError naming every servo whose settings refuse the
+        start. The settings, when none does."""
         settings = self.read_settings()
         reports = [self.report(i, f, settings[i])
                    for i, f in self.review_settings(settings).items() if f]
         for r in reports:
             if any(f.severity == WARN for f in r.findings):
-                text = f"{r.line(WARN)}; `{configure_command(self.profile_path)}` resets it"
-                self.warnings.append(text)
-                warnings.warn(ServoConfigWarning(text), stacklevel=2)
+                self._warn(f"{r.line(WARN)}; `{configure_command(self.profile_path)}` resets it")
+        low, high = POSITION_LIMITS[self.protocol]
+        wide = [(r.servo_id, r.name, (settings[r.servo_id][low], settings[r.servo_id][high]),
+                 self._limits[r.servo_id]) for r in reports
+                if any(f.severity == WIDE for f in r.findings)]
+        if wide:
+            self._warn(wide_limits_warning(self.protocol, self.name, wide, {
+                n: self.table[n].address for n in (low, high)}, self.profile_path))
         refused = [r for r in reports if any(f.severity == REFUSE for f in r.findings)]
         if refused:
             raise ServoConfigError(refused, self.profile_path)
         return settings
+
+    def _warn(self, text: str) -> None:
+        self.warnings.append(text)
+        warnings.warn(ServoConfigWarning(text), stacklevel=3)
+
+    def _zero_return_delay(self, servo_id: int, values: Mapping[str, int]) -> None:
+        """Return Delay Time to 0, unless that needs a held servo's torque off (Dynamixel X:
+        EEPROM takes writes only with torque off): a servo found with torque on is never
+        let go at connect, so it is left as it is, and said so."""
+        delay = values["return_delay_time"]
+        if not delay:
+            return
+        if values["torque_enable"] and self.EEPROM_TORQUE_OFF:
+            reg = self.table["return_delay_time"]
+            self._warn(
+                f"bus {self.name!r} servo {servo_id} ({self.servo_name(servo_id)}): Return "
+                f"Delay Time (register {reg.address}) is {delay} ({2 * delay} us), so its "
+                "replies come that much later; it was found with torque on, and writing it "
+                "needs torque off, so it is left as it is. "
+                f"`{configure_command(self.profile_path)}` sets it to 0 (with torque off)")
+            return
+        self._write_eeprom(servo_id, "return_delay_time", 0)
 
     # ----------------------------------------------------------------- backend primitives
 
@@ -694,6 +773,11 @@ class ServoBus:
 
     def _packet_error(self, error: int) -> str:
         """Why the servo refused an instruction, from its error byte; "" if it did not."""
+        raise NotImplementedError
+
+    def _request_corrupted(self, error: int) -> bool:
+        """Whether the error byte says the request arrived failing its checksum (and so
+        was not obeyed: the transport tries again)."""
         raise NotImplementedError
 
     def _describe(self, comm: int) -> str:

@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 ALERT = 0x80
 FAST_STATUS_HEAD = b"\xff\xff\xfd\x00\xfe"  # header, reserved, broadcast id
 INST_STATUS = 0x55
+CRC_ERROR = 3  # the status packet's error number: the request arrived with a bad CRC
 _PACKET_ERRORS = {
     1: "the servo failed to process the instruction",
     2: "undefined or malformed instruction",
@@ -56,9 +57,10 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
     COMM_SUCCESS = sdk.COMM_SUCCESS
     COMM_RX_TIMEOUT = sdk.COMM_RX_TIMEOUT
     COMM_RX_CORRUPT = sdk.COMM_RX_CORRUPT
-    # X series refuse EEPROM writes while torque is on: it drops for the write (a few
-    # ms; the horn barely moves).
+    # X series refuse EEPROM writes while torque is on: `configure` turns it off first,
+    # and connect leaves the EEPROM of a servo found with torque on as it is.
     EEPROM_GUARD = "torque_enable"
+    EEPROM_TORQUE_OFF = True
     STATUS_HEAD = b"\xff\xff\xfd\x00"
     STATUS_BYTES = 11  # header 4, id, length 2, instruction, error, CRC 2
 
@@ -277,6 +279,9 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
     def _packet_error(self, error: int) -> str:
         code = error & ~ALERT
         return _PACKET_ERRORS.get(code, f"error code {code}") if code else ""
+
+    def _request_corrupted(self, error: int) -> bool:
+        return error & ~ALERT == CRC_ERROR
 
     def _describe(self, comm: int) -> str:
         return self._ph.getTxRxResult(comm)

@@ -13,8 +13,9 @@ What differs from the X series (dynamixel.py):
   from the error byte of each servo's reply.
 - No operating mode: CW/CCW Angle Limit both 0 is wheel mode, both 4095 (MX) multi-turn.
 - No REBOOT: a latched error clears only when the servo's power is cycled.
-- EEPROM takes writes with torque on; Torque Enable is still the guard `configure`
-  drops (harmless), because Lock (47) once set cannot be cleared but by a power cycle.
+- EEPROM takes writes with torque on (so connect sets Return Delay Time 0 on a held
+  servo too, torque untouched); Torque Enable is still the guard `configure` drops,
+  because Lock (47) once set cannot be cleared but by a power cycle.
 - The SDK's ping() reads the model number after the PING; here the model number is
   read directly, which answers the same at every Status Return Level above 0. At
   level 0 a 1.0 servo answers PING alone: connect then says so (a bare PING tells it
@@ -36,10 +37,11 @@ from driver.bus.tables import DYNAMIXEL_1, STATUS_ERROR_BYTE
 from driver.errors import BusError
 
 HARDWARE_BITS = 0x01 | 0x04 | 0x20  # input voltage, overheating, overload
+CHECKSUM_ERROR = 0x10  # the request arrived with a bad checksum
 _INSTRUCTION_ERRORS = {
     0x02: "goal outside the CW/CCW angle limits",
     0x08: "value out of range (or the EEPROM is locked)",
-    0x10: "checksum mismatch",
+    CHECKSUM_ERROR: "checksum mismatch",
     0x40: "undefined instruction, or ACTION with nothing registered",
 }
 
@@ -123,6 +125,9 @@ class Dynamixel1Bus(InTurnReads, PacketHandlerIO, Protocol1Status, ServoBus):
 
     def _packet_error(self, error: int) -> str:
         return "; ".join(text for bit, text in _INSTRUCTION_ERRORS.items() if error & bit)
+
+    def _request_corrupted(self, error: int) -> bool:
+        return bool(error & CHECKSUM_ERROR)
 
     def _describe(self, comm: int) -> str:
         return self._ph.getTxRxResult(comm)

@@ -84,5 +84,8 @@ class FeetechBus(PacketHandlerIO, Protocol1Status, ServoBus):
     def _packet_error(self, error: int) -> str:
         return ""  # the error byte carries only hardware status bits, read as feedback
 
+    def _request_corrupted(self, error: int) -> bool:
+        return False  # a Feetech servo ignores a damaged request: the read times out
+
     def _describe(self, comm: int) -> str:
         return self._ph.getTxRxResult(comm)

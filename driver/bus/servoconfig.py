@@ -13,8 +13,12 @@ all. `review` turns one servo's registers (as read, one block per servo) into
   `spatialkey configure PROFILE` as the fix.
 - WARN: the figure runs, but not as well as it could (a servo-side speed cap
   below the profile's, an unprotected overheating); printed at connect.
+- WIDE: a WARN said once per bus, naming every such servo: the servo's own position
+  limits are wider than the profile's range. They are its last guard against a goal
+  corrupted on the wire that passed the checksum, so `configure` sets them to exactly
+  that range.
 - CHANGE: fine as it is, but `configure` sets it to the profile's value anyway
-  (the position limits to exactly the profile's range, Return Delay Time 0).
+  (Return Delay Time 0).
 
 Each finding carries the value `configure` writes. The table of what refuses and
 what warns is in the README, section "Safety". Pure functions, no I/O: the bus
@@ -30,6 +34,7 @@ from driver.errors import BusError
 
 REFUSE = "refuse"
 WARN = "warn"
+WIDE = "wide"
 CHANGE = "change"
 
 # Hardware error bits of Dynamixel Shutdown / Hardware Error Status and Feetech
@@ -42,6 +47,7 @@ STS_FULL_TORQUE = 1000
 DXL_RPM_PER_VELOCITY_UNIT = 0.229
 DXL_TIME_BASED_PROFILE = 0x04  # Drive Mode bit 2
 DXL_REVERSE = 0x01  # Drive Mode bit 0
+DXL_TORQUE_ON_BY_GOAL = 0x08  # Drive Mode bit 3: a goal written turns torque on
 
 DXL_MODES = {0: "current control", 1: "velocity control", 3: "position control",
              4: "extended position control", 5: "current-based position control",
@@ -66,6 +72,11 @@ REGISTERS = {
                     "max_torque_limit", "unloading_condition", "goal_speed",
                     "return_delay_time", "torque_enable", "lock"),
 }
+# The servo's own position limits, (low, high).
+POSITION_LIMITS = {"dynamixel2": ("min_position_limit", "max_position_limit"),
+                   "feetech-sts": ("min_angle_limit", "max_angle_limit"),
+                   "dynamixel1": ("cw_angle_limit", "ccw_angle_limit"),
+                   "feetech-scs": ("min_angle_limit", "max_angle_limit")}
 # (register, the value at which the servo answers every instruction)
 STATUS_LEVEL = {"dynamixel2": ("status_return_level", 2),
                 "feetech-sts": ("response_status_level", 1),
@@ -79,6 +90,11 @@ _LABELS = {"pwm_limit": "PWM Limit", "max_torque_limit": "Max Torque",
            "cw_angle_limit": "CW Angle Limit", "ccw_angle_limit": "CCW Angle Limit"}
 
 
+def label(register: str) -> str:
+    """A control-table name as the vendor's manual writes it."""
+    return _LABELS.get(register, register.replace("_", " ").title())
+
+
 @dataclass(frozen=True)
 class Finding:
     register: str  # control-table name
@@ -86,13 +102,13 @@ class Finding:
     value: int | None  # as read; None when the servo would not answer a read
     found: str  # the value in words ("1 (velocity control)")
     needs: str  # what the profile needs, in words
-    severity: str  # REFUSE | WARN | CHANGE
+    severity: str  # REFUSE | WARN | WIDE | CHANGE
     target: int  # what `configure` writes
     why: str = ""  # what the value does to the figure
 
     @property
     def label(self) -> str:
-        return _LABELS.get(self.register, self.register.replace("_", " ").title())
+        return label(self.register)
 
     def __str__(self) -> str:
         why = f": {self.why}" if self.why else ""
@@ -145,6 +161,23 @@ class ServoConfigError(BusError):
         return cls([r for e in errors for r in e.reports], profile)
 
 
+def wide_limits_warning(protocol: str, bus: str, wide: Sequence[tuple[int, str, tuple[int, int],
+                                                                      tuple[int, int]]],
+                        address: Mapping[str, int], profile: str = "PROFILE") -> str:
+    """The one warning for every servo of a bus whose own position limits are wider than
+    the profile's range: `wide` holds (id, name, its limits as read, the profile's)."""
+    low, high = POSITION_LIMITS[protocol]
+    names = f"{label(low).split()[0]}/{label(high)}"  # "Min/Max Position Limit"
+    servos = ", ".join(f"{i} ({name}) {lo}..{hi} for {want_lo}..{want_hi}"
+                       for i, name, (lo, hi), (want_lo, want_hi) in wide)
+    many = len(wide) > 1
+    return (f"bus {bus!r}: {len(wide)} servo{'s' if many else ''} hold{'' if many else 's'} "
+            f"{'their' if many else 'its'} own {names} (registers {address[low]}, "
+            f"{address[high]}) wider than the profile's range, in ticks: {servos}; a servo's own "
+            "limits are its last guard against a goal corrupted on the wire past the checksum. "
+            f"`{configure_command(profile)}` sets them to the profile's range")
+
+
 class ServoConfigWarning(UserWarning):
     """A servo setting that lets the figure run, but not as the profile intends."""
 
@@ -193,8 +226,9 @@ class _Review:
 
     def position_limits(self, low_name: str, high_name: str, multi_turn: bool = False,
                         special: str = "", special_why: str = "") -> None:
-        """The servo's own limits must contain the profile's range; configure sets them
-        to exactly that range, so the servo enforces the profile's limits too.
+        """The servo's own limits must contain the profile's range, and should be exactly
+        it (WIDE when wider): the servo then refuses a goal past the profile's limits that
+        got corrupted on the wire; configure sets them to exactly that range.
         `multi_turn`: both limits 0 (Feetech), which means no limits at all. `special`:
         the pair means a mode that is not position control (Protocol 1.0 and SCS: both 0
         is wheel mode), named in the findings with `special_why`."""
@@ -209,7 +243,7 @@ class _Review:
                 why = special_why
                 ok = False
             elif ok:
-                why = ""
+                why = "wider than the profile's range"
             elif multi_turn:
                 why = "positions count whole turns and no limit applies"
             else:
@@ -218,7 +252,7 @@ class _Review:
                 " (both angle limits 0: multi-turn)" if multi_turn else "")
             found = f"{self[name]}{note}"
             self.add(name, found if name == high_name else str(self[name]),
-                     f"{bound} {tick} (the profile's {angle:g} deg)", CHANGE if ok else REFUSE,
+                     f"{bound} {tick} (the profile's {angle:g} deg)", WIDE if ok else REFUSE,
                      tick, why)
 
     def homing_offset(self) -> None:
@@ -267,12 +301,17 @@ def _dynamixel(r: _Review) -> list[Finding]:
     r.position_limits("min_position_limit", "max_position_limit")
     drive = r["drive_mode"]
     wanted = DXL_REVERSE if r.servo.drive_reverse else 0
+    target = drive & ~(DXL_REVERSE | DXL_TORQUE_ON_BY_GOAL) | wanted  # both fixed in one write
     if drive & DXL_REVERSE != wanted:
         state = "set" if drive & DXL_REVERSE else "clear"
         r.add("drive_mode", f"{drive:#04x} (reverse bit {state})",
               f"the reverse bit {'set' if wanted else 'clear'} (the profile's drive_reverse = "
-              f"{'true' if wanted else 'false'})", REFUSE, drive & ~DXL_REVERSE | wanted,
+              f"{'true' if wanted else 'false'})", REFUSE, target,
               "every angle would be mirrored, so the servo would turn the other way")
+    if drive & DXL_TORQUE_ON_BY_GOAL:
+        r.add("drive_mode", f"{drive:#04x} (bit 3 set: Torque On by Goal Update)",
+              "bit 3 clear", REFUSE, target, "a goal written to the servo while it is limp "
+              "would turn its torque on, so a servo the torque policy left off could move")
     r.homing_offset()
     r.protection("shutdown")
     if r["pwm_limit"] == 0:

@@ -54,6 +54,10 @@ try:
 except ImportError:  # Windows: replies are waited for by each collect, as ever
     termios = None
 
+#: What replies (or requests) that fail their checksum say, as a diagnosis.
+NOISE = ("corrupted replies (noise on the line?); check the cable and its connectors, keep "
+         "it away from motor and power wires, or try a lower baud rate")
+
 #: A sync read's replies: {id: (parameter bytes, error byte)}.
 Replies = dict[int, tuple[bytes, int]]
 
@@ -64,6 +68,7 @@ class Wire(Protocol):
 
     COMM_SUCCESS: int
     COMM_RX_TIMEOUT: int
+    COMM_RX_CORRUPT: int
     STATUS_HEAD: bytes  # a status packet's first bytes, up to its sender's id
 
     def _send_read(self, servo_id: int, address: int, size: int) -> int: ...
@@ -74,6 +79,7 @@ class Wire(Protocol):
     def _sync_reply_bytes(self, size: int, n_servos: int) -> int | None: ...
     def _rx_status(self) -> tuple[int, bytes, int, int]: ...
     def _packet_error(self, error: int) -> str: ...
+    def _request_corrupted(self, error: int) -> bool: ...
     def _describe(self, comm: int) -> str: ...
 
 
@@ -186,6 +192,11 @@ class Transport:
             if comm == wire.COMM_RX_TIMEOUT:
                 self._late_reply_possible, self._late_from = True, servo_id
             if comm == wire.COMM_SUCCESS:
+                if wire._request_corrupted(error):
+                    # The request reached the servo damaged and was not obeyed: another try.
+                    self.counts["corrupt"] += 1
+                    comm = wire.COMM_RX_CORRUPT
+                    continue
                 refused = wire._packet_error(error)
                 if refused:
                     raise BusError(f"{what} refused: {refused}", bus=self.name, servo_id=servo_id)
@@ -195,6 +206,9 @@ class Transport:
             raise ServoTimeoutError(
                 f"no reply to {what} after {attempts} tries; check its power and cable, and "
                 "that its id and baud rate match the profile", bus=self.name, servo_id=servo_id)
+        if comm == wire.COMM_RX_CORRUPT:
+            raise BusError(f"{what} failed after {attempts} tries: {NOISE}", bus=self.name,
+                           servo_id=servo_id)
         raise BusError(f"{what} failed after {attempts} tries: {wire._describe(comm)}",
                        bus=self.name, servo_id=servo_id)
 

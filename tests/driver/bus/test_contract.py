@@ -21,6 +21,7 @@ from tests.sim.helpers import wait_for
 class BusContract:
     PROTOCOL: str
     MODELS: dict[int, str]
+    HELD_EEPROM_NEEDS_TORQUE_OFF = False  # Dynamixel X: EEPROM writes need torque off
     WRONG_MODEL_NUMBER = 1234
     SYNC_READS = 1  # requests one failed feedback read makes before unicast retries
     # Where the servos' zero is, and how many ticks the checks' 4096-tick moves take here
@@ -46,8 +47,8 @@ class BusContract:
         with self.open(sim) as bus:
             yield bus
 
-    def test_connect_zeroes_return_delay_for_good_through_the_eeprom_guard(self, sim):
-        # As from the factory: 500 µs in EEPROM, written with the vendor's own SDK.
+    def factory_return_delay(self, sim) -> None:
+        """As from the factory: 500 µs in EEPROM, written with the vendor's own SDK."""
         address = backend(self.PROTOCOL).table["return_delay_time"].address
         port = self.SDK.PortHandler(sim.port)
         assert port.openPort()
@@ -57,14 +58,47 @@ class BusContract:
             assert any(handler.write1ByteTxRx(port, servo_id, address, 250)[0]
                        == self.SDK.COMM_SUCCESS for _ in range(5))
         port.closePort()
+
+    def test_connect_zeroes_return_delay_for_good_through_the_eeprom_guard(self, sim):
+        self.factory_return_delay(sim)
         guard, on = self.EEPROM_GUARD
-        sim.poke(1, guard, on)
+        if guard != "torque_enable":
+            sim.poke(1, guard, on)
         with self.open(sim) as bus:
             assert bus.ids == tuple(sorted(self.MODELS))
             assert [sim.peek(i, "return_delay_time") for i in self.MODELS] == [0] * len(self.MODELS)
-            assert sim.peek(1, guard) == on  # restored after the EEPROM write
+            assert sim.peek(1, guard) == (0 if guard == "torque_enable" else on)
         sim.inject("brownout")  # a power cycle keeps only what EEPROM really took
         assert [sim.peek(i, "return_delay_time") for i in self.MODELS] == [0] * len(self.MODELS)
+
+    def test_connect_never_lets_a_held_servo_go_for_its_return_delay(self, sim):
+        """A servo found with torque on (an earlier run's `hold`) keeps it through connect:
+        where its EEPROM takes writes only with torque off (Dynamixel X), its Return Delay
+        Time is left as it is and a warning names it and the fix."""
+        self.factory_return_delay(sim)
+        guard, on = self.EEPROM_GUARD
+        if guard != "torque_enable":
+            sim.poke(1, guard, on)
+        sim.poke(1, "torque_enable", 1)
+        goal = sim.peek(1, "goal_position")
+        # A hand holds the horn a little off its goal, too little for an overload: torque
+        # going off and on would make the servo take the held position as its goal.
+        held = sim.move(1, goal + 10)
+        with self.open(sim) as bus:
+            assert sim.peek(1, "torque_enable") == 1
+            assert (sim.peek(1, "goal_position"), sim.peek(1, "present_position")) == (goal, held)
+            delays = [sim.peek(i, "return_delay_time") for i in self.MODELS]
+            if self.HELD_EEPROM_NEEDS_TORQUE_OFF:
+                assert delays == [250] + [0] * (len(self.MODELS) - 1)
+                assert any(w.startswith("bus 'body' servo 1 (body_1): Return Delay Time "
+                                        "(register 9) is 250 (500 us),"
+                                        " so its replies come that much later; it was found with "
+                                        "torque on") and w.endswith("sets it to 0 (with torque off)")
+                           for w in bus.warnings), bus.warnings
+            else:
+                assert delays == [0] * len(self.MODELS)
+                if guard != "torque_enable":
+                    assert sim.peek(1, guard) == on
 
     def test_model_mismatch_names_bus_id_expected_and_found(self, sim):
         sim.poke(2, "model_number", self.WRONG_MODEL_NUMBER)
@@ -306,6 +340,7 @@ class TestDynamixel(BusContract):
     SYNC_READS = 2  # Fast Sync Read, then a plain one to find the culprit
     SDK, SDK_PROTOCOL = dynamixel_sdk, 2.0
     EEPROM_GUARD = ("torque_enable", 1)  # EEPROM refuses writes while torque is on
+    HELD_EEPROM_NEEDS_TORQUE_OFF = True
 
     @staticmethod
     def clear_fault(sim, bus, servo_id):
@@ -354,7 +389,7 @@ class TestDynamixel(BusContract):
 
         with NoMapping(bus_spec(self.PROTOCOL, sim.port), servo_specs(self.MODELS)) as bus:
             assert "servo 2 (body_2) does not read back its Indirect Data mapping" in \
-                bus.warnings[0]
+                bus.warnings[-1]
             assert bus.feedback_bytes(3) == 14 + 3 + 8 + 3 * (83 + 4)
             bus.set_torque([1], on=True)
             feedback = bus.read_feedback()

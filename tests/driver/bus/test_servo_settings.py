@@ -6,12 +6,14 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import warnings
 from typing import ClassVar
 
 import pytest
 
 from driver.bus import RigBus, ServoConfigError, ServoConfigWarning, backend, open_bus
-from driver.bus.servoconfig import REFUSE, REGISTERS, changes
+from driver.bus.servoconfig import POSITION_LIMITS, REGISTERS, WIDE, changes
+from driver.errors import BusError
 from sim import SimulatedBus
 from sim import tables as sim_tables
 from tests.driver.bus.conftest import bus_spec, servo_specs
@@ -48,10 +50,11 @@ class SettingsContract:
                 bus.write_settings(servo_id, {r: new for r, (_, new) in changes(findings).items()},
                                    replies=values is not None and values[level] >= needed)
 
-    def test_factory_servos_connect_with_no_finding(self, sim):
+    def test_factory_servos_connect_and_only_their_wide_limits_warn(self, sim):
         with self.open(sim) as bus:
             reviews = bus.review_settings(bus.read_settings())
-            assert all(f.severity not in (REFUSE, "warn") for fs in reviews.values() for f in fs)
+            assert {(f.register, f.severity) for fs in reviews.values() for f in fs} == {
+                (name, WIDE) for name in POSITION_LIMITS[self.PROTOCOL]}
 
     @pytest.mark.parametrize("case", range(8))
     def test_each_bad_setting_refuses_the_start_with_its_message(self, sim, case):
@@ -219,6 +222,35 @@ class TestDynamixel(SettingsContract):
                                                     r".*a move lasting 500 ms"):
             self.open(sim).connect().close()
 
+    def test_torque_on_by_goal_update_refuses_and_configure_clears_only_that_bit(self, sim):
+        sim.poke(2, "drive_mode", 0x08)
+        sim.poke(3, "drive_mode", 0x08 | 0x04)  # with a time-based profile, which stays
+        with pytest.raises(ServoConfigError) as info:
+            self.open(sim).connect()
+        lines = str(info.value).splitlines()
+        for line, value in zip(lines[1:3], ("0x08", "0x0c"), strict=True):
+            assert (f"Drive Mode (register 10) is {value} (bit 3 set: Torque On by Goal "
+                    "Update), needs bit 3 clear: a goal written to the servo while it is limp "
+                    "would turn its torque on") in line, line
+        assert [r.servo_id for r in info.value.reports] == [2, 3]
+        assert [sim.peek(i, "torque_enable") for i in self.MODELS] == [0, 0, 0]
+        self.fix(sim)
+        assert [sim.peek(i, "drive_mode") for i in self.MODELS] == [0, 0, 0x04]
+        with self.open(sim) as bus:
+            bus.write_goals({2: 2100})  # limp, and stays so
+            assert sim.peek(2, "torque_enable") == 0
+
+    def test_torque_on_by_goal_update_and_a_wrong_reverse_bit_are_fixed_in_one_write(self, sim):
+        specs = [dataclasses.replace(s, drive_reverse=True) for s in servo_specs(self.MODELS)]
+        sim.poke(1, "drive_mode", 0x08)
+        with pytest.raises(ServoConfigError, match=r"servo 1 \(body_1\): Drive Mode \(register "
+                                                   r"10\) is 0x08 \(reverse bit clear\).*; Drive "
+                                                   r"Mode \(register 10\) is 0x08 \(bit 3 set"):
+            self.open(sim, specs).connect()
+        self.fix(sim, specs)
+        assert [sim.peek(i, "drive_mode") for i in self.MODELS] == [1, 1, 1]
+        self.open(sim, specs).connect().close()
+
     def test_a_reverse_drive_the_profile_declares_passes(self, sim):
         specs = [dataclasses.replace(s, drive_reverse=True) for s in servo_specs(self.MODELS)]
         with pytest.raises(ServoConfigError, match=r"Drive Mode \(register 10\) is 0x00 "
@@ -336,3 +368,83 @@ def test_servos_on_every_bus_are_named_in_one_error_naming_the_profile(two_buses
                                "1 (wheel mode)")
     assert lines[3].startswith(f"Fix: run `spatialkey configure {profile.path}`: ")
     assert {s.peek(i, "torque_enable") for s in sims.values() for i in (1, 2)} == {0}
+
+
+# (models, zero, the limits' label, their registers (low, high))
+WIDE_CASES = {
+    "dynamixel2": ({1: "XL430-W250", 2: "XM430-W350"}, 2048, "Min/Max Position Limit", (52, 48)),
+    "feetech-sts": ({1: "STS3215", 2: "STS3215"}, 2048, "Min/Max Angle Limit", (9, 11)),
+    "dynamixel1": ({1: "MX-28", 2: "MX-64"}, 2048, "CW/CCW Angle Limit", (6, 8)),
+    "feetech-scs": ({1: "SCS0009", 2: "SCS15"}, 512, "Min/Max Angle Limit", (9, 11)),
+}
+
+
+@pytest.mark.parametrize("protocol", sorted(WIDE_CASES))
+def test_own_limits_wider_than_the_profile_warn_once_per_bus_and_configure_narrows_them(
+        protocol):
+    """A servo left at its factory range would obey a goal corrupted on the wire past the
+    profile's range (a checksum misses some corruptions): connect says so, once for the bus,
+    and configure sets the servo's own limits to exactly the profile's range."""
+    models, zero, names, (low_at, high_at) = WIDE_CASES[protocol]
+    specs = servo_specs(models, zero=zero)
+    low, high = POSITION_LIMITS[protocol]
+    with SimulatedBus(protocol, models) as sim:
+        sim.poke(2, high, specs[1].tick_limits[1])  # servo 2: only its low limit is wider
+        factory = {i: (sim.peek(i, low), sim.peek(i, high)) for i in models}
+        bus = open_bus(bus_spec(protocol, sim.port), specs, timeout_slack_ms=SLACK_MS)
+        with pytest.warns(ServoConfigWarning) as record:
+            bus.connect()
+        limits = {i: bus.tick_limits(i) for i in models}
+        bus.close()
+        wide = [str(w.message) for w in record if "wider than the profile's range" in
+                str(w.message)]
+        (a, b), (c, d) = limits.values()
+        assert wide == [
+            f"bus 'body': 2 servos hold their own {names} (registers {low_at}, {high_at}) wider "
+            f"than the profile's range, in ticks: 1 (body_1) {factory[1][0]}..{factory[1][1]} "
+            f"for {a}..{b}, 2 (body_2) {factory[2][0]}..{factory[2][1]} for {c}..{d}; a servo's "
+            "own limits are its last guard against a goal corrupted on the wire past the "
+            "checksum. `spatialkey configure PROFILE` sets them to the profile's range"]
+        with open_bus(bus_spec(protocol, sim.port), specs, check_settings=False) as bus:
+            settings = bus.read_settings()
+            for servo_id, findings in bus.review_settings(settings).items():
+                bus.write_settings(servo_id, {r: new for r, (_, new) in changes(findings).items()})
+        assert {i: (sim.peek(i, low), sim.peek(i, high)) for i in models} == limits
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", ServoConfigWarning)
+            open_bus(bus_spec(protocol, sim.port), specs).connect().close()
+
+
+# Eight servos a bus, and a bit error rate at which about 2 settings reads in 5 come back
+# corrupted on each protocol (Dynamixel X reads 107 bytes a servo, Protocol 1.0 31).
+NOISY = {"dynamixel2": ("XL430-W250", 2048, 5e-4), "dynamixel1": ("MX-28", 2048, 1.4e-3),
+         "feetech-sts": ("STS3215", 2048, 1e-3), "feetech-scs": ("SCS15", 512, 1e-3)}
+
+
+@pytest.mark.parametrize("protocol", sorted(NOISY))
+def test_settings_are_read_through_line_noise_and_corrupt_replies_are_named_as_noise(protocol):
+    """On a noisy line the settings are read again until a reply comes whole, rather than
+    a servo being judged by a reply that never came (a Protocol 1.0 bus at a bit error rate
+    of 7e-4 was refused as "Status Return Level unreadable"); a servo whose every reply
+    is corrupt is named as noise, never as a setting configure would write blind."""
+    model, zero, bit_error_rate = NOISY[protocol]
+    models = dict.fromkeys(range(1, 9), model)
+    with (SimulatedBus(protocol, models) as sim,
+          open_bus(bus_spec(protocol, sim.port), servo_specs(models, zero=zero),
+                   check_settings=False) as bus):
+        clean = bus.read_settings()
+        sim.inject("line_noise", bit_error_rate=bit_error_rate)
+        for _ in range(10):
+            # Every servo read (a reply whose flips cancel out in the checksum may still
+            # differ: that no checksum catches, which is why the servos' own limits matter).
+            assert None not in bus.read_settings().values()
+        assert bus.stats.corrupt + bus.stats.timeouts > 10  # the noise was there
+        sim.clear_faults()
+        sim.inject("corrupt_reply", servo_id=2)
+        with pytest.raises(BusError, match=r"^bus 'body' servo 2: servo\(s\) 2 \(body_2\): no "
+                                           r"read of their settings came whole in 11 tries: "
+                                           r"corrupted replies \(noise on the line\?\); check "
+                                           r"the cable"):
+            bus.read_settings()
+        sim.clear_faults()
+        assert bus.read_settings() == clean
