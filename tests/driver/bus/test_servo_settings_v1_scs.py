@@ -10,6 +10,7 @@ from driver.bus import ServoConfigError, open_bus
 from driver.bus.servoconfig import REFUSE, changes
 from driver.errors import BusError, ServoTimeoutError
 from sim import SimulatedBus
+from tests.bench_headlines import assert_headlines
 from tests.driver.bus.conftest import bus_spec, servo_specs
 
 CASES = {
@@ -75,12 +76,14 @@ def test_protocols_bench_section_reads_every_protocol_and_says_its_wire_bytes():
 
     figures = protocols.run(quick=True)  # no timing asserted: the bench reports, tests don't
     over = [v for k, v in figures.items() if k.endswith(": over_wire")]
-    assert len(over) == len(protocols.BUSES)
+    assert len(over) == len(protocols.cases())
     # 6 servos: BULK_READ 7 + 3N + N(6 + 20); in turn N(8 + 6 + 20) (1.0), N(8 + 6 + 26) (SCS).
-    assert figures["dynamixel1 MX-28 (bulk read): bytes"] == 7 + 18 + 6 * 26
+    assert figures["dynamixel1 MX-28: bytes"] == 7 + 18 + 6 * 26
     assert figures["dynamixel1 AX-12A (in turn): bytes"] == 6 * 34
     assert figures["feetech-scs SCS0009 (in turn): bytes"] == 6 * 40
     assert figures["ratio"] == max(over)
+    (head,) = assert_headlines(protocols, figures)  # what `spatialkey bench` prints first
+    assert [label for label, _ in head.details] == protocols.labels(figures)
 
 
 def test_a_protocol_1_servo_at_status_return_level_0_is_named_not_called_silent():
