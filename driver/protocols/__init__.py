@@ -4,7 +4,7 @@ reboot and the stage need. Every consumer asks `get_protocol` / `PROTOCOLS` / `M
 no other module keeps a dict keyed by protocol name.
 
 Adding a protocol: a subpackage defining `PROTOCOL` (a `spec.Protocol`), named in `UNITS`.
-`tests/driver/test_protocols.py` runs every consumer against every unit named here.
+`tests/e2e/test_every_protocol.py` runs every consumer against every unit named here.
 """
 
 from __future__ import annotations
