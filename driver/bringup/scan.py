@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 
 from driver.bringup.line import Line, model_name
+from driver.bus import portlock
 from driver.errors import BusError, PortError
 from driver.models import PROTOCOLS
 
@@ -158,21 +159,22 @@ def scan(ports: Iterable[str], protocols: Sequence[str] | None = None,
     report = ScanReport(list(ports))
     start = clock()
     for port in report.ports:
-        for protocol, baud in pairs:
-            if progress:
-                progress(f"{port}: {protocol} at {baud} baud")
-            try:
-                line = Line(port, protocol, baud)
-            except PortError:
-                raise
-            except BusError:  # the vendor SDK cannot drive this rate
-                report.skipped.append(f"{protocol} at {baud} baud (its vendor SDK cannot "
-                                      "drive that rate)")
-                continue
-            with line:
-                report.tried.append((port, protocol, baud))
-                report.found.extend(search(line, ids))
-                report.garbled[port, protocol, baud] = line.garbled
+        with portlock.hold(port):  # ours from the first rate to the last
+            for protocol, baud in pairs:
+                if progress:
+                    progress(f"{port}: {protocol} at {baud} baud")
+                try:
+                    line = Line(port, protocol, baud)
+                except PortError:
+                    raise
+                except BusError:  # the vendor SDK cannot drive this rate
+                    report.skipped.append(f"{protocol} at {baud} baud (its vendor SDK cannot "
+                                          "drive that rate)")
+                    continue
+                with line:
+                    report.tried.append((port, protocol, baud))
+                    report.found.extend(search(line, ids))
+                    report.garbled[port, protocol, baud] = line.garbled
     report.elapsed_s = clock() - start
     return report
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 from driver.bringup.line import Line
 from driver.bringup.scan import BAUDS, FACTORY_BAUDS, Found, describe, plan, search
+from driver.bus import portlock
 from driver.errors import BusError, ServoTimeoutError
 from driver.models import MODELS, PROTOCOLS, get_model
 
@@ -83,7 +84,16 @@ def setup_servo(port: str, new_id: int, new_baud: int | None = None, *,
                 model: str | None = None,
                 progress: Callable[[str], None] | None = None) -> SetupResult:
     """Set the one servo on `port` to `new_id` at `new_baud` (default: keep its rate).
-    `protocol`/`baud` narrow the search; `model`, if given, must be what answers."""
+    `protocol`/`baud` narrow the search; `model`, if given, must be what answers. The
+    port is this process's from the search to the check after the writes."""
+    with portlock.hold(port):
+        return _setup_servo(port, new_id, new_baud, protocol=protocol, baud=baud, model=model,
+                            progress=progress)
+
+
+def _setup_servo(port: str, new_id: int, new_baud: int | None, *, protocol: str | None,
+                 baud: int | None, model: str | None,
+                 progress: Callable[[str], None] | None) -> SetupResult:
     before = find_one(port, [protocol] if protocol else None, [baud] if baud else None,
                       progress)
     if model is not None and before.model != model:

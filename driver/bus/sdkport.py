@@ -29,10 +29,18 @@ design, and five of its traps, all handled by subclassing (`TimedPort`):
 
 And one cost: a packet goes out in one write(2) (`TimedPort.writePort`), where pyserial's
 write follows each with a select() for writability.
+
+`open_port` is where the driver opens every port: it holds the port first
+(`portlock`: another process holding it is refused before a byte is sent), and on
+a real adapter the port is made exclusive (TIOCEXCL) while open, which keeps out
+non-root programs that take no lock. Not on a pty: the simulator keeps its own
+descriptor on the slave open, so a client killed before it could clear the flag
+would leave the simulator's port closed to everyone but root.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import time
@@ -40,12 +48,15 @@ from pathlib import Path
 
 from serial import SerialException
 
+from driver.bus import portlock
 from driver.errors import BusError
 
 try:
+    import fcntl
     import termios
     PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, termios.error)
 except ImportError:  # Windows
+    fcntl = termios = None
     PORT_ERRORS = (OSError,)
 
 SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
@@ -112,6 +123,8 @@ class TimedPort:
 
     latency_ms: float = SDK_LATENCY_MS
     slack_ms: float = SERIAL_SLACK_MS
+    exclusive_tty: bool = False  # TIOCEXCL while open (see the module docstring)
+    hold: portlock.PortHold | None = None  # this process's hold on the port
 
     def setPacketTimeout(self, packet_length):
         self.packet_start_time = self.getCurrentTime()
@@ -155,7 +168,17 @@ class TimedPort:
     def setupPort(self, cflag_baud):
         ok = super().setupPort(cflag_baud)
         self.ser.timeout = READ_WAIT_S
+        if self.exclusive_tty and termios is not None:
+            fcntl.ioctl(self.ser.fileno(), termios.TIOCEXCL)
         return ok
+
+    def closePort(self):
+        # The flag is the tty's, not the descriptor's: left set, it would refuse this
+        # process's own next open while its hold keeps the device open (scan, setup).
+        if self.exclusive_tty and termios is not None and self.ser.is_open:
+            with contextlib.suppress(OSError):  # a port gone is not exclusive any more
+                fcntl.ioctl(self.ser.fileno(), termios.TIOCNXCL)
+        super().closePort()
 
 
 
@@ -166,22 +189,34 @@ def _timed(handler_class: type) -> type:
 
 def open_port(handler_class: type, path: str, baudrate: int, latency_ms: float, slack_ms: float,
               bus: str):
-    """An open `handler_class` (an SDK PortHandler) on `path`, fixed as above."""
+    """An open `handler_class` (an SDK PortHandler) on `path`, fixed as above and held by
+    this process (`portlock.PortBusyError` if another holds it; close with `close_port`)."""
     port = _timed(handler_class)(path)
     port.latency_ms, port.slack_ms = latency_ms, slack_ms
+    port.exclusive_tty = not is_pty(path)
     if port.getCFlagBaud(baudrate) <= 0:
         usable = ", ".join(str(b) for b in _COMMON_BAUDS if port.getCFlagBaud(b) > 0)
         raise BusError(f"the vendor SDK cannot drive {baudrate} baud; use one of {usable} "
                        "(set the servos and the profile's baudrate alike)", bus=bus)
-    port.setBaudRate(baudrate)
-    if port.ser is not None and port.ser.is_open:
-        os.set_blocking(port.ser.fileno(), False)  # as pyserial opens it: read_packet relies on it
+    port.hold = portlock.acquire(path, bus)
+    try:
+        port.setBaudRate(baudrate)
+        if port.ser is not None and port.ser.is_open:
+            os.set_blocking(port.ser.fileno(), False)  # as pyserial opens it: read_packet relies on it
+    except BaseException:
+        close_port(port)
+        raise
     return port
 
 
 def close_port(port) -> None:
-    if port.is_open:
-        port.closePort()
+    """Close `port` and let go of this process's hold on it (safe to call twice)."""
+    try:
+        if port.is_open:
+            port.closePort()
+    finally:
+        if port.hold is not None:
+            port.hold.release()
 
 
 def read_packet(port, length: int) -> bytes:
