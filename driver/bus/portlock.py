@@ -138,6 +138,7 @@ def holder(port: str, proc_locks: Path = PROC_LOCKS) -> tuple[int, str | None] |
     except OSError:
         return None
     where = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    found = []  # (not a flock, pid): a flock holder first, the kind this module takes
     for line in text.splitlines():
         fields = line.split()
         if "->" in fields or where not in fields:  # "->": one waiting for the lock
@@ -147,8 +148,11 @@ def holder(port: str, proc_locks: Path = PROC_LOCKS) -> tuple[int, str | None] |
         except ValueError:
             continue
         if pid > 0:
-            return pid, _command(pid)
-    return None
+            found.append(("FLOCK" not in fields, pid))
+    if not found:
+        return None
+    pid = min(found)[1]
+    return pid, _command(pid)
 
 
 def _command(pid: int) -> str | None:
@@ -171,6 +175,6 @@ def _busy(port: str, bus: str | None) -> PortBusyError:
         pid, command = found
         who = f"process {pid}" + (f" ({command})" if command else "")
     return PortBusyError(
-        f"port {port} is in use by {who}; two programs driving one bus would undo each "
-        "other's goals. Nothing was sent. End that program (or wait for it to finish), "
+        f"port {port} is in use by {who}; two programs on one bus talk over each other "
+        "and undo each other's goals. Nothing was sent. End that program (or wait for it to finish), "
         "then run this again", port=port, pid=pid, command=command, bus=bus)

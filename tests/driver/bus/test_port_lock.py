@@ -215,3 +215,17 @@ def test_a_port_that_does_not_exist_is_still_a_port_error(tmp_path):
         scan([missing], ["dynamixel2"], [1_000_000])
     with pytest.raises(PortError, match=r"cannot open port .*ttyUSB9"):
         open_bus(bus_spec("dynamixel2", missing), servo_specs(MODELS)).connect()
+
+
+def test_the_holder_named_is_the_flock_holder_listed_in_proc_locks(tmp_path, sim):
+    st = os.stat(sim.port)
+    where = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    locks = tmp_path / "locks"
+    locks.write_text(f"1: POSIX  ADVISORY  WRITE 1 {where} 0 EOF\n"
+                     f"2: FLOCK  ADVISORY  WRITE {os.getpid()} {where} 0 EOF\n"
+                     f"2: -> FLOCK  ADVISORY  WRITE 3 {where} 0 EOF\n"
+                     "3: FLOCK  ADVISORY  WRITE 4 00:01:1 0 EOF\n")
+    pid, command = portlock.holder(sim.port, locks)
+    assert pid == os.getpid() and "pytest" in command
+    locks.write_text("3: FLOCK  ADVISORY  WRITE 4 00:01:1 0 EOF\n")
+    assert portlock.holder(sim.port, locks) is None
