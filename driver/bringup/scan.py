@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 
 from driver.bringup.line import Line, model_name
+from driver.bus import portlock
 from driver.errors import BusError, PortError
 from driver.protocols import PROTOCOLS, same_framing
 
@@ -121,27 +122,28 @@ def scan(ports: Iterable[str], protocols: Sequence[str] | None = None,
     report = ScanReport(list(ports))
     start = clock()
     for port in report.ports:
-        for protocol, baud in pairs:
-            if progress:
-                progress(f"{port}: {protocol} at {baud} baud")
-            try:
-                line = Line(port, protocol, baud)
-            except PortError:
-                raise
-            except BusError:  # the vendor SDK cannot drive this rate
-                report.skipped.append(f"{protocol} at {baud} baud (its vendor SDK cannot "
-                                      "drive that rate)")
-                continue
-            with line:
-                report.tried.append((port, protocol, baud))
-                found = search(line, ids)
-                report.found.extend(found)
-                if line.garbled and FACTORY_ID not in {f.id for f in found}:
-                    before = line.garbled
-                    line.sweep([FACTORY_ID])
-                    if line.garbled > before:
-                        report.shared_factory_id.add((port, protocol, baud))
-                report.garbled[port, protocol, baud] = line.garbled
+        with portlock.hold(port):  # ours from the first rate to the last
+            for protocol, baud in pairs:
+                if progress:
+                    progress(f"{port}: {protocol} at {baud} baud")
+                try:
+                    line = Line(port, protocol, baud)
+                except PortError:
+                    raise
+                except BusError:  # the vendor SDK cannot drive this rate
+                    report.skipped.append(f"{protocol} at {baud} baud (its vendor SDK cannot "
+                                          "drive that rate)")
+                    continue
+                with line:
+                    report.tried.append((port, protocol, baud))
+                    found = search(line, ids)
+                    report.found.extend(found)
+                    if line.garbled and FACTORY_ID not in {f.id for f in found}:
+                        before = line.garbled
+                        line.sweep([FACTORY_ID])
+                        if line.garbled > before:
+                            report.shared_factory_id.add((port, protocol, baud))
+                    report.garbled[port, protocol, baud] = line.garbled
     report.elapsed_s = clock() - start
     return report
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 from driver.bringup.line import Line
 from driver.bringup.scan import Found, describe, plan, search
+from driver.bus import portlock
 from driver.errors import BusError, ServoTimeoutError
 from driver.protocols import MODELS, PROTOCOLS, get_model
 
@@ -86,7 +87,16 @@ def setup_servo(port: str, new_id: int, new_baud: int | None = None, *,
                 model: str | None = None,
                 progress: Callable[[str], None] | None = None) -> SetupResult:
     """Set the one servo on `port` to `new_id` at `new_baud` (default: keep its rate).
-    `protocol`/`baud` narrow the search; `model`, if given, must be what answers."""
+    `protocol`/`baud` narrow the search; `model`, if given, must be what answers. The
+    port is this process's from the search to the check after the writes."""
+    with portlock.hold(port):
+        return _setup_servo(port, new_id, new_baud, protocol=protocol, baud=baud, model=model,
+                            progress=progress)
+
+
+def _setup_servo(port: str, new_id: int, new_baud: int | None, *, protocol: str | None,
+                 baud: int | None, model: str | None,
+                 progress: Callable[[str], None] | None) -> SetupResult:
     before = find_one(port, [protocol] if protocol else None, [baud] if baud else None,
                       progress)
     if model is not None and before.model != model:
@@ -97,7 +107,8 @@ def setup_servo(port: str, new_id: int, new_baud: int | None = None, *,
     if not 0 <= new_id <= proto.max_id:
         raise SetupError(f"id {new_id} is outside 0..{proto.max_id} for {before.protocol}")
     target_baud = before.baud if new_baud is None else new_baud
-    known = get_model(before.model).baudrates if before.model in MODELS else PROTOCOLS[before.protocol].scan_bauds
+    known = (get_model(before.model).baudrates if before.model in MODELS
+             else PROTOCOLS[before.protocol].scan_bauds)
     if target_baud not in known:
         raise SetupError(f"a {before.model} cannot run at {target_baud} baud; use one of "
                          f"{', '.join(map(str, known))}")
