@@ -190,14 +190,15 @@ def servo_tracks(profile, keyframe_sets, recorded, speed: float = 1.0,
 
 
 def export_csv(path: str | os.PathLike, servo_names: Sequence[str], t_s: np.ndarray,
-               angles_deg: np.ndarray) -> None:
-    """Per-servo angle tracks, one row per tick: ``t_s, <servo>_deg, ...``; written atomically."""
+               angles_deg: np.ndarray, *, replace: bool = True) -> None:
+    """Per-servo angle tracks, one row per tick: ``t_s, <servo>_deg, ...``; written atomically
+    (``replace=False``: never over an existing file, `spatialkey.files.atomic_write_text`)."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(["t_s", *(f"{n}_deg" for n in servo_names)])
     for t, row in zip(t_s, angles_deg, strict=True):
         writer.writerow([f"{t:.6f}", *(f"{a:.4f}" for a in row)])
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_text(path, buf.getvalue(), replace=replace)
 
 
 def tracking_errors_deg(profile, perf: Performance) -> tuple[np.ndarray, np.ndarray]:

@@ -13,16 +13,21 @@ too, naming the file and what to do. A UTF-8 byte order mark is allowed.
 
 Writing is atomic: a temporary file in the same folder, flushed and fsynced,
 then `os.replace`d over the target, so a crash or a full disk leaves the old
-file whole.
+file whole; the file keeps its mode. `check_output` is the one rule for every
+command's output (recordings, takes, key files, exports, profiles): never over
+one of the run's inputs, and over another existing file only with ``--force``.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
 import re
-import tempfile
+import secrets
+import stat
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -241,9 +246,11 @@ def keyframes_document(ks: KeyframeSet, rotation_format: str = "quat_xyzw") -> d
             **{n: v for n, v in ks.extra.items() if n not in _KNOWN_TOP}}
 
 
-def write_keyframes(path: str | Path, ks: KeyframeSet, rotation_format: str = "quat_xyzw") -> None:
-    """Save a set atomically; the old file survives any failure."""
-    atomic_write_text(path, dumps(keyframes_document(ks, rotation_format)) + "\n")
+def write_keyframes(path: str | Path, ks: KeyframeSet, rotation_format: str = "quat_xyzw",
+                    *, replace: bool = True) -> None:
+    """Save a set atomically; the old file survives any failure (`atomic_write_text`)."""
+    atomic_write_text(path, dumps(keyframes_document(ks, rotation_format)) + "\n",
+                      replace=replace)
 
 
 def dumps(value, indent: str = "") -> str:
@@ -258,8 +265,29 @@ def dumps(value, indent: str = "") -> str:
     return json.dumps(value, allow_nan=False)
 
 
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Replace `path` with `text` all at once: temp file in the same folder, fsync, rename."""
+def check_output(path: str | os.PathLike, *, force: bool = False,
+                 inputs: Iterable[str | os.PathLike] = (), verb: str = "write") -> None:
+    """Refuse (`FileExistsError`, naming `path`) to write a recording, key file, export or
+    profile over a file: never over one of this run's `inputs`, and over any other file
+    only with `force` (a command's ``--force``). Commands call it before any work, so a
+    refusal costs nothing; `verb` says what the command does (``record``, ``export``)."""
+    if not os.path.lexists(path):
+        return
+    for other in inputs:
+        if os.path.exists(path) and os.path.exists(other) and os.path.samefile(path, other):
+            raise FileExistsError(f"{path}: that is one of this run's inputs; {verb} to a new "
+                                  "file")
+    if not force:
+        raise FileExistsError(f"{path} exists; {verb} to a new file, or give --force to "
+                              "replace it")
+
+
+def atomic_write_text(path: str | Path, text: str, *, replace: bool = True) -> None:
+    """Replace `path` with `text` all at once: temp file in the same folder, fsync, rename.
+
+    The file keeps the mode it had; a new one gets the mode a plain ``open()`` gives
+    (0666 less the umask). With ``replace=False`` an existing `path` is left as it is
+    (`FileExistsError`, as `check_output` words it), however late it appeared."""
     path = Path(path)
     folder = path.parent
     # Checked first, so the error names the target, not the temp file.
@@ -267,16 +295,25 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         raise FileNotFoundError(f"cannot write {path}: the folder {folder} does not exist; "
                                 f"create it or choose another")
     try:
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+    except OSError:
+        mode = None  # a new file: the umask decides, as for open()
+    try:
+        fd, tmp = _create_temp(folder, path.name)
     except OSError as exc:
         raise type(exc)(f"cannot write {path}: {exc.strerror or exc}; choose a folder you "
                         f"may write to") from None
     try:
+        if mode is not None:
+            os.fchmod(fd, mode)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        if replace:
+            os.replace(tmp, path)
+        else:
+            _link_new(tmp, path)
     except BaseException:
         os.unlink(tmp)
         raise
@@ -289,6 +326,36 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         os.fsync(dir_fd)
     finally:
         os.close(dir_fd)
+
+
+def _create_temp(folder: Path, name: str) -> tuple[int, str]:
+    """A new hidden file next to `name`, created with mode 0666 so the umask applies
+    (`tempfile.mkstemp` makes every file 0600, whatever the umask)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):
+        tmp = os.path.join(folder, f".{name}.{secrets.token_hex(4)}.tmp")
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, "no free temporary file name", str(folder))
+
+
+def _link_new(tmp: str, path: Path) -> None:
+    """Put `tmp` at `path` unless something is there already, atomically (a hard link
+    fails on an existing name); then drop the temp name. A filesystem without hard
+    links gets a check and a rename: atomic, though a file made in between is lost."""
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        check_output(path)  # raises, in check_output's words
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EXDEV):
+            raise
+        check_output(path)
+        os.replace(tmp, path)
+        return
+    os.unlink(tmp)
 
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"

@@ -233,11 +233,13 @@ class KeyframeSet:
 
         return read_keyframes(path)
 
-    def save(self, path: str | Path, *, rotation_format: str = "quat_xyzw") -> None:
-        """Write atomically (a crash leaves the old file); `rotation_format` "quat_xyzw" | "matrix"."""
+    def save(self, path: str | Path, *, rotation_format: str = "quat_xyzw",
+             replace: bool = True) -> None:
+        """Write atomically (a crash leaves the old file); `rotation_format` "quat_xyzw" |
+        "matrix"; ``replace=False`` leaves an existing file (`FileExistsError`)."""
         from spatialkey.files import write_keyframes
 
-        write_keyframes(path, self, rotation_format=rotation_format)
+        write_keyframes(path, self, rotation_format=rotation_format, replace=replace)
 
     @property
     def names(self) -> tuple[str, ...]:

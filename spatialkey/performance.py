@@ -45,6 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
+from spatialkey.files import check_output
+
 FORMAT = "spatialkey.performance/1"
 
 
@@ -174,14 +176,18 @@ class PerformanceWriter:
     survive a crash of this process, not a power cut, at 100 Hz and above).
     """
 
-    def __init__(self, path: str | os.PathLike, header: Header):
+    def __init__(self, path: str | os.PathLike, header: Header, *, replace: bool = True):
         self.path = str(path)
         self.header = header
         self._n_layers = len(header.layers)
         if self._n_layers < 1:
             raise PerformanceError("a recording needs at least one layer", path=path)
         try:
-            self._file = open(path, "w", encoding="utf-8")  # noqa: SIM115 (lives until close)
+            # "x": never over a file that appeared after the command checked (check_output).
+            self._file = open(path, "w" if replace else "x", encoding="utf-8")  # noqa: SIM115
+        except FileExistsError:
+            check_output(path, verb="record")  # raises, naming the file and what to do
+            raise
         except OSError as exc:
             raise PerformanceError(f"cannot write the recording ({exc.strerror}); "
                                    f"check the folder exists and is writable", path=path) from exc

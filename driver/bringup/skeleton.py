@@ -13,7 +13,7 @@ from pathlib import Path
 from driver.bringup.scan import Found
 from driver.errors import ProfileError
 from driver.models import MODELS
-from spatialkey.files import atomic_write_text
+from spatialkey.files import atomic_write_text, check_output
 
 PLACEHOLDER_LIMIT_DEG = 90.0
 
@@ -92,9 +92,7 @@ def write_skeleton(text: str, out: str | Path, *, force: bool = False) -> None:
     from driver.profile import load_profile
 
     out = Path(out)
-    if out.exists() and not force:
-        raise ProfileError("already exists; choose another file or pass --force to replace it",
-                           path=str(out))
+    check_output(out, force=force)
     folder = out.parent if str(out.parent) else Path(".")
     if not folder.is_dir():
         raise ProfileError(f"the folder {folder} does not exist; create it or choose another",
@@ -106,4 +104,4 @@ def write_skeleton(text: str, out: str | Path, *, force: bool = False) -> None:
         load_profile(tmp)
     finally:
         os.unlink(tmp)
-    atomic_write_text(out, text)
+    atomic_write_text(out, text, replace=force)

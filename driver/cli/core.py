@@ -183,17 +183,15 @@ def layout_lines(ks) -> list[str]:
 
 
 def _import_seed(args) -> int:
-    from spatialkey.files import import_seed
+    from spatialkey.files import check_output, import_seed
 
-    if os.path.exists(args.target) and not args.force:
-        raise ValueError(f"{args.target} already exists; pass --force to overwrite it, or "
-                         f"choose another OUT.json")
+    check_output(args.target, force=args.force, inputs=[args.source])
     if not os.path.isfile(args.source):
         raise ValueError(f"{args.source}: no such file; give the seed project's "
                          "SpatialKeyFrame.txt (a sample ships as "
                          "spatialkey/examples/SpatialKeyFrame.txt)")
     ks = import_seed(args.source, args.joint)
-    ks.save(args.target)
+    ks.save(args.target, replace=args.force)
     print(f"{args.target}: {len(ks)} keys for joint {args.joint!r} from {args.source}")
     return 0
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import os
+import re
 import sys
 from pathlib import Path
 
@@ -99,11 +101,12 @@ def _run(args) -> int:
                         priority=args.priority, announce=lambda text: say(f"loop at {text}"))
         if args.record:
             loop.recorder = PerformanceWriter(args.record,
-                                              recording_header(profile, layers, rate_hz))
+                                              recording_header(profile, layers, rate_hz),
+                                              replace=args.force)
         if args.takes:
-            stem = args.takes.removesuffix(".jsonl")
             loop.takes = lambda n: PerformanceWriter(  # its own header: its own start time
-                f"{stem}-{n}.jsonl", recording_header(profile, layers, rate_hz))
+                take_path(args.takes, n), recording_header(profile, layers, rate_hz),
+                replace=args.force)
         for writer in (loop.recorder,) if loop.recorder else ():
             stack.push(_stop_line_if_unrun(writer))
         watch(loop, args)
@@ -153,17 +156,35 @@ def _check_options(args) -> None:
                              ("--feedback-group", args.feedback_group, 0)):
         if value is not None and not value > low:
             raise ValueError(f"{flag} {value}: give a positive number")
-    inputs = {Path(p).resolve() for p in (args.profile, *args.keys)}
-    inputs |= {Path(s.split(":", 1)[1].split("#", 1)[0]).resolve()
-               for s in args.input or () if s.startswith(("recording:", "script:"))}
+    from spatialkey.files import check_output
+
+    inputs = [args.profile, *args.keys]
+    inputs += [s.split(":", 1)[1].split("#", 1)[0]
+               for s in args.input or () if s.startswith(("recording:", "script:"))]
     outputs = [args.record] if args.record else []
     if args.takes:
-        outputs.append(f"{args.takes.removesuffix('.jsonl')}-1.jsonl")
+        # Every take of an earlier run under this name, not only the first: take 2 would
+        # replace its namesake as surely as take 1.
+        outputs += existing_takes(args.takes) or [take_path(args.takes, 1)]
     for out in outputs:
-        if Path(out).resolve() in inputs:
-            raise ValueError(f"{out}: that is one of this run's inputs; record to a new file")
-        if Path(out).exists() and not args.force:
-            raise ValueError(f"{out} exists; record to a new file, or give --force to replace it")
+        check_output(out, force=args.force, inputs=inputs, verb="record")
+
+
+def take_path(takes: str, n: int) -> str:
+    """Take n of ``--takes OUT``: ``OUT-n.jsonl``."""
+    return f"{takes.removesuffix('.jsonl')}-{n}.jsonl"
+
+
+def existing_takes(takes: str) -> list[str]:
+    """The files ``OUT-1.jsonl``, ``OUT-2.jsonl``, ... of ``--takes OUT`` there already."""
+    stem = Path(takes.removesuffix(".jsonl"))
+    folder = stem.parent
+    pattern = re.compile(re.escape(stem.name) + r"-[0-9]+\.jsonl")
+    try:
+        names = [n for n in os.listdir(folder) if pattern.fullmatch(n)]
+    except OSError:  # no such folder: the recorder says so when it opens the first take
+        return []
+    return [str(folder / n) for n in sorted(names, key=lambda n: (len(n), n))]  # 2 before 10
 
 
 def summary(result) -> str:

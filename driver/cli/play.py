@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import sys
 import time
 
@@ -67,16 +66,13 @@ def _run(args) -> int:
     from driver.stage import stay_up, watch
     from driver.status import StatusView
     from spatialkey import KeyframeSet
+    from spatialkey.files import check_output
 
     keys_paths, recordings = split_files(args.files)
     check_speed(args.speed)
-    if args.export and os.path.exists(args.export) and not args.force:
-        raise ValueError(f"{args.export} exists; export to a new file, or give --force to "
-                         "replace it")
-    if args.export and any(os.path.exists(args.export) and os.path.samefile(args.export, f)
-                           for f in (args.profile, *args.files)):
-        raise ValueError(f"{args.export}: that is one of this run's inputs; export to a new "
-                         "file")
+    if args.export:
+        check_output(args.export, force=args.force, inputs=[args.profile, *args.files],
+                     verb="export")
     profile = load_profile(args.profile)
     sets = [KeyframeSet.load(k) for k in keys_paths]
     rig = make_rig(profile, sets, keys_paths)  # a set that does not fit fails before the bus
@@ -87,7 +83,8 @@ def _run(args) -> int:
     check_reach(rig, keys_paths, recorded)  # a cursor the keys cannot pose: refused now
     if args.export:
         t_s, angles = servo_tracks(profile, sets, recorded, args.speed, keys_paths)
-        export_csv(args.export, [s.name for s in profile.servos], t_s, angles)
+        export_csv(args.export, [s.name for s in profile.servos], t_s, angles,
+                   replace=args.force)
         print(f"wrote {args.export}: {len(t_s)} rows, {len(profile.servos)} servos")
     if args.no_drive:
         if not args.export:  # the files were checked; nothing else was asked for

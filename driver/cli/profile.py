@@ -93,11 +93,13 @@ def _run(args) -> int:
 def _new(args) -> int:
     from driver.bringup.scan import scan
     from driver.bringup.skeleton import skeleton, write_skeleton
+    from spatialkey.files import check_output
 
     if len(args.new_args) != 2:
         raise ValueError("usage: spatialkey profile new PORT OUT.toml (the port to scan, the "
                          "profile to write)")
     port, out = args.new_args
+    check_output(out, force=args.force)  # before the scan's seconds, not after
     report = scan([port], args.protocol, args.baud)
     name = args.name or Path(out).stem
     text = skeleton(report.found, port, name)

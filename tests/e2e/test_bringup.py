@@ -116,7 +116,8 @@ def test_profile_new_writes_a_skeleton_that_loads(tmp_path):
         ("servo_2", 2, "STS3215"), ("servo_9", 9, "STS3215")]
     assert profile.buses[0].protocol == "feetech-sts" and profile.buses[0].baudrate == 1_000_000
     assert [s.homing_offset for s in profile.servos] == [0, -300]
-    assert again.returncode == 1 and "already exists" in again.stderr
+    assert again.returncode == 1 and (f"{out} exists; write to a new file, or give --force to "
+                                      "replace it") in again.stderr
 
 
 class Scripted:

@@ -49,6 +49,27 @@ def test_perform_refuses_options_that_lose_a_file_or_make_no_sense(tmp_path, cap
     assert existing.read_text() == "keep me\n" and FIGURE_KEYS.read_bytes() == before
 
 
+def test_perform_refuses_to_replace_any_take_of_an_earlier_run(tmp_path, capsys):
+    # Take 2 of an earlier run is there (take 1 was moved away): take 2 of this run would
+    # have replaced it, so the run is refused before anything opens, as for take 1.
+    first, second, tenth = (tmp_path / f"take-{n}.jsonl" for n in (1, 2, 10))
+    second.write_text("keep me\n")
+    tenth.write_text("keep me too\n")
+    argv = ["perform", str(FIGURE), str(FIGURE_KEYS), "--input", "figure8", "--sim",
+            "--status", "off", "--takes", str(tmp_path / "take.jsonl")]
+    assert main(argv) == 1
+    captured = capsys.readouterr()
+    assert (f"{second} exists; record to a new file, or give --force to replace it"
+            in captured.err)
+    assert "starting the simulator" not in captured.out + captured.err
+    assert second.read_text() == "keep me\n" and tenth.read_text() == "keep me too\n"
+    assert not first.exists()
+    # An earlier take played as this run's input is never replaced, --force or not.
+    assert main([*argv[:4], f"recording:{tenth}", *argv[5:], "--force"]) == 1
+    assert f"{tenth}: that is one of this run's inputs" in capsys.readouterr().err
+    assert tenth.read_text() == "keep me too\n"
+
+
 def test_play_names_the_bad_line_of_a_recording(tmp_path, capsys):
     bad = tmp_path / "take.jsonl"
     bad.write_text('{"format": "spatialkey.performance/1"}\n')

@@ -157,7 +157,8 @@ def test_import_seed_refuses_to_overwrite_without_force(tmp_path, capsys):
     target = tmp_path / "seed.json"
     target.write_text("precious")
     assert main(["import-seed", SEED, str(target), "--joint", "head"]) == 1
-    assert "seed.json already exists; pass --force to overwrite it" in capsys.readouterr().err
+    assert (f"{target} exists; write to a new file, or give --force to replace it"
+            in capsys.readouterr().err)
     assert target.read_text() == "precious"
     assert main(["import-seed", SEED, str(target), "--joint", "head", "--force"]) == 0
     assert len(KeyframeSet.load(target)) == 4

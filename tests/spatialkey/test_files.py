@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from spatialkey import KeyframeError, KeyframeSet
-from spatialkey.files import import_seed
+from spatialkey.files import check_output, import_seed
 from spatialkey.rotations import quat_xyzw_to_matrix
 from tests.spatialkey.test_keyframes import random_set
 
@@ -120,6 +120,58 @@ def test_failure_to_serialise_leaves_the_old_file(tmp_path):
         bad.save(path)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keys.json"]
+
+
+@pytest.fixture
+def umask():
+    """Set the process umask for a test (a plain open() takes 0666 less it)."""
+    old = os.umask(0o022)
+    yield os.umask
+    os.umask(old)
+
+
+@pytest.mark.parametrize("mode", [0o664, 0o640, 0o600, 0o644])
+def test_a_rewritten_file_keeps_its_mode(tmp_path, mode):
+    path = write(tmp_path, GOOD)
+    path.chmod(mode)
+    KeyframeSet.load(path).save(path)
+    assert (path.stat().st_mode & 0o7777) == mode
+
+
+@pytest.mark.parametrize(("mask", "mode"), [(0o022, 0o644), (0o002, 0o664), (0o077, 0o600)])
+def test_a_new_file_gets_the_mode_open_gives_under_the_umask(tmp_path, umask, mask, mode):
+    umask(mask)
+    random_set(2).save(tmp_path / "new.json")
+    with open(tmp_path / "plain.txt", "w"):
+        pass
+    assert (tmp_path / "new.json").stat().st_mode & 0o7777 == mode
+    assert (tmp_path / "plain.txt").stat().st_mode & 0o7777 == mode
+
+
+def test_check_output_refuses_an_existing_file_without_force_and_an_input_always(tmp_path):
+    path = write(tmp_path, GOOD)
+    check_output(tmp_path / "new.json")  # nothing there: fine
+    with pytest.raises(FileExistsError, match=rf"^{re.escape(str(path))} exists; export to a "
+                                              r"new file, or give --force to replace it$"):
+        check_output(path, verb="export")
+    check_output(path, force=True, inputs=[tmp_path / "other.json"])
+    link = tmp_path / "same.json"
+    os.link(path, link)  # another name of the same file is still the input
+    with pytest.raises(FileExistsError, match=r"same.json: that is one of this run's inputs; "
+                                              r"record to a new file"):
+        check_output(link, force=True, inputs=[path], verb="record")
+
+
+def test_a_save_that_may_not_replace_leaves_a_file_that_appeared_meanwhile(tmp_path):
+    path = write(tmp_path, "precious")
+    with pytest.raises(FileExistsError, match=r"keys.json exists; write to a new file, or give "
+                                              r"--force"):
+        random_set(2).save(path, replace=False)
+    assert path.read_text() == "precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keys.json"]  # no temp file left
+    random_set(2).save(tmp_path / "fresh.json", replace=False)
+    assert len(KeyframeSet.load(tmp_path / "fresh.json")) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fresh.json", "keys.json"]
 
 
 def test_save_into_a_missing_folder_names_the_target_not_the_temp_file(tmp_path):

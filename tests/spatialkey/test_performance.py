@@ -135,6 +135,18 @@ def test_bad_tick_fields_are_clear_errors(tmp_path, edit, message):
         read_performance(path)
 
 
+def test_a_writer_that_may_not_replace_leaves_an_existing_file(tmp_path):
+    path = tmp_path / "p.jsonl"
+    path.write_text("keep me\n")
+    with pytest.raises(FileExistsError, match=r"p.jsonl exists; record to a new file, or give "
+                                              r"--force to replace it"):
+        PerformanceWriter(path, _header(), replace=False)
+    assert path.read_text() == "keep me\n"
+    with PerformanceWriter(tmp_path / "new.jsonl", _header(), replace=False) as w:
+        w.write_tick(0.0, [[0, 0, 0]], [0], {"body:1": 1, "body:2": 2})
+    assert len(read_performance(tmp_path / "new.jsonl").ticks) == 1
+
+
 def test_wrong_format_and_missing_file_and_empty(tmp_path):
     path = tmp_path / "p.jsonl"
     path.write_text(json.dumps({"format": "spatialkey.keyframes/1"}) + "\n")

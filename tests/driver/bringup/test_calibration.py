@@ -74,6 +74,17 @@ def test_an_edit_changes_only_its_keys_and_keeps_every_comment(tmp_path):
     assert load_profile(path).servo("elbow_flex").zero_ticks == 2000
 
 
+def test_an_edit_keeps_the_profile_file_mode(tmp_path):
+    # A profile shared by a group (0664) stays so after calibrate or import-lerobot writes it.
+    path = tmp_path / "so101.toml"
+    shutil.copy(SO101, path)
+    path.chmod(0o664)
+    edit = ProfileEdit(path)
+    edit.set_servo("elbow_flex", zero=2000)
+    edit.write()
+    assert path.stat().st_mode & 0o7777 == 0o664
+
+
 def test_an_edit_that_would_not_load_leaves_the_file(tmp_path):
     path = tmp_path / "so101.toml"
     shutil.copy(SO101, path)
