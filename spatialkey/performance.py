@@ -37,6 +37,7 @@ from __future__ import annotations
 import datetime
 import hashlib
 import json
+import math
 import os
 import warnings
 from collections.abc import Mapping, Sequence
@@ -48,6 +49,9 @@ import numpy as np
 from spatialkey.files import check_output
 
 FORMAT = "spatialkey.performance/1"
+#: The latest time a recording may hold, in seconds (a day): a later one is an edit, and
+#: played it would keep the figure going for as long.
+MAX_T_S = 24 * 3600.0
 
 
 class PerformanceError(ValueError):
@@ -285,9 +289,11 @@ def _parse_header(obj, path) -> Header:
             input=str(la.get("input", "")),
         ))
     rate = obj.get("rate_hz")
-    if rate is not None and (not isinstance(rate, int | float) or isinstance(rate, bool)):
-        raise PerformanceError(f"the header key 'rate_hz' must be a number or null, got "
-                               f"{rate!r:.60}", path=path, line=1)
+    if rate is not None and (not isinstance(rate, int | float) or isinstance(rate, bool)
+                             or not 0 < rate < math.inf):
+        raise PerformanceError(f"the header key 'rate_hz' must be a positive number of Hz, or "
+                               f"null (as fast as the bus allowed), got {rate!r:.60}; correct "
+                               "it (was the recording edited?)", path=path, line=1)
     known = {"format", "version", "profile", "profile_path", "keys_sha256", "rate_hz",
              "started_at", "servos", "layers"}
     return Header(profile=profile, rate_hz=rate, servos=tuple(str(s) for s in servos),
@@ -296,47 +302,93 @@ def _parse_header(obj, path) -> Header:
                   extra={k: v for k, v in obj.items() if k not in known})
 
 
+#: What a bad value in a tick line asks for: such a line is an edit, not the recorder's.
+_MEND = "correct that line (was the recording edited?), or cut the file just before it"
+
+
 def _cursor(value, path, line: int, what: str) -> list[float]:
     if (not isinstance(value, list) or len(value) != 3
             or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
-        raise PerformanceError(f"{what} must be a list of 3 numbers, got {value!r:.60}",
+        raise PerformanceError(f"{what} must be a list of 3 numbers, got {value!r:.60}; {_MEND}",
                                path=path, line=line)
+    if not all(math.isfinite(v) for v in value):
+        raise PerformanceError(f"{what} must be finite numbers, got {value!r:.60}; {_MEND}",
+                               path=path, line=line)
+    return value
+
+
+def _buttons(value, path, line: int, what: str) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise PerformanceError(f"{what} must be a button bitmask (an integer >= 0), got "
+                               f"{value!r:.60}; {_MEND}", path=path, line=line)
     return value
 
 
 def _ticks_map(value, path, line: int, what: str) -> dict[str, int]:
     if not isinstance(value, dict) or not all(
             isinstance(v, int) and not isinstance(v, bool) for v in value.values()):
-        raise PerformanceError(f"{what} must map 'BUS:ID' to integer ticks", path=path,
+        raise PerformanceError(f"{what} must map 'BUS:ID' to integer ticks; {_MEND}", path=path,
                                line=line)
     return value
 
 
-def _parse_tick(obj, header: Header, path, line: int) -> Tick:
+def _time(value, previous: float | None, path, line: int, what: str) -> float:
+    """A tick's (or the stop line's) ``t``: seconds since the start, finite, from 0 to
+    `MAX_T_S`, never before the tick before it."""
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        raise PerformanceError(f"{what} must be a number of seconds, got {value!r:.60}; {_MEND}",
+                               path=path, line=line)
+    if not 0.0 <= value <= MAX_T_S:  # also False for NaN
+        raise PerformanceError(f"{what} is {value!r} s: a recording's times are seconds since "
+                               f"its start, from 0 to {MAX_T_S:g} (a day); {_MEND}",
+                               path=path, line=line)
+    if previous is not None and value < previous:
+        raise PerformanceError(f"{what} goes backwards ({value} s after {previous} s); {_MEND}",
+                               path=path, line=line)
+    return float(value)
+
+
+def _parse_tick(obj, header: Header, path, line: int, previous_t: float | None) -> Tick:
     if not isinstance(obj, dict):
         raise PerformanceError("a tick line must be a JSON object", path=path, line=line)
-    t = _require(obj, "t", (int, float), path, line, "the tick")
+    t = _time(_require(obj, "t", (int, float), path, line, "the tick"), previous_t, path, line,
+              "the tick's 't'")
     cursor = _cursor(_require(obj, "cursor", list, path, line, "the tick"), path, line,
                      "the tick's 'cursor'")
-    buttons = _require(obj, "buttons", int, path, line, "the tick")
+    buttons = _buttons(_require(obj, "buttons", int, path, line, "the tick"), path, line,
+                       "the tick's 'buttons'")
     goals = _ticks_map(_require(obj, "goals", dict, path, line, "the tick"), path, line,
                        "the tick's 'goals'")
+    missing = [k for k in header.servos if k not in goals]
+    if missing:
+        raise PerformanceError(f"the tick's 'goals' has no {missing[0]!r}, one of the header's "
+                               f"servos (every tick holds every servo's goal); {_MEND}",
+                               path=path, line=line)
     n = len(header.layers)
     if n > 1:
         raw = _require(obj, "layer_cursors", list, path, line, "the layered tick")
         raw_b = _require(obj, "layer_buttons", list, path, line, "the layered tick")
         if len(raw) != n or len(raw_b) != n:
             raise PerformanceError(f"'layer_cursors'/'layer_buttons' need {n} entries, one "
-                                   f"per header layer", path=path, line=line)
-        cursors = [_cursor(c, path, line, f"layer_cursors[{i}]") for i, c in enumerate(raw)]
-        layer_buttons = tuple(int(b) for b in raw_b)
+                                   f"per header layer; {_MEND}", path=path, line=line)
+        cursors = [_cursor(c, path, line, f"the tick's 'layer_cursors[{i}]'")
+                   for i, c in enumerate(raw)]
+        layer_buttons = tuple(_buttons(b, path, line, f"the tick's 'layer_buttons[{i}]'")
+                              for i, b in enumerate(raw_b))
     else:
         cursors, layer_buttons = [cursor], (buttons,)
     present = obj.get("present")
     if present is not None:
         present = _ticks_map(present, path, line, "the tick's 'present'")
-    return Tick(t=float(t), cursors=np.array(cursors, dtype=float), buttons=layer_buttons,
+    return Tick(t=t, cursors=np.array(cursors, dtype=float), buttons=layer_buttons,
                 goals=goals, present=present)
+
+
+def _parse_stop(obj: dict, path, line: int) -> dict:
+    _require(obj, "stop", str, path, line, "the stop line")
+    if "t" in obj:
+        _time(obj["t"], None, path, line, "the stop line's 't'")
+    return obj
 
 
 def read_performance(path: str | os.PathLike) -> Performance:
@@ -380,13 +432,10 @@ def read_performance(path: str | os.PathLike) -> Performance:
         elif stop is not None:
             raise PerformanceError("a line after the stop line", path=path, line=number)
         elif isinstance(obj, dict) and "stop" in obj:
-            stop = obj
+            stop = _parse_stop(obj, path, number)
         else:
-            tick = _parse_tick(obj, header, path, number)
-            if ticks and tick.t < ticks[-1].t:
-                raise PerformanceError(f"time goes backwards ({tick.t} s after "
-                                       f"{ticks[-1].t} s)", path=path, line=number)
-            ticks.append(tick)
+            ticks.append(_parse_tick(obj, header, path, number,
+                                     ticks[-1].t if ticks else None))
     assert header is not None
     return Performance(path=str(path), header=header, ticks=tuple(ticks), stop=stop,
                        truncated=truncated)

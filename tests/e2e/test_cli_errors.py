@@ -82,6 +82,39 @@ def test_play_names_the_bad_line_of_a_recording(tmp_path, capsys):
     assert "None" not in err
 
 
+@pytest.mark.parametrize(("t", "said"), [(float("inf"), "inf"), (1e9, "1000000000.0"),
+                                          (float("nan"), "nan")])
+def test_play_refuses_a_recording_time_no_run_records_before_anything_opens(tmp_path, capsys,
+                                                                           t, said):
+    # The last tick at t = Infinity or 1e9 would make play never end; NaN would start the
+    # take and fail in the middle of it. All are refused before the simulator starts.
+    from driver.profile import load_profile
+    from spatialkey.performance import (
+        PerformanceWriter,
+        RecordedLayer,
+        file_sha256,
+        new_header,
+        servo_key,
+    )
+
+    profile = load_profile(FIGURE)
+    servos = [servo_key(s.bus, s.id) for s in profile.servos]
+    layer = RecordedLayer("figure", str(FIGURE_KEYS), file_sha256(FIGURE_KEYS),
+                          tuple(j.name for j in profile.joints), "figure8")
+    take = tmp_path / "take.jsonl"
+    with PerformanceWriter(take, new_header(profile=profile.name, rate_hz=100.0, servos=servos,
+                                            layers=[layer])) as w:
+        for i, tick_t in enumerate((0.0, 0.01, t)):
+            w.write_tick(tick_t, [[0.01 * i, 0, 0]], [0], dict.fromkeys(servos, 2048))
+    assert main(["play", str(FIGURE), str(FIGURE_KEYS), str(take), "--sim",
+                 "--status", "plain"]) == 1
+    captured = capsys.readouterr()
+    assert (f"{take}, line 4: the tick's 't' is {said} s: a recording's times are seconds "
+            "since its start, from 0 to 86400 (a day); correct that line (was the recording "
+            "edited?), or cut the file just before it") in captured.err
+    assert "starting the simulator" not in captured.out + captured.err
+
+
 def test_play_refuses_to_overwrite_an_export_and_a_no_drive_that_does_nothing(tmp_path, capsys):
     from tests.e2e.conftest import figure_profile, keyset
 

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from driver.cli import main
-from driver.errors import InputError
 from driver.input import open_source
 from driver.live import Layer, LiveLoop, make_rig
 from driver.play import (
@@ -28,7 +27,7 @@ from driver.play import (
 from driver.profile import load_profile
 from driver.session import input_config, open_input, playback_box, recording_header
 from spatialkey import KeyframeSet
-from spatialkey.performance import PerformanceWriter, read_performance
+from spatialkey.performance import PerformanceError, PerformanceWriter, read_performance
 from tests.e2e.conftest import (
     FIGURE,
     POSES,
@@ -268,7 +267,7 @@ def test_play_refuses_a_cursor_the_keys_cannot_pose_before_anything_moves(tmp_pa
     head_json, arms_json = str(tmp_path / "head.json"), str(tmp_path / "arms.json")
     far = _edited(both, tmp_path / "far.jsonl", 10, 1, "[0.0, -1e200, 0.0]")
     nan = _edited(both, tmp_path / "nan.jsonl", 3, 0, "[NaN, 0.0, 0.0]")
-    t_far, t_nan = both.ticks[10].t, both.ticks[3].t
+    t_far = both.ticks[10].t
     for recording, expected in (
             (far, f"{far}, line 12 (t = {t_far:.3f} s, layer 'arms'): its cursor [0.0, -1e+200, "
                   f"0.0] is more than 1e+06 times the layout's size ("),
@@ -276,8 +275,10 @@ def test_play_refuses_a_cursor_the_keys_cannot_pose_before_anything_moves(tmp_pa
                   "stop at that tick, part way through the take. Nothing was played; correct "
                   "that line's cursor (was the recording edited?), or give the profile "
                   f"({path}) a [cursor] box around the keys"),
-            (nan, f"{nan}, line 5 (t = {t_nan:.3f} s, layer 'head'): its cursor [nan, 0.0, 0.0] "
-                  "is not finite, which no keys can pose: playing would stop at that tick")):
+            # A cursor no run records is refused as the file is read, as other bad values.
+            (nan, f"{nan}, line 5: the tick's 'cursor' must be finite numbers, got [nan, 0.0, "
+                  "0.0]; correct that line (was the recording edited?), or cut the file just "
+                  "before it")):
         code = main(["play", str(path), head_json, arms_json, str(recording), "--sim",
                      "--status", "plain"])
         out, err = capsys.readouterr()
@@ -288,9 +289,8 @@ def test_play_refuses_a_cursor_the_keys_cannot_pose_before_anything_moves(tmp_pa
     # With the profile's [cursor] box the playback keeps the far cursor inside it: it plays.
     check_reach(make_rig(boxed, [head, arms], [head_json, arms_json]), [head_json, arms_json],
                 recorded_cursors([far], 2))
-    with pytest.raises(InputError, match=r"its cursor \[nan, 0.0, 0.0\] is not finite"):
-        check_reach(make_rig(boxed, [head, arms], [head_json, arms_json]),
-                    [head_json, arms_json], recorded_cursors([nan], 2))
+    with pytest.raises(PerformanceError, match=r"line 5: the tick's 'cursor' must be finite"):
+        recorded_cursors([nan], 2)
 
 
 def test_export_renders_what_play_sends_for_a_cursor_outside_the_box(tmp_path, capsys,

@@ -115,24 +115,79 @@ def test_malformed_middle_line_names_file_and_line(tmp_path):
         read_performance(path)
 
 
+MEND = r"; correct that line \(was the recording edited\?\), or cut the file just before it"
+
+
 @pytest.mark.parametrize(("edit", "message"), [
     (lambda t: t.pop("goals"), r"line 2: the tick has no 'goals'"),
     (lambda t: t.update(cursor=[0, 1]), r"line 2: the tick's 'cursor' must be a list of 3"),
     (lambda t: t.update(goals={"body:1": 1.5}), r"line 2: the tick's 'goals' must map"),
     (lambda t: t.update(buttons="x"), r"line 2: the tick key 'buttons' must be an integer"),
-    (lambda t: t.update(t=-1), r"line 3: time goes backwards"),
+    # Values an edit can give that JSON parses (Infinity, NaN) or that no run records.
+    (lambda t: t.update(t=float("inf")), r"line 2: the tick's 't' is inf s: a recording's "
+                                         r"times are seconds since its start, from 0 to 86400 "
+                                         r"\(a day\)" + MEND),
+    (lambda t: t.update(t=float("nan")), r"line 2: the tick's 't' is nan s"),
+    (lambda t: t.update(t=1e9), r"line 2: the tick's 't' is 1000000000.0 s"),
+    (lambda t: t.update(t=-1), r"line 2: the tick's 't' is -1 s"),
+    (lambda t: t.update(t="0.5"), r"line 2: the tick key 't' must be a number"),
+    (lambda t: t.update(cursor=[0, float("nan"), 0]),
+     r"line 2: the tick's 'cursor' must be finite numbers, got \[0, nan, 0\]" + MEND),
+    (lambda t: t.update(buttons=-1), r"line 2: the tick's 'buttons' must be a button bitmask "
+                                     r"\(an integer >= 0\), got -1" + MEND),
+    (lambda t: t["goals"].pop("body:2"), r"line 2: the tick's 'goals' has no 'body:2', one of "
+                                         r"the header's servos"),
 ])
 def test_bad_tick_fields_are_clear_errors(tmp_path, edit, message):
     path = tmp_path / "p.jsonl"
     _write(path)
     lines = path.read_text().splitlines()
-    target = 2 if "backwards" in message else 1
-    tick = json.loads(lines[target])
+    tick = json.loads(lines[1])
     edit(tick)
-    lines[target] = json.dumps(tick)
+    lines[1] = json.dumps(tick)
     path.write_text("\n".join(lines) + "\n")
     with pytest.raises(PerformanceError, match=message):
         read_performance(path)
+
+
+def test_time_going_backwards_names_the_line(tmp_path):
+    path = tmp_path / "p.jsonl"
+    _write(path)
+    lines = path.read_text().splitlines()
+    tick = json.loads(lines[3])  # t = 0.02, after 0.01
+    tick["t"] = 0.005
+    lines[3] = json.dumps(tick)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(PerformanceError, match=r"line 4: the tick's 't' goes backwards "
+                                               r"\(0.005 s after 0.01 s\)" + MEND):
+        read_performance(path)
+
+
+def test_bad_layer_buttons_and_stop_time_and_rate_are_clear_errors(tmp_path):
+    path = tmp_path / "p.jsonl"
+    _write(path, n_layers=2)
+    lines = path.read_text().splitlines()
+
+    def edited(index, edit):
+        doc = json.loads(lines[index])
+        edit(doc)
+        path.write_text("\n".join([*lines[:index], json.dumps(doc), *lines[index + 1:]]) + "\n")
+        return path
+
+    for value in ("1", None, 1.5, True):
+        with pytest.raises(PerformanceError, match=r"line 2: the tick's 'layer_buttons\[1\]' "
+                                                   r"must be a button bitmask"):
+            read_performance(edited(1, lambda t, v=value: t.update(layer_buttons=[0, v])))
+    with pytest.raises(PerformanceError, match=r"line 2: the tick's 'layer_cursors\[0\]' must "
+                                               r"be finite numbers"):
+        read_performance(edited(1, lambda t: t.update(layer_cursors=[[float("inf"), 0, 0],
+                                                                      [0, 0, 0]])))
+    with pytest.raises(PerformanceError, match=r"line 7: the stop line's 't' is inf s"):
+        read_performance(edited(6, lambda t: t.update(t=float("inf"))))
+    for rate in (0, -100, float("inf"), float("nan")):
+        with pytest.raises(PerformanceError, match=r"line 1: the header key 'rate_hz' must be a "
+                                                   r"positive number of Hz, or null"):
+            read_performance(edited(0, lambda h, r=rate: h.update(rate_hz=r)))
 
 
 def test_a_writer_that_may_not_replace_leaves_an_existing_file(tmp_path):
