@@ -400,6 +400,9 @@ class LiveLoop:
             if error is not None:
                 with signals.unless_terminal_gone():
                     self.status.close()  # give the terminal back before the traceback
+                # What the figure was left as: the command prints an OSError's notes
+                # with it (a full disk under the recording), a bug's traceback shows them.
+                error.add_note(f"the run stopped at {self.t_s:.1f} s: {torque_text(action)}")
                 if failed:
                     error.add_note(self._unreached(failed, action))
                 raise error

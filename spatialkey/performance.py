@@ -29,12 +29,16 @@ loses at most the line being written; the reader tolerates such a truncated
 last line with a `TruncatedRecordingWarning` and rejects any other malformed
 line with a `PerformanceError` naming the file and line. The file is written in
 place, not through a temp file and rename, precisely so that a crashed run
-still leaves everything up to its last tick readable.
+still leaves everything up to its last tick readable. A write that fails (a
+full disk) raises `RecordingWriteError`, an `OSError` naming the file and what
+it holds: how many ticks, up to which time.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import errno
 import hashlib
 import json
 import math
@@ -62,6 +66,11 @@ class PerformanceError(ValueError):
         self.line = line
         where = f"{self.path}, line {line}" if line is not None else self.path
         super().__init__(f"{where}: {message}")
+
+
+class RecordingWriteError(OSError):
+    """A recording could not be written (a full disk): names the file and what it holds.
+    ``errno`` is the failed write's."""
 
 
 class TruncatedRecordingWarning(UserWarning):
@@ -184,6 +193,8 @@ class PerformanceWriter:
         self.path = str(path)
         self.header = header
         self._n_layers = len(header.layers)
+        #: Ticks written whole so far, and the last one's time: what a failed write leaves.
+        self.ticks_written, self.last_t_s = 0, None
         if self._n_layers < 1:
             raise PerformanceError("a recording needs at least one layer", path=path)
         try:
@@ -195,11 +206,33 @@ class PerformanceWriter:
         except OSError as exc:
             raise PerformanceError(f"cannot write the recording ({exc.strerror}); "
                                    f"check the folder exists and is writable", path=path) from exc
-        self._write(header.to_json())
+        try:
+            self._write(header.to_json())
+        except BaseException:
+            with contextlib.suppress(OSError):
+                self._file.close()
+            raise
 
     def _write(self, obj: dict) -> None:
-        self._file.write(json.dumps(obj, separators=(",", ":")) + "\n")
-        self._file.flush()
+        try:
+            self._file.write(json.dumps(obj, separators=(",", ":")) + "\n")
+            self._file.flush()
+        except OSError as exc:
+            raise self._write_failed(exc) from exc
+
+    def _write_failed(self, exc: OSError) -> RecordingWriteError:
+        if self.last_t_s is None:
+            held = "it holds no ticks"
+        else:
+            held = (f"it holds {self.ticks_written} tick(s), up to t = {self.last_t_s:.2f} s, "
+                    "and reads as it is")
+        full = exc.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+        fix = ("free space on its disk (or record to another one)" if full
+               else "record to a file on a disk that works")
+        error = RecordingWriteError(f"{self.path}: cannot write the recording "
+                                    f"({exc.strerror or exc}): {held}; {fix} before the next run")
+        error.errno = exc.errno
+        return error
 
     def write_tick(self, t_s: float, cursors: Sequence, buttons: Sequence[int],
                    goals: Mapping[str, int], present: Mapping[str, int] | None = None) -> None:
@@ -216,6 +249,7 @@ class PerformanceWriter:
         if present is not None:
             line["present"] = {k: int(v) for k, v in present.items()}
         self._write(line)
+        self.ticks_written, self.last_t_s = self.ticks_written + 1, line["t"]
 
     def close(self, stop_reason: str | None = None, message: str = "", t_s: float = 0.0) -> None:
         """Write the stop line (if a reason is given) and close. Idempotent."""
@@ -224,8 +258,14 @@ class PerformanceWriter:
         try:
             if stop_reason is not None:
                 self._write({"t": round(float(t_s), 6), "stop": stop_reason, "message": message})
-        finally:
+        except BaseException:
+            with contextlib.suppress(OSError):  # the lines already written stay readable
+                self._file.close()
+            raise
+        try:
             self._file.close()
+        except OSError as exc:  # the flush of what a failed write left buffered
+            raise self._write_failed(exc) from exc
 
     def __enter__(self) -> PerformanceWriter:
         return self

@@ -92,8 +92,10 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except (RigError, ValueError, OSError) as exc:
-        # Every project error says what went wrong and what to do; no traceback.
-        signals.printed(f"spatialkey {args.command}: error: {exc}", file=sys.stderr)
+        # Every project error says what went wrong and what to do; no traceback. Its notes
+        # say what else failed, or what a stopped run left the figure as.
+        said = "; ".join([str(exc), *getattr(exc, "__notes__", ())])
+        signals.printed(f"spatialkey {args.command}: error: {said}", file=sys.stderr)
         return 1
 
 

@@ -14,7 +14,12 @@ import pytest
 from driver.input import open_source
 from driver.live import Layer, LiveLoop, torque_text
 from driver.session import input_config, recording_header
-from spatialkey.performance import PerformanceWriter, read_performance
+from spatialkey.performance import (
+    PerformanceWriter,
+    RecordingWriteError,
+    TruncatedRecordingWarning,
+    read_performance,
+)
 from tests.e2e.conftest import (
     ROOT,
     STALL_MS,
@@ -185,9 +190,14 @@ def test_a_recording_that_fails_still_stops_the_figure_safely(tmp_path):
         layers = [Layer("keys", keys, str(tmp_path / "keys.json"), src, "figure8")]
         writer = PerformanceWriter(fifo, recording_header(profile, layers, 100.0))
         loop = LiveLoop(profile, bus, layers, duration_s=10.0, recorder=writer)
-        with pytest.raises(BrokenPipeError):
+        with pytest.raises(RecordingWriteError) as info:
             loop.run()
         thread.join()
+        assert info.value.errno == errno.EPIPE
+        assert str(info.value).startswith(f"{fifo}: cannot write the recording (Broken pipe): "
+                                          "it holds ")
+        assert str(info.value).endswith("; record to a file on a disk that works before the "
+                                        "next run")
         assert len(got) == 20 and loop.ticks >= 19
         assert _torque(sim, profile) == {0}
 
@@ -222,28 +232,71 @@ def test_a_recording_that_fills_the_disk_still_stops_the_figure_and_says_why(tmp
     keys.save(tmp_path / "keys.json")
     record = tmp_path / "run.jsonl"
 
-    class FullDisk(PerformanceWriter):
-        """A recorder whose 20th tick line finds the disk full (the stop line still fits)."""
+    class FillsTheDisk(PerformanceWriter):
+        """A recorder whose file is on a disk that fills up at its 20th tick: from then on
+        its descriptor is /dev/full's, where every write fails with ENOSPC (the kernel's)."""
 
         ticks = 0
 
         def write_tick(self, *args, **kwargs):
             self.ticks += 1
             if self.ticks == 20:
-                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(record))
+                full = os.open("/dev/full", os.O_WRONLY)
+                os.dup2(full, self._file.fileno())
+                os.close(full)
             super().write_tick(*args, **kwargs)
 
     with start_sim(profile) as sim, rig_bus(profile, sim) as bus, \
             open_source("figure8", input_config(profile)) as src:
         layers = [Layer("keys", keys, str(tmp_path / "keys.json"), src, "figure8")]
         loop = LiveLoop(profile, bus, layers, duration_s=10.0,
-                        recorder=FullDisk(record, recording_header(profile, layers, 100.0)))
-        with pytest.raises(OSError, match="No space left on device"):
+                        recorder=FillsTheDisk(record, recording_header(profile, layers, 100.0)))
+        with pytest.raises(OSError) as info:
             loop.run()
         assert _torque(sim, profile) == {0}
     perf = read_performance(record)
-    assert len(perf.ticks) == 19 and perf.stop["stop"] == "fault"
-    assert perf.stop["message"].startswith("OSError: [Errno 28] No space left on device")
+    assert len(perf.ticks) == 19 and perf.stop is None  # the stop line did not fit either
+    error = info.value
+    assert error.errno == errno.ENOSPC
+    assert str(error) == (f"{record}: cannot write the recording (No space left on device): "
+                          f"it holds 19 tick(s), up to t = {perf.ticks[-1].t:.2f} s, and reads "
+                          "as it is; free space on its disk (or record to another one) before "
+                          "the next run")
+    assert error.__notes__[0].startswith("the run stopped at ")
+    assert error.__notes__[0].endswith(" s: torque off")
+
+
+def test_perform_on_a_full_disk_names_the_recording_and_what_it_holds(tmp_path):
+    # A file-size limit makes the kernel fail the recording's writes part way through the
+    # run (EFBIG, as ENOSPC would): one line says which file, what it holds, and what the
+    # figure was left as.
+    import resource
+
+    record = tmp_path / "take.jsonl"
+    limit = 20_000  # bytes: the header and some 60 ticks of the 9-servo figure
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    done = subprocess.run(
+        [sys.executable, "-m", "driver.cli", "perform", str(ROOT / "hw_profiles" /
+                                                           "dxl_figure.toml"),
+         str(ROOT / "spatialkey" / "examples" / "figure_keys.json"), "--sim", "--input",
+         "figure8", "--duration", "5", "--record", str(record), "--status", "off"],
+        capture_output=True, text=True, timeout=120, preexec_fn=limited,
+        env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert done.returncode == 1, done.stderr
+    with pytest.warns(TruncatedRecordingWarning, match="the last line is cut off"):
+        perf = read_performance(record)  # the line the limit cut; the ticks before it whole
+    assert len(perf.ticks) > 0 and record.stat().st_size <= limit
+    error = [line for line in done.stderr.splitlines() if " error: " in line]
+    assert error == [f"spatialkey perform: error: {record}: cannot write the recording (File "
+                     f"too large): it holds {len(perf.ticks)} tick(s), up to t = "
+                     f"{perf.ticks[-1].t:.2f} s, and reads as it is; free space on its disk (or "
+                     "record to another one) before the next run; the run stopped at "
+                     + error[0].rsplit("the run stopped at ", 1)[1]], done.stderr
+    # The shipped figure's on_fault is hold.
+    assert error[0].endswith(" s: torque hold") and "Traceback" not in done.stderr
 
 
 def test_a_servo_silent_for_a_moment_does_not_end_the_run(tmp_path):
