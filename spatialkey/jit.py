@@ -23,7 +23,10 @@ below). The folder is the first writable one of
 ``$NUMBA_CACHE_DIR/spatialkey``, ``__pycache__/spatialkey-jit`` next to the
 kernel's package, ``$XDG_CACHE_HOME/spatialkey`` (default ``~/.cache``); if
 none is writable the kernel is compiled in each process instead (slower to
-start, never broken) and `cache_location()` says so.
+start, never broken) and `cache_location()` says so. A cache file that cannot be
+read (cut off by a crash or a full disk) is compiled again and saved over, and a
+save that fails (a full disk) leaves the kernel uncached for the process: never
+a failed run, and one `CacheWarning` line says which.
 
 This hooks numba's extension point for where a cache lives (a cache
 *locator*, `numba.core.caching._CacheLocator`, the class numba's own
@@ -59,6 +62,7 @@ import sys
 import threading
 import time
 import types
+import warnings
 from pathlib import Path
 from typing import ClassVar
 
@@ -229,8 +233,54 @@ class _KeyedImpl(caching.CompileResultCacheImpl):
     _locator_classes: ClassVar[list] = [_KeyedLocator]
 
 
+class CacheWarning(UserWarning):
+    """The cache could not be used as it is: a damaged file (compiled again, which mends
+    it) or a folder that takes no more (a full disk: the kernel runs uncached)."""
+
+
+_SAID: set[tuple[str, str]] = set()  # (what, cache folder): each said once a process
+
+
+def _say_once(what: str, folder: str, message: str) -> None:
+    if (what, folder) not in _SAID:
+        _SAID.add((what, folder))
+        warnings.warn(message, CacheWarning, stacklevel=3)
+
+
 class _KeyedCache(caching.FunctionCache):
+    """numba's function cache, filed by `_KeyedLocator`, that never fails a run: a cache
+    file it cannot read is a miss (compiled, and saved over it), and a save that fails
+    (a full disk) leaves the kernel compiled in this process only. Either is said in one
+    `CacheWarning`, once a process for each cache folder."""
+
     _impl_class = _KeyedImpl
+
+    def load_overload(self, sig, target_context):
+        try:
+            return super().load_overload(sig, target_context)
+        except Exception as exc:  # cut off by a crash or a full disk, or not numba's at all
+            try:
+                self._cache_file._load_index()
+            except Exception:  # the index itself: a fresh one is saved after the compile
+                with contextlib.suppress(OSError):
+                    os.unlink(self._cache_file._index_path)
+            folder = str(Path(self.cache_path).parent)
+            _say_once("damaged", folder, f"a file of the compiled-code cache in {folder} is "
+                                         f"damaged ({type(exc).__name__}: {exc}); compiling "
+                                         "again (about 10 s), which mends it")
+            return None
+
+    def save_overload(self, sig, data):
+        try:
+            super().save_overload(sig, data)
+        except Exception as exc:  # a full disk, a folder gone read-only
+            self.disable()
+            folder = str(Path(self.cache_path).parent)
+            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+            _say_once("unsaved", folder, f"cannot save compiled code in {folder} ({reason}): "
+                                         "running uncached, so the next run compiles again "
+                                         "(about 10 s); free space there, or set "
+                                         "NUMBA_CACHE_DIR to a folder with room")
 
 
 def kernel(func=None, /, **options):
@@ -299,5 +349,5 @@ def signatures(dispatcher) -> int:
     return len(dispatcher.overloads)
 
 
-__all__ = ["LAST_USED", "PRUNE_AFTER_S", "UNCACHED", "build_key", "cache_location", "is_ready",
-           "kernel", "prune_stale", "run_interruptibly", "signatures"]
+__all__ = ["LAST_USED", "PRUNE_AFTER_S", "UNCACHED", "CacheWarning", "build_key", "cache_location",
+           "is_ready", "kernel", "prune_stale", "run_interruptibly", "signatures"]

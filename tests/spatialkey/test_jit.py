@@ -253,3 +253,65 @@ def test_pruning_that_fails_never_fails_the_run_and_keeps_the_current_key(tmp_pa
     # A cache folder that cannot be read, or vanishes: nothing removed, nothing raised.
     assert prune_stale(tmp_path / "no such folder", current, "top.twice-", now_s=now) == []
     assert prune_stale(folder / ("d" * 24), current, "top.twice-", now_s=now) == []
+
+
+@pytest.mark.parametrize("damaged", [".nbc", ".nbi"], ids=["data", "index"])
+def test_a_damaged_cache_file_is_compiled_again_and_mended(tmp_path, damaged):
+    # A file cut off by a crash or a full disk used to raise UnpicklingError on every run.
+    write_package(tmp_path, 1)
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONDONTWRITEBYTECODE": "1"}
+
+    def run():
+        return run_python(KERNEL_RUN, env, cwd=tmp_path, path=[tmp_path, ROOT])
+
+    assert run().stdout.split() == ["14.0", "0", "1"]
+    (cut,) = (tmp_path / "cache").rglob(f"top.twice-*{damaged}")
+    cut.write_bytes(cut.read_bytes()[:20])
+    again = run()
+    assert again.stdout.split() == ["14.0", "0", "1"]  # a miss: compiled, not failed
+    assert again.stderr.count("CacheWarning") == 1, again.stderr
+    assert "is damaged (" in again.stderr and "compiling again (about 10 s), which mends it" \
+        in again.stderr
+    mended = run()
+    assert mended.stdout.split() == ["14.0", "1", "0"] and "CacheWarning" not in mended.stderr
+
+
+def _perform(env_extra: dict, preexec_fn=None) -> subprocess.CompletedProcess:
+    done = subprocess.run(
+        [sys.executable, "-m", "driver.cli", "perform", str(FIGURE), str(FIGURE_KEYS), "--sim",
+         "--input", "figure8", "--duration", "0.2", "--status", "off"],
+        env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1", **env_extra),
+        capture_output=True, text=True, timeout=600, preexec_fn=preexec_fn)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "Traceback" not in done.stderr, done.stderr[-3000:]
+    return done
+
+
+def test_a_rig_command_runs_uncached_on_a_full_disk_and_mends_a_damaged_cache(tmp_path):
+    # A file-size limit fails the cache's writes in the kernel, as a full disk does (EFBIG
+    # here, ENOSPC there: the same path). The command runs, and one line says it is uncached.
+    import resource
+
+    cache = tmp_path / "cache"
+    env = {"NUMBA_CACHE_DIR": str(cache)}
+
+    def full():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (256, 256))
+
+    folder = cache / "spatialkey"
+    done = _perform(env, full)
+    lines = [line for line in done.stderr.splitlines() if "cache" in line]
+    assert lines == [f"spatialkey perform: warning: cannot save compiled code in {folder} (File "
+                     "too large): running uncached, so the next run compiles again (about "
+                     "10 s); free space there, or set NUMBA_CACHE_DIR to a folder with room"
+                     ], done.stderr
+    # With room, the run saves the cache; a data file cut off afterwards is compiled again.
+    _perform(env)
+    (tick,) = cache.rglob("rig._layer_tick-*.nbc")
+    tick.write_bytes(tick.read_bytes()[:100])
+    done = _perform(env)
+    lines = [line for line in done.stderr.splitlines() if "cache" in line]
+    assert len(lines) == 1, done.stderr
+    assert lines[0].startswith(f"spatialkey perform: warning: a file of the compiled-code cache "
+                               f"in {folder} is damaged (UnpicklingError: "), done.stderr
+    assert "exit: ran its 0.2 s" in done.stdout + done.stderr
