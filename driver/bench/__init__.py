@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+import warnings
 from collections.abc import Callable
 
 from driver.bench._headline import (
@@ -27,6 +28,7 @@ from driver.bench._headline import (
     headlines_of,
     section_verdict,
 )
+from driver.bus.servoconfig import ServoConfigWarning
 
 __all__ = ["Goal", "Headline", "at_least", "at_most", "detail", "fmt", "headlines_of",
            "run", "section_verdict", "sections"]
@@ -62,7 +64,11 @@ def run(only: list[str] | None = None, quick: bool = False,
     results = {}
     for name, module in chosen.items():
         try:
-            figures = module.run(quick=quick)
+            with warnings.catch_warnings():
+                # The bench's own simulated servos come at their models' factory settings:
+                # advice to configure them (wide own limits) is not a figure, just noise.
+                warnings.simplefilter("ignore", ServoConfigWarning)
+                figures = module.run(quick=quick)
         except Exception as e:  # one broken section must not lose the others' figures
             figures = {"error": f"{type(e).__name__}: {e}", "headlines": [],
                        "verdict": "failed"}

@@ -30,6 +30,7 @@ import time
 
 from driver import signals
 from driver.cli.scan import PROTOCOL_CHOICES
+from driver.protocols import get_protocol
 
 _SERVO = re.compile(r"^\s*(\d+)\s*:\s*([^@\s]+)\s*(?:@\s*(\d+)\s*)?$")
 _DEG = re.compile(r"^([+-]?(?:\d+(?:\.\d*)?|\.\d+))deg$")
@@ -154,9 +155,10 @@ def parse_servo(text: str) -> tuple[int, str, int | None]:
     return int(m[1]), m[2], int(m[3]) if m[3] else None
 
 
-def bus_configs(args) -> list[tuple[str, str, list, int | None, dict[int, int]]]:
-    """(name, protocol, [(id, model, baud or None)], baudrate, {id: starting position})
-    for each bus."""
+def bus_configs(args) -> list[tuple[str, str, list, int | None, dict[int, int],
+                                   dict[int, dict[str, int]]]]:
+    """(name, protocol, [(id, model, baud or None)], baudrate, {id: starting position},
+    {id: {register: value}} set before anyone connects) for each bus."""
     if args.profile:
         if args.protocol or args.servo or args.baud is not None:
             raise ValueError("give either a PROFILE or --protocol/--servo/--baud, not both")
@@ -168,15 +170,20 @@ def bus_configs(args) -> list[tuple[str, str, list, int | None, dict[int, int]]]
             servos = [s for s in profile.servos if s.bus == b.name]
             if args.factory:
                 # Out of the box: all on id 1 at the factory rate, horns wherever they are.
-                configs.append((b.name, b.protocol, [(1, s.model) for s in servos], None, {}))
+                configs.append((b.name, b.protocol, [(1, s.model) for s in servos], None, {},
+                                {}))
                 continue
-            # The figure starts at rest in its zero pose, as if posed there before power-up.
+            # The figure starts at rest in its zero pose, as if posed there before power-up,
+            # and set up as `configure` leaves it: its own position limits the profile's range.
+            low, high = get_protocol(b.protocol).limit_registers
             configs.append((b.name, b.protocol, [(s.id, s.model) for s in servos], b.baudrate,
-                            {s.id: s.zero_ticks for s in servos}))
+                            {s.id: s.zero_ticks for s in servos},
+                            {s.id: {low: s.tick_limits[0], high: s.tick_limits[1]}
+                             for s in servos}))
         return configs
     if not args.protocol or not args.servo:
         raise ValueError("give a rig PROFILE, or --protocol and at least one --servo ID:MODEL")
-    return [(args.name, args.protocol, [parse_servo(t) for t in args.servo], args.baud, {})]
+    return [(args.name, args.protocol, [parse_servo(t) for t in args.servo], args.baud, {}, {})]
 
 
 def _shared_ids(specs) -> dict[int, int]:
@@ -200,8 +207,12 @@ def _serve(args) -> int:
         # with fewer cores than buses, separate processes took turns and stamped requests late.
         buses = SimulatedBus.start_together([
             SimulatedBus(protocol, servos, baudrate=baud, name=name, factory=args.factory,
-                         priority=args.priority) for name, protocol, servos, baud, _ in configs])
-        for bus, (name, _, servos, _, start_ticks) in zip(buses, configs, strict=True):
+                         priority=args.priority) for name, protocol, servos, baud, *_ in configs])
+        for bus, (name, _, servos, _, start_ticks, registers) in zip(buses, configs,
+                                                                     strict=True):
+            for servo_id, values in registers.items():
+                for field, value in values.items():
+                    bus.poke(servo_id, field, value)
             for servo_id, ticks in start_ticks.items():
                 bus.hand_move(servo_id, ticks)
             for servo_id, n in _shared_ids(servos).items():

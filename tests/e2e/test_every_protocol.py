@@ -127,13 +127,23 @@ def test_setup_gives_a_factory_servo_its_id_and_rate(protocol, models):
         assert [(s["id"], s["baudrate"]) for s in line.state()] == [(5, new_baud)]
 
 
-def test_configure_writes_what_the_profile_needs(figure):
+def test_configure_writes_what_the_profile_needs(protocol, figure, tmp_path):
+    # Servos as they come (their own limits the model's whole range), not the configured
+    # figure `--sim` serves: configure has something to write on every protocol.
     path, _ = figure
-    code, out = cli("configure", path, "--sim", "--yes")
-    assert code == 0, out
-    for s in load_profile(path).servos:
-        assert re.search(rf"servo {s.id} \({s.name}\): \d+ registers? written and read back",
-                         out), out
+    profile = load_profile(path)
+    with SimulatedBus(protocol.name, {s.id: s.model for s in profile.servos}) as line:
+        here = tmp_path / "figure.toml"
+        here.write_text(re.sub(r'port = "[^"]*"', f'port = "{line.port}"', path.read_text()))
+        code, out = cli("configure", here, "--yes")
+        assert code == 0, out
+        low, high = protocol.limit_registers
+        for s in profile.servos:
+            assert re.search(rf"servo {s.id} \({s.name}\): \d+ registers? written and read "
+                             "back", out), out
+            assert (line.peek(s.id, low), line.peek(s.id, high)) == s.tick_limits
+        code, out = cli("configure", here, "--yes")
+    assert code == 0 and "nothing to write" in out, out
 
 
 def test_calibrate_takes_zero_limits_and_direction_from_the_hand_moves(figure, tmp_path):
