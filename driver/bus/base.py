@@ -56,6 +56,11 @@ from driver.errors import BusError, PortError, SafetyStop, ServoFaultError, Serv
 log = logging.getLogger(__name__)
 
 REBOOT_TIMEOUT_S = 2.0
+#: A hardware error's torque, as the same feedback read found it: a servo cuts its torque
+#: only for the errors its Shutdown mask (Feetech: Unloading Condition) names.
+_TORQUE_AS_READ = {True: ", torque read still on (its shutdown mask does not cut torque "
+                         "for this error)",
+                   False: ", torque read off", None: " (torque not read)"}
 
 
 @dataclass(frozen=True)
@@ -357,10 +362,11 @@ class ServoBus:
                                         for n in self.table.fault_names(bits)))
             detail = "; ".join(f"servo {i} ({self.servo_name(i)}): "
                                f"{', '.join(self.table.fault_names(b)) or hex(b)}"
+                               f"{_TORQUE_AS_READ[feedback[i].torque_on]}"
                                for i, b in sorted(faults.items()))
             raise FeedbackFault(
-                f"hardware error latched ({detail}); the servo has cut its torque. Remove the "
-                f"cause (load, heat, supply voltage), then {self.CLEAR_FAULT}",
+                f"hardware error latched ({detail}). Remove the cause (load, heat, supply "
+                f"voltage), then {self.CLEAR_FAULT}",
                 bus=self.name, faults=faults, names=names, feedback=feedback)
         return feedback
 

@@ -169,7 +169,10 @@ class BusContract:
     def test_overload_is_a_fault_with_bits_until_cleared(self, sim, bus):
         bus.set_torque(on=True)
         sim.inject("hardware_error", servo_id=2, kind="overload")
-        with pytest.raises(FeedbackFault, match=rf"servo 2 \(body_2\): overload\).*"
+        # Torque as the same read found it (overload is in the Shutdown mask: off), where
+        # the backend's feedback holds Torque Enable.
+        with pytest.raises(FeedbackFault, match=rf"servo 2 \(body_2\): overload(, torque read "
+                                                rf"off| \(torque not read\))\).*"
                                                 rf"then {re.escape(bus.CLEAR_FAULT)}$") as info:
             bus.read_feedback()
         fault = info.value
@@ -185,6 +188,19 @@ class BusContract:
         assert bus.read_feedback()[2].hardware_error == 0
         bus.set_torque([2], on=True)
         assert sim.peek(2, "torque_enable") == 1
+
+    def test_a_hardware_error_says_the_torque_the_read_found(self, sim, bus):
+        # Whether a servo cuts torque for an input voltage error is its shutdown mask's say
+        # (the X series' default leaves it on): the message says what the read found.
+        bus.set_torque(on=True)
+        sim.inject("hardware_error", servo_id=2, kind="input_voltage")
+        with pytest.raises(FeedbackFault) as info:
+            bus.read_feedback()
+        torque = (", torque read still on (its shutdown mask does not cut torque for this "
+                  "error)" if sim.peek(2, "torque_enable") else ", torque read off")
+        assert re.search(rf"servo 2 \(body_2\): input_voltage({re.escape(torque)}| \(torque "
+                         r"not read\))\)", str(info.value)), str(info.value)
+        assert "cut its torque" not in str(info.value)
 
     def test_corrupt_replies_are_retried_bounded_and_counted(self, sim):
         # Roomy timeouts, so a loaded machine adds no retries of its own to the count.
