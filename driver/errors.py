@@ -8,7 +8,7 @@ Messages name the file, key path, port or servo id, and say what to do.
 
 from __future__ import annotations
 
-from driver.events import EVENTS
+from driver.events import EVENTS, OFFENDING
 
 
 class RigError(Exception):
@@ -62,11 +62,16 @@ class ServoFaultError(BusError):
 
 class SafetyStop(RigError):
     """The live loop stopped for safety (stall, fault, e-stop). `reason` says which: one
-    of `driver.events.EVENTS`, each explained there."""
+    of `driver.events.EVENTS`, each explained there. `servos`: the servos (names) the stop
+    is about, which the stop switches off whatever the policy (`driver.events.OFFENDING`)."""
 
-    def __init__(self, reason: str, message: str):
+    def __init__(self, reason: str, message: str, servos: tuple[str, ...] = ()):
         if reason not in EVENTS:
             raise ValueError(f"unknown stop event {reason!r}; add it to driver.events "
                              f"(known: {', '.join(EVENTS)})")
+        if servos and reason not in OFFENDING:
+            raise ValueError(f"a {reason!r} stop names no servos to switch off; only "
+                             f"{', '.join(OFFENDING)} do")
         self.reason = reason
+        self.servos = tuple(servos)
         super().__init__(message)

@@ -1,6 +1,8 @@
 """The events a run can end with: what the live loop reports (`RunResult.event`), the
 reason a `SafetyStop` carries, and what the torque policy (`SafetyPolicy.action_for`)
-acts on. Every event but "exit" falls under the profile's `on_fault`.
+acts on. Every event but "exit" falls under the profile's `on_fault`, unless its
+`[safety.on_event]` names the event; the servos an `OFFENDING` event is about are
+switched off whatever either says.
 
 One home, so a new stop cannot be raised without being listed (and explained) here:
 `SafetyStop` refuses a reason that is not an event.
@@ -30,3 +32,10 @@ MEANINGS = MappingProxyType({
 
 #: The event names.
 EVENTS: tuple[str, ...] = tuple(MEANINGS)
+
+#: Events that name the servos they are about: one found outside its limits, one not
+#: following its goals, one reporting a hardware error. Those servos may be running
+#: away (a servo left in wheel mode, a wrong homing offset), so a stop switches them
+#: off whatever the policy; the rest of the figure follows it. ("fault" names servos
+#: only for a hardware error; a vanished port or input names none.)
+OFFENDING: tuple[str, ...] = ("fault", "out_of_limits", "tracking")

@@ -27,7 +27,7 @@ import gc
 import signal
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,15 +110,41 @@ class RunResult:
     duration_s: float
     timing: Timing
     max_tracking_error_deg: float | None  # |command − present| over feedback ticks
-    # Servos (names) the torque policy could not reach (absent, or their port gone): torque
-    # off not confirmed; or, holding after a start that failed part way, torque on not
-    # confirmed. The message names them too, with bus and id.
+    # Servos (names) the torque policy could not confirm: torque off sent but not read back
+    # off (absent, their port gone, or read back on); or, holding after a start that failed
+    # part way, torque on not confirmed. The message names them too, with bus and id.
     torque_off_failed: tuple[str, ...] = ()
     # The stop signal that arrived during the run (SIGINT, SIGTERM, SIGHUP), if one did:
     # the command's exit status is 128 + it (`driver.signals.exit_status`).
     signal: int | None = None
     # The loop thread's scheduling: "realtime", "nice" or "normal" (`driver.realtime`).
     priority: str = "normal"
+    # The servos the stop was about (`driver.events.OFFENDING`: outside their limits, not
+    # tracking, a hardware error), switched off whatever `action` says of the rest.
+    offending: tuple[str, ...] = ()
+    # Servos torque off went to (the policy's, or the offending ones) read back off.
+    torque_off_read: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class TorqueOutcome:
+    """What the torque policy did at a stop (`LiveLoop._apply_policy`)."""
+
+    action: str  # the rest's: "hold", "torque_off" or "none" (RunResult.action)
+    offending: tuple[str, ...]  # switched off whatever the policy
+    off: tuple[str, ...]  # every servo torque off was sent to
+    read: Mapping[str, bool]  # Torque Enable read back after, of those that answered
+    hold_failed: Mapping[str, BusError]  # servos hold could not switch on, and why
+
+    @property
+    def read_off(self) -> tuple[str, ...]:
+        return tuple(n for n in self.off if self.read.get(n) is False)
+
+    @property
+    def unconfirmed(self) -> tuple[str, ...]:
+        """Torque off not read back off, or torque on not confirmed (RunResult's)."""
+        return (tuple(n for n in self.off if self.read.get(n) is not False)
+                + tuple(self.hold_failed))
 
 
 class TickStats:
@@ -368,13 +394,15 @@ class LiveLoop:
                 realtime.loop_priority(self.priority) as priority:
             if self.announce is not None:
                 self.announce(priority.text)
+            offending: tuple[str, ...] = ()  # the servos the stop is about
             try:
                 event, message = self._loop()
             except SafetyStop as exc:
                 event = exc.reason  # one of EVENTS: SafetyStop checks it
-                message = str(exc)
+                message, offending = str(exc), exc.servos
             except (BusError, InputError) as exc:
                 event, message, cause = "fault", str(exc), exc
+                offending = self._faulty(exc)
             except KeyboardInterrupt as exc:  # the loop is not in the main thread
                 stop.signum = stop.signum or getattr(exc, "signum", signal.SIGINT)
                 event, message = "interrupt", ""
@@ -391,21 +419,23 @@ class LiveLoop:
             error = None if isinstance(cause, BusError | InputError) else cause
             if event == "interrupt" and (message != QUIT_MESSAGE or stop.signum is not None):
                 message = f"interrupted ({signals.describe(stop.signum)})"
-            action, failed = self._apply_policy(event)
-            if failed:
-                message = f"{message}; {self._unreached(failed, action)}"
+            torque_out = self._apply_policy(event, offending)
+            action, torque = torque_out.action, self._torque_account(torque_out)
+            if torque:
+                message = f"{message}; {torque}"
             if priority.dropped:
                 message = f"{message}; {priority.dropped}"
             self._close_writers(event, message, error)
             if error is not None:
                 with signals.unless_terminal_gone():
                     self.status.close()  # give the terminal back before the traceback
-                if failed:
-                    error.add_note(self._unreached(failed, action))
+                if torque:
+                    error.add_note(torque)
                 raise error
             result = RunResult(event, message, action, self.ticks, self.t_s,
                                self.stats.summary(), self.max_tracking_error_deg,
-                               tuple(failed), stop.signum, priority.kind)
+                               torque_out.unconfirmed, stop.signum, priority.kind, offending,
+                               torque_out.read_off)
             with signals.unless_terminal_gone():
                 # The stop itself is the command's one summary line, printed after this.
                 self.status.final(self.snapshot(note=self._note(final=True)))
@@ -657,53 +687,83 @@ class LiveLoop:
                           self.t_s)
         return {self.keys[first + k]: int(p) for k, p in enumerate(present)}
 
-    def _apply_policy(self, event: str) -> tuple[str, dict[str, BusError]]:
-        """(action, {servo name: why the policy did not reach it}). torque_off: every servo
-        on every bus is tried; an absent one, or one behind a vanished port, cannot be told.
-        hold: after a start that failed part way, the servos it did not get torque on to
-        get it now (their goal is already where they are); before the start switched
-        torque on, nothing is held and nothing sent (action "none")."""
+    def _faulty(self, exc: BaseException) -> tuple[str, ...]:
+        """The servos (names) a fault is about: those reporting a hardware error (a feedback
+        read's `faults`; at the start, those refusing torque on); none for a vanished port,
+        a silent servo or an input."""
+        if not isinstance(exc, ServoFaultError):
+            return ()
+        failures = getattr(exc, "failures", None)
+        if failures:  # `RigBus.set_torque`'s, by name
+            return tuple(n for n in self.names if isinstance(failures.get(n), ServoFaultError))
+        ids = getattr(exc, "faults", None) or (exc.servo_id,)
+        return tuple(s.name for s in self.profile.servos if s.bus == exc.bus and s.id in ids)
+
+    def _apply_policy(self, event: str, offending: tuple[str, ...] = ()) -> TorqueOutcome:
+        """Torque at the stop. The `offending` servos (`driver.events.OFFENDING`) go off
+        whatever the policy; the rest as it says. torque_off: every servo is tried; an
+        absent one, or one behind a vanished port, cannot be told. hold: after a start that
+        failed part way, the servos it did not get torque on to get it now (their goal is
+        already where they are); before the start switched torque on, nothing is held and
+        nothing sent (action "none"). Every servo torque off went to is read back
+        (`RigBus.read_torque`): a write whose reply was lost may still have switched it off,
+        and what counts is what the servo says it is."""
         action = self.profile.safety.action_for(event)
-        if action == "torque_off":
-            targets = None
-        elif self.torque_on is None:
-            return "none", {}
-        else:
-            targets = [n for n in self.names if n not in self.torque_on]
-            if not targets:
-                return action, {}
-        try:
-            self.bus.set_torque(targets, action == "hold")
-        except BusError as exc:
-            return action, getattr(exc, "failures", None) or dict.fromkeys(
-                targets or self.names, exc)
+        off = self.names if action == "torque_off" else offending
+        on: tuple[str, ...] = ()
         if action == "hold":
+            if self.torque_on is None:
+                action = "none"
+            else:
+                on = tuple(n for n in self.names if n not in self.torque_on and n not in off)
+        failed: dict[str, BusError] = {}
+        for names, switch_on in ((off, False), (on, True)):
+            if not names:
+                continue
+            try:
+                self.bus.set_torque(None if names == self.names else names, switch_on)
+            except BusError as exc:
+                failed |= getattr(exc, "failures", None) or dict.fromkeys(names, exc)
+        if on and not any(n in failed for n in on):
             self.torque_on = self.names
-        return action, {}
+        read = self.bus.read_torque(off) if off else {}
+        return TorqueOutcome(action, tuple(offending), off, read,
+                             {n: e for n, e in failed.items() if n in on})
 
-    def _unreached(self, failed, action: str) -> str:
-        """What the policy could not do, servo by servo, and what that leaves."""
-        def where(names) -> str:
-            return ", ".join(f"bus {s.bus!r} servo {s.id} ({s.name})"
-                             for s in self.profile.servos if s.name in names)
+    def _where(self, names) -> str:
+        return ", ".join(f"bus {s.bus!r} servo {s.id} ({s.name})"
+                         for s in self.profile.servos if s.name in names)
 
-        if action == "hold":
-            refused = [n for n, e in failed.items() if isinstance(e, ServoFaultError)]
-            silent = [n for n in failed if n not in refused]
-            return "; ".join(
-                ([f"{where(refused)} refused torque on (limp)"] if refused else [])
-                + ([f"torque on did not reach {where(silent)} (may be limp)"] if silent else []))
+    def _torque_account(self, out: TorqueOutcome) -> str:
+        """What the stop did to torque, as read back: the offending servos switched off,
+        servos torque off did not read back off, servos hold could not switch on."""
+        parts = []
+        unconfirmed = [n for n in out.off if n not in out.read_off]
+        if out.offending and out.action != "torque_off":
+            confirmed = not any(n in unconfirmed for n in out.offending)
+            parts.append(f"{self._where(out.offending)} switched off whatever the torque "
+                         "policy" + (", read back off" if confirmed else ""))
+        still_on = [n for n in unconfirmed if out.read.get(n)]
+        if still_on:
+            parts.append(f"{self._where(still_on)} read back with torque still on")
         # Once the start sent torque on, it went to every servo (`ServoBus.set_torque`
         # tries them all), so any of them may be on.
-        switched = set() if self.torque_on is None else set(self.names)
-        parts = []
-        maybe_on = [n for n in failed if n in switched]
-        never = [n for n in failed if n not in switched]
+        unread = [n for n in unconfirmed if n not in out.read]
+        maybe_on = [n for n in unread if self.torque_on is not None]
+        never = [n for n in unread if self.torque_on is None]
         if maybe_on:
-            parts.append(f"torque off did not reach {where(maybe_on)} (torque may still be on)")
+            parts.append(f"torque off went to {self._where(maybe_on)}, but no reply to the "
+                         "read-back (torque may still be on)")
         if never:
-            parts.append(f"torque off did not reach {where(never)} (this run never switched "
-                         f"{'it' if len(never) == 1 else 'them'} on)")
+            parts.append(f"torque off went to {self._where(never)}, but no reply to the "
+                         f"read-back (this run never switched {'it' if len(never) == 1 else 'them'}"
+                         " on)")
+        refused = [n for n, e in out.hold_failed.items() if isinstance(e, ServoFaultError)]
+        silent = [n for n in out.hold_failed if n not in refused]
+        if refused:
+            parts.append(f"{self._where(refused)} refused torque on (limp)")
+        if silent:
+            parts.append(f"torque on did not reach {self._where(silent)} (may be limp)")
         return "; ".join(parts)
 
     # --- status --------------------------------------------------------------------------
@@ -738,7 +798,17 @@ class LiveLoop:
                         note=self._note() if note is None else note, legend=self.legend)
 
 
-def torque_text(action: str) -> str:
-    """What a result's `action` did, as the summary says it."""
-    return {"none": "torque never switched on", "torque_off": "torque off"}.get(
+def torque_text(action: str, others: bool = False, read_back: bool = False) -> str:
+    """What a result's `action` did, as the summary says it; `others`: to the servos the
+    stop was not about (those it was about went off, `RunResult.offending`); `read_back`:
+    torque off was read back off on every servo (the message names any that was not)."""
+    text = {"none": "torque never switched on", "torque_off": "torque off"}.get(
         action, f"torque {action}")
+    if action == "torque_off" and read_back:
+        return f"{text}, read back off on every servo"
+    return f"{text} on the others" if others and action == "hold" else text
+
+
+def result_torque_text(result: RunResult) -> str:
+    """`torque_text` of a run's result."""
+    return torque_text(result.action, bool(result.offending), not result.torque_off_failed)

@@ -27,7 +27,7 @@ import numpy as np
 
 from driver._toml import Table
 from driver.errors import ProfileError
-from driver.events import EVENTS
+from driver.events import EVENTS, OFFENDING
 from driver.input.config import parse_input_config
 from driver.models import ServoModel, get_model, get_protocol
 
@@ -177,12 +177,19 @@ class SafetyPolicy:
     limit_margin_deg: float = 5.0  # present position this far outside min/max_deg: a fault
     tracking_error_deg: float = 20.0  # |goal - present| above this ...
     tracking_timeout_s: float = 0.5  # ... for longer than this: a fault
+    # [safety.on_event]: an event's own action instead of on_fault's (never "exit": on_exit).
+    on_event: Mapping[str, str] = dataclasses.field(
+        default_factory=lambda: MappingProxyType({}))
 
     def action_for(self, event: str) -> str:
-        """What to do with torque on `event` (one of EVENTS): "hold" or "torque_off"."""
+        """What to do with torque on `event` (one of EVENTS): "hold" or "torque_off". For
+        an `OFFENDING` event, what the rest of the figure does: the servos it names are
+        switched off whatever this says."""
         if event not in EVENTS:
             raise ValueError(f"unknown safety event {event!r}; expected one of {', '.join(EVENTS)}")
-        return self.on_exit if event == "exit" else self.on_fault
+        if event == "exit":
+            return self.on_exit
+        return self.on_event.get(event, self.on_fault)
 
 
 @dataclass(frozen=True)
@@ -477,7 +484,41 @@ def _safety(t: Table) -> SafetyPolicy:
     stall_ms = t.get("stall_timeout_ms", float, default=250.0)
     if stall_ms <= 0:
         t.fail("stall_timeout_ms", f"must be positive, got {stall_ms:g}")
-    return SafetyPolicy(stall_timeout_s=stall_ms / 1000.0, **actions, **_running_checks(t))
+    return SafetyPolicy(stall_timeout_s=stall_ms / 1000.0, **actions, **_running_checks(t),
+                        on_event=_on_event(t.sub("on_event", EVENTS, default={})))
+
+
+def _on_event(t: Table) -> Mapping[str, str]:
+    """[safety.on_event]: EVENT = "hold" | "torque_off" instead of on_fault. For an
+    OFFENDING event the action is the rest of the figure's; the table form
+    ``{offending = "torque_off", rest = "hold"}`` says so, and refuses ``offending = "hold"``:
+    the servo such a stop is about may be running away."""
+    chosen = {}
+    for event in t.data:
+        if event == "exit":
+            t.fail(event, "a normal exit is on_exit's; set [safety] on_exit instead")
+        if isinstance(t.data[event], dict):
+            entry = t.sub(event, ("offending", "rest"))
+            offending = entry.get("offending", str, default="torque_off")
+            if event not in OFFENDING:
+                if "offending" in entry.data:
+                    entry.fail("offending", f"a {event!r} stop is about no servo in particular; "
+                                            f"only {', '.join(OFFENDING)} are. Remove the key")
+            elif offending != "torque_off":
+                entry.fail("offending", (
+                    f"{offending!r}: the servo a {event!r} stop names may be running away "
+                    "(left in wheel mode, a wrong homing offset), so it is always switched "
+                    "off; only \"torque_off\" goes here. Say what the rest of the figure "
+                    "does with `rest`"))
+            if "rest" not in entry.data:
+                continue  # the rest follows on_fault
+            action, where, key = entry.get("rest", str), entry, "rest"
+        else:
+            action, where, key = t.get(event, str), t, event
+        if action not in ACTIONS:
+            where.fail(key, f"{action!r} must be one of {', '.join(ACTIONS)}")
+        chosen[event] = action
+    return MappingProxyType(chosen)
 
 
 def _running_checks(t: Table) -> dict[str, float]:
@@ -510,7 +551,7 @@ _SUBTABLE_KEYS = {
                "homing_offset", "drive_reverse"),
     "joints": ("axes", "servos", "space", "parent", "offset", "tip"),
     "root": ("axes", "servos", "deg_per_unit"),
-    "safety": ("on_fault", "on_exit", "stall_timeout_ms",
+    "safety": ("on_fault", "on_exit", "on_event", "stall_timeout_ms",
                "limit_margin_deg", "tracking_error_deg", "tracking_timeout_ms"),
     "cursor": ("box_min", "box_max"),
 }

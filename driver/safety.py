@@ -26,7 +26,9 @@ same order as `driver.rig.Rig`). The guarantees, also stated in the README:
 - while running, `RunningChecks` finds in each feedback read a servo whose torque
   is off though the run did not switch it off, one outside its limits by more than
   the profile's `limit_margin_deg`, and one further than `tracking_error_deg` from
-  its goal for longer than `tracking_timeout_s`: each a `SafetyStop` naming it.
+  its goal for longer than `tracking_timeout_s`: each a `SafetyStop` naming it, and
+  (outside its limits, not tracking) carrying it in `servos`, which the stop switches
+  off whatever the policy (`driver.events.OFFENDING`).
 """
 
 from __future__ import annotations
@@ -208,12 +210,13 @@ class RunningChecks:
             k = int(np.argmax(outside))
             i, lim = first + k, self.limits
             beyond = outside[k] / lim.ticks_per_deg[i] + self.policy.limit_margin_deg
+            others = [lim.names[first + j] for j in np.flatnonzero(outside > 0) if j != k]
             raise SafetyStop("out_of_limits", (
                 f"{self.labels[i]} is at tick {present_ticks[k]:.0f}, outside its limits "
                 f"{lim.low_ticks[i]}..{lim.high_ticks[i]} by {beyond:.1f} deg (more than the "
                 f"profile's limit_margin_deg {self.policy.limit_margin_deg:g}): forced there, "
                 "its horn slipped, or it does not follow its goals; check it by hand with "
-                "torque off"))
+                "torque off"), (lim.names[i], *others))
         over = error_deg > self.policy.tracking_error_deg
         since = self.over_since_s[group]  # a view: updated in place
         if not over.any():
@@ -230,7 +233,8 @@ class RunningChecks:
                 f"{now_s - since[k]:.2f} s (now {error_deg[k]:.1f} deg; the profile's "
                 f"tracking_error_deg {self.policy.tracking_error_deg:g}, tracking_timeout_ms "
                 f"{self.policy.tracking_timeout_s * 1000:.0f}): blocked, slipping or too weak "
-                "for its load; check what it pushes against"))
+                "for its load; check what it pushes against"),
+                tuple(self.limits.names[first + j] for j in np.flatnonzero(stuck)))
 
     def _torque_lost(self, off: list[int], reset: set[int]):
         names = ", ".join(self.labels[i] for i in off)

@@ -56,6 +56,10 @@ from driver.errors import BusError, PortError, SafetyStop, ServoFaultError, Serv
 log = logging.getLogger(__name__)
 
 REBOOT_TIMEOUT_S = 2.0
+#: How much longer than a tick's reads a torque read-back waits for replies (`read_torque`):
+#: a stop confirms what it did, and a servo answering late (a busy line, a slow adapter)
+#: has still done it.
+READBACK_SLACK_MS = 500.0
 #: A hardware error's torque, as the same feedback read found it: a servo cuts its torque
 #: only for the errors its Shutdown mask (Feetech: Unloading Condition) names.
 _TORQUE_AS_READ = {True: ", torque read still on (its shutdown mask does not cut torque "
@@ -382,6 +386,23 @@ class ServoBus:
         if missing:
             raise self._timeout(missing, positions)
         return positions
+
+    def read_torque(self, ids: Sequence[int] | None = None) -> dict[int, bool]:
+        """Torque Enable of `ids` (default all) as read back, by one sync read whose replies
+        get `READBACK_SLACK_MS` more than a tick's (a servo the read misses gets unicast
+        retries, as any read's); a servo that gave no reply is left out."""
+        ids = self._ids(ids)
+        reg = self.table["torque_enable"]
+        with self._lock:
+            self._require_connected()
+            port = self._link.port
+            slack_ms = port.slack_ms
+            port.slack_ms = max(slack_ms, READBACK_SLACK_MS)
+            try:
+                got, _ = self._link.sync_read(reg.address, reg.size, ids)
+            finally:
+                port.slack_ms = slack_ms
+        return {i: bool(self.table.decode("torque_enable", got[i][0])) for i in got}
 
     # ----------------------------------------------------------------- on request
 

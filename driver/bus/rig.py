@@ -166,6 +166,18 @@ class RigBus:
             first.failures = failures
             raise first
 
+    def read_torque(self, names: Iterable[str] | None = None) -> dict[str, bool]:
+        """Torque Enable read back (`ServoBus.read_torque`), by servo name, of servos or
+        joints (default all); a servo that gave no reply, or sits on a bus that failed
+        (a vanished port), is left out: its torque is not known."""
+        per_bus = self._split(names)
+        results, errors = self._gather({b: partial(self.buses[b].read_torque, ids)
+                                        for b, ids in per_bus.items()})
+        bugs = [e for e in errors.values() if not isinstance(e, BusError)]
+        if bugs:
+            raise bugs[0]
+        return {self._names[(b, i)]: on for b, got in results.items() for i, on in got.items()}
+
     def reboot(self, name: str) -> None:
         bus, servo_id = self._locate(name)
         self.buses[bus].reboot(servo_id)

@@ -171,10 +171,10 @@ def summary(result) -> str:
     t = result.timing
     track = ("" if result.max_tracking_error_deg is None
              else f", max tracking error {result.max_tracking_error_deg:.1f}°")
-    from driver.live import torque_text
+    from driver.live import result_torque_text
     from driver.status import jitter_text
 
-    return (f"{result.event}: {result.message}; {torque_text(result.action)}. {result.ticks} "
+    return (f"{result.event}: {result.message}; {result_torque_text(result)}. {result.ticks} "
             f"ticks in {result.duration_s:.1f} s at {t.rate_hz:.0f} Hz (tick p50 "
             f"{t.tick_p50_ms:.2f} ms, p99 {t.tick_p99_ms:.1f} ms; "
             f"{jitter_text(t.fixed_rate, t.write_jitter_p99_ms, t.jitter_p99_ms, 1)}){track}")

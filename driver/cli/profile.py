@@ -47,6 +47,7 @@ def summary(profile) -> dict:
         "joints": [{"name": j.name, "axes": j.axes, "servos": list(j.servos), "space": j.space}
                    for j in profile.joints],
         "safety": {"on_fault": profile.safety.on_fault, "on_exit": profile.safety.on_exit,
+                   "on_event": dict(profile.safety.on_event),
                    "stall_timeout_ms": profile.safety.stall_timeout_s * 1000.0,
                    "limit_margin_deg": profile.safety.limit_margin_deg,
                    "tracking_error_deg": profile.safety.tracking_error_deg,
@@ -70,7 +71,8 @@ def render(profile) -> str:
         lines.append(f"root: axes {r.axes!r} ({', '.join(r.servos)}), "
                      f"{', '.join(f'{d:g}' for d in r.deg_per_unit)} deg per unit")
     p = profile.safety
-    lines.append(f"safety: on_fault {p.on_fault}, on_exit {p.on_exit}, "
+    events = "".join(f", on {e} {a}" for e, a in p.on_event.items())
+    lines.append(f"safety: on_fault {p.on_fault}{events}, on_exit {p.on_exit}, "
                  f"stall after {p.stall_timeout_s * 1000:g} ms; stop a servo read "
                  f"{p.limit_margin_deg:g} deg outside its limits, or over "
                  f"{p.tracking_error_deg:g} deg off its goal for {p.tracking_timeout_s * 1000:g} ms")

@@ -78,10 +78,14 @@ class LoopPublisher:
                     servo["torque"][k] = 1.0 if name in switched_on else np.nan
 
     def final(self, loop, result) -> None:
-        """The run ended: its stop reason, and torque as the policy left it."""
+        """The run ended: its stop reason, and torque as the policy left it (off where it
+        was read back off)."""
         with self.slot.writing():
-            if result.action == "torque_off":
-                self.slot.servo["torque"][:] = 0.0
+            for k, name in enumerate(self.names):
+                if name in result.torque_off_read:
+                    self.slot.servo["torque"][k] = 0.0
+                elif name in result.torque_off_failed and result.action == "torque_off":
+                    self.slot.servo["torque"][k] = np.nan  # sent, not confirmed
             self.slot.set_note(f"{result.event}: {result.message} (torque: {result.action})",
                                stopped=True)
 

@@ -19,3 +19,11 @@ def test_a_stop_for_an_unlisted_reason_is_refused_not_turned_into_a_fault():
     assert SafetyStop("limit", "goal outside").reason == "limit"
     with pytest.raises(ValueError, match=r"unknown stop event 'limits'; add it to driver.events"):
         SafetyStop("limits", "goal outside")
+
+
+def test_only_a_stop_about_servos_names_servos_to_switch_off():
+    assert SafetyStop("tracking", "stuck", ("jaw",)).servos == ("jaw",)
+    assert SafetyStop("stall", "late").servos == ()
+    with pytest.raises(ValueError, match=r"a 'stall' stop names no servos to switch off; only "
+                                         r"fault, out_of_limits, tracking do"):
+        SafetyStop("stall", "late", ("jaw",))

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from driver.errors import ProfileError
+from driver.events import EVENTS
 from driver.models import MODELS, get_model
 from driver.profile import load_profile
 
@@ -190,6 +191,25 @@ def test_model_table():
      r"'tracking_timeout_ms'\?"),
     ("stall_timeout_ms = 50", "stall_timeout_ms = 50\nlimit_margin = 3",
      r"'safety\.limit_margin': unknown key 'limit_margin'; did you mean 'limit_margin_deg'\?"),
+    # [safety.on_event]: the servo an out_of_limits, tracking or fault stop is about is
+    # always switched off; a profile cannot ask to hold it.
+    ("stall_timeout_ms = 50", 'stall_timeout_ms = 50\n[safety.on_event]\n'
+     'out_of_limits = {offending = "hold", rest = "hold"}',
+     r"'safety\.on_event\.out_of_limits\.offending': 'hold': the servo a 'out_of_limits' stop "
+     r"names may be running away .* so it is always switched off; only \"torque_off\" goes here"),
+    ("stall_timeout_ms = 50", 'stall_timeout_ms = 50\n[safety.on_event]\n'
+     'tracking = {offending = "hold"}', r"'safety\.on_event\.tracking\.offending': 'hold'"),
+    ("stall_timeout_ms = 50", 'stall_timeout_ms = 50\n[safety.on_event]\n'
+     'stall = {offending = "torque_off"}',
+     r"'safety\.on_event\.stall\.offending': a 'stall' stop is about no servo in particular"),
+    ("stall_timeout_ms = 50", 'stall_timeout_ms = 50\n[safety.on_event]\nexit = "hold"',
+     r"'safety\.on_event\.exit': a normal exit is on_exit's; set \[safety\] on_exit instead"),
+    ("stall_timeout_ms = 50", 'stall_timeout_ms = 50\n[safety.on_event]\nstal = "torque_off"',
+     r"'safety\.on_event\.stal': unknown key 'stal'; did you mean 'stall'\?"),
+    ("stall_timeout_ms = 50", 'stall_timeout_ms = 50\n[safety.on_event]\nestop = "brake"',
+     r"'safety\.on_event\.estop': 'brake' must be one of hold, torque_off"),
+    ("stall_timeout_ms = 50", 'stall_timeout_ms = 50\n[safety.on_event]\n'
+     'fault = {rest = "limp"}', r"'safety\.on_event\.fault\.rest': 'limp' must be one of"),
 ])
 def test_each_error_names_file_and_key(tmp_path, old, new, match):
     with pytest.raises(ProfileError, match=match) as info:
@@ -279,6 +299,19 @@ def test_the_readme_example_loads(tmp_path):
     p = load_profile(write(tmp_path, example))
     assert [j.name for j in p.joints] == ["neck"] and p.root.servos == ("lift",)
     assert p.servo("neck_tilt").direction == -1
+
+
+def test_safety_on_event_sets_single_events_and_the_rest_of_others(tmp_path):
+    text = BASE.replace("stall_timeout_ms = 50", 'stall_timeout_ms = 50\n[safety.on_event]\n'
+                        'stall = "torque_off"\nestop = "torque_off"\n'
+                        'out_of_limits = {offending = "torque_off", rest = "torque_off"}\n'
+                        'tracking = {offending = "torque_off"}')
+    safety = load_profile(write(tmp_path, text)).safety
+    assert {e: safety.action_for(e) for e in EVENTS} == {
+        "fault": "hold", "stall": "torque_off", "servo_late": "hold", "estop": "torque_off",
+        "interrupt": "hold", "limit": "hold", "out_of_limits": "torque_off",
+        "torque_lost": "hold", "tracking": "hold", "exit": "torque_off"}
+    assert load_profile(write(tmp_path, BASE)).safety.on_event == {}
 
 
 def test_the_running_checks_are_set_in_safety(tmp_path):

@@ -254,7 +254,12 @@ def test_running_checks_find_a_servo_outside_its_limits_by_more_than_the_margin(
                                          r"its limits \d+\.\.\d+ by 8\.0 deg \(more than the "
                                          r"profile's limit_margin_deg 5\)") as e:
         _check(checks, present)
-    assert e.value.reason == "out_of_limits"
+    assert e.value.reason == "out_of_limits" and e.value.servos == ("jaw",)
+    # Every servo outside is named for the stop to switch off, the furthest first.
+    present[6] = LIMITS.high_ticks[6] + 12 * LIMITS.ticks_per_deg[6]
+    with pytest.raises(SafetyStop, match=r"^bus 'body' servo 7 ") as e:
+        _check(checks, present)
+    assert e.value.servos == (LIMITS.names[6], "jaw")
 
 
 def test_running_checks_take_a_feedback_group_by_its_first_servo():
@@ -281,4 +286,4 @@ def test_running_checks_find_a_servo_that_stays_off_its_goal_for_longer_than_the
                                          r"the profile's tracking_error_deg 20, "
                                          r"tracking_timeout_ms 500\)") as e:
         _check(checks, CENTRE, command, t_s=2.1)
-    assert e.value.reason == "tracking"
+    assert e.value.reason == "tracking" and e.value.servos == ("neck_pan",)

@@ -139,7 +139,8 @@ def test_each_signal_ends_perform_by_the_policy(tmp_path, figure, signum, on_fau
         assert cmd.proc.returncode == 128 + signum, cmd.stderr
         assert set(_torque(sim, profile).values()) == _expected(on_fault)
     stop = f"interrupted ({NAMES[signum]})"
-    assert f"interrupt: {stop}; {torque_text(on_fault)}." in cmd.stdout, cmd.stdout[-2000:]
+    assert f"interrupt: {stop}; {torque_text(on_fault, read_back=True)}." in cmd.stdout, \
+        cmd.stdout[-2000:]
     perf = read_performance(record)
     assert perf.stop["stop"] == "interrupt" and perf.stop["message"] == stop
     assert len(perf.ticks) >= 30 and not perf.truncated
@@ -210,7 +211,8 @@ def test_a_signal_ends_play_by_the_policy(tmp_path, figure, signum, on_fault):
             cmd.kill()
         assert code == 128 + signum, cmd.stderr
         assert set(_torque(sim, profile).values()) == _expected(on_fault)
-    assert f"interrupt: interrupted ({NAMES[signum]}); {torque_text(on_fault)}." in cmd.stdout
+    assert (f"interrupt: interrupted ({NAMES[signum]}); "
+            f"{torque_text(on_fault, read_back=True)}.") in cmd.stdout
 
 
 def test_sigterm_ends_the_demo_after_its_first_run_and_stops_its_simulator(tmp_path):
@@ -434,10 +436,12 @@ def test_a_start_refused_by_one_servo_leaves_every_servo_per_the_policy(tmp_path
     assert result.action == on_fault and perf.stop["stop"] == "fault"
     assert torque.pop(3) == 0  # the servo's own protection: it keeps its torque off
     assert set(torque.values()) == _expected(on_fault)  # the other 19, all alike
+    # The servo with the latched error is switched off whatever the policy, and read back.
+    assert result.offending == ("jaw",) and "jaw" in result.torque_off_read
+    assert result.torque_off_failed == ()
     if on_fault == "hold":
-        assert "bus 'body' servo 3 (jaw) refused torque on (limp)" in result.message
-    else:
-        assert result.torque_off_failed == ()
+        assert ("bus 'body' servo 3 (jaw) switched off whatever the torque policy, read back "
+                "off") in result.message
 
 
 @pytest.mark.parametrize("on_fault", ["hold", "torque_off"])

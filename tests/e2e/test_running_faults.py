@@ -10,6 +10,7 @@ import time
 
 import pytest
 
+from driver.cli.perform import summary
 from spatialkey.performance import read_performance
 from tests.e2e.conftest import ROOT, STALL_MS, BusyHost, figure_profile, keyset, start_sim
 from tests.e2e.test_safety import _run
@@ -146,3 +147,65 @@ def test_a_late_host_is_still_a_stall_that_says_check_machine_load(tmp_path):
         result, _ = _run(profile, sim, tmp_path, source=BusyHost(profile, at_poll=30))
         assert result.event == "stall", result.message
         assert result.message.endswith("check machine load")
+
+
+def _wheel_mode(s):
+    # Switched to velocity (wheel) mode behind the run's back: it ignores its goals and spins.
+    s.poke(4, "operating_mode", 1)
+    s.poke(4, "goal_velocity", 200)
+
+
+def _blocked(s):
+    s.inject("blocked", servo_id=4)
+
+
+@pytest.mark.parametrize(("fault", "event", "safety"), [
+    (_wheel_mode, "out_of_limits", ""),
+    (_blocked, "tracking", "tracking_error_deg = 3.0\ntracking_timeout_ms = 300"),
+])
+def test_a_runaway_servo_goes_limp_under_hold_while_the_rest_hold(tmp_path, fault, event, safety):
+    # Under `hold` the servo the stop is about kept torque on: a wheel-mode servo went on
+    # spinning past its limits after the stop. Now it alone is switched off, and read back.
+    profile = _profile(tmp_path, safety, on_fault="hold")
+    with start_sim(profile) as sim:
+        result, perf = _run(profile, sim, tmp_path, during=fault, after_s=0.5)
+        assert result.event == event and result.action == "hold", result.message
+        assert perf.stop["stop"] == event and perf.stop["message"] == result.message
+        assert result.offending == ("l_shoulder_pitch",)
+        assert result.torque_off_read == ("l_shoulder_pitch",)
+        assert result.message.endswith("; bus 'body' servo 4 (l_shoulder_pitch) switched off "
+                                       "whatever the torque policy, read back off")
+        torque = _torque(sim, profile)
+        assert torque.pop(4) == 0 and set(torque.values()) == {1}
+        sim.clear_faults()
+        stopped = sim.peek(4, "present_position")
+        time.sleep(0.5)
+        assert abs(sim.peek(4, "present_position") - stopped) < 50  # coasting, not spinning
+    assert "; torque hold on the others. " in summary(result)
+
+
+def test_a_profile_may_switch_the_whole_figure_off_for_one_event(tmp_path):
+    profile = _profile(tmp_path, '[safety.on_event]\nout_of_limits = "torque_off"',
+                       on_fault="hold")
+    assert profile.safety.action_for("out_of_limits") == "torque_off"
+    assert profile.safety.action_for("stall") == "hold"
+    with start_sim(profile) as sim:
+        result, _ = _run(profile, sim, tmp_path, during=_wheel_mode, after_s=0.5)
+        assert result.event == "out_of_limits" and result.action == "torque_off"
+        assert result.torque_off_read == profile.servo_arrays.names
+        assert set(_torque(sim, profile).values()) == {0}
+
+
+def test_torque_off_confirmed_by_read_back_despite_late_write_replies(tmp_path):
+    # The servo's replies come 0.3 s late, after the reply timeout: its torque off write
+    # is not confirmed, but the servo did switch off; the read-back waits long enough to
+    # hear it say so, and the stop says what was read, not "did not reach".
+    profile = figure_profile(tmp_path, on_fault="torque_off")
+    with start_sim(profile) as sim:
+        result, _ = _run(profile, sim, tmp_path,
+                         during=lambda s: s.inject("delay_reply", servo_id=1, delay_s=0.3))
+        assert result.event == "servo_late" and result.action == "torque_off", result.message
+        assert result.torque_off_failed == ()
+        assert "did not reach" not in result.message and "may still be on" not in result.message
+        assert "; torque off, read back off on every servo. " in summary(result)
+        assert set(_torque(sim, profile).values()) == {0}

@@ -64,12 +64,31 @@ def test_servo_hardware_error_stops_under_on_fault(tmp_path, on_fault):
                             during=lambda s: s.inject("hardware_error", servo_id=6,
                                                       kind="overload"))
         assert result.event == "fault" and result.action == on_fault
-        assert "servo 6 (l_elbow): overload" in result.message
+        assert "servo 6 (l_elbow): overload, torque read off" in result.message
         assert perf.stop["stop"] == "fault" and len(perf.ticks) > 5
         torque = {s.id: sim.peek(s.id, "torque_enable") for s in profile.servos}
         assert torque[6] == 0  # the servo cut its own torque
         others = {v for i, v in torque.items() if i != 6}
         assert others == ({1} if on_fault == "hold" else {0})
+
+
+def test_an_input_voltage_error_says_torque_is_still_on_and_the_stop_switches_it_off(tmp_path):
+    # The default Shutdown mask (overload, overheating) does not cut torque for an input
+    # voltage error: the message says what the read found, not "the servo cut its torque";
+    # the stop then switches that servo off (read back), the rest hold.
+    profile = figure_profile(tmp_path, on_fault="hold")
+    with start_sim(profile) as sim:
+        result, _ = _run(profile, sim, tmp_path,
+                         during=lambda s: s.inject("hardware_error", servo_id=6,
+                                                   kind="input_voltage"))
+        assert result.event == "fault" and result.action == "hold", result.message
+        assert ("servo 6 (l_elbow): input_voltage, torque read still on (its shutdown mask "
+                "does not cut torque for this error)") in result.message
+        assert "cut its torque" not in result.message
+        assert result.message.endswith("; bus 'body' servo 6 (l_elbow) switched off whatever "
+                                       "the torque policy, read back off")
+        torque = {s.id: sim.peek(s.id, "torque_enable") for s in profile.servos}
+        assert torque.pop(6) == 0 and set(torque.values()) == {1}
 
 
 def test_loop_stall_stops_under_on_fault(tmp_path):
@@ -159,7 +178,7 @@ def test_ctrl_c_stops_the_command_cleanly(tmp_path, on_fault):
                 child.kill()
                 child.wait()
         assert child.returncode == 130, err
-        assert f"interrupt: interrupted (Ctrl-C); {torque_text(on_fault)}" in out
+        assert f"interrupt: interrupted (Ctrl-C); {torque_text(on_fault, read_back=True)}." in out
         perf = read_performance(record)
         assert perf.stop["stop"] == "interrupt" and len(perf.ticks) >= 29
         assert _torque(sim, profile) == ({1} if on_fault == "hold" else {0})
@@ -211,8 +230,8 @@ def test_a_servo_unplugged_mid_run_ends_the_run_naming_it(tmp_path, on_fault):
         else:
             # The unplugged servo cannot be told; every other one is, and the stop says so.
             assert result.torque_off_failed == ("jaw",)
-            assert ("torque off did not reach bus 'body' servo 3 (jaw) (torque may still be on)"
-                    in result.message)
+            assert ("torque off went to bus 'body' servo 3 (jaw), but no reply to the "
+                    "read-back (torque may still be on)" in result.message)
             assert torque.pop(3) == 1 and set(torque.values()) == {0}
 
 

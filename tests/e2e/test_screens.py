@@ -105,7 +105,7 @@ def test_q_quits_a_performance_whose_input_is_not_the_keyboard(tmp_path, figure)
         screen = Screen(cmd, master)
         try:
             screen.wait("runs until you stop it: q or Ctrl-C")
-            screen.press(b"q", "interrupt: q pressed; torque off.")
+            screen.press(b"q", "interrupt: q pressed; torque off, read back off on every servo.")
             code = cmd.finish()
         finally:
             cmd.kill()
@@ -123,7 +123,7 @@ def test_a_log_gets_the_keys_once_and_a_duration_says_when_it_stops(tmp_path, fi
     lines = cmd.stdout.splitlines()
     legend = [line for line in lines if "stops after 1.5 s" in line]
     assert legend == ["stops after 1.5 s (Ctrl-C sooner)"]  # no tty: no q; a script's no e-stop
-    assert lines[-1].startswith("exit: ran its 1.5 s; torque off.")
+    assert lines[-1].startswith("exit: ran its 1.5 s; torque off, read back off on every servo.")
     assert len([line for line in lines if line.startswith("exit:")]) == 1
 
 
