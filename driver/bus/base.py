@@ -388,21 +388,29 @@ class ServoBus:
         return positions
 
     def read_torque(self, ids: Sequence[int] | None = None) -> dict[int, bool]:
-        """Torque Enable of `ids` (default all) as read back, by one sync read whose replies
-        get `READBACK_SLACK_MS` more than a tick's (a servo the read misses gets unicast
-        retries, as any read's); a servo that gave no reply is left out."""
+        """Torque Enable of `ids` (default all) as read back, servo by servo, each reply given
+        `READBACK_SLACK_MS` more than a tick's (with the usual retries); a servo that gave
+        no reply is left out. Unicast, not a sync read: in a sync read each servo answers
+        after the one before it, so late servos add up, and the read-back is for a stop,
+        when a few round trips cost nothing."""
         ids = self._ids(ids)
-        reg = self.table["torque_enable"]
+        got = {}
         with self._lock:
             self._require_connected()
             port = self._link.port
             slack_ms = port.slack_ms
             port.slack_ms = max(slack_ms, READBACK_SLACK_MS)
             try:
-                got, _ = self._link.sync_read(reg.address, reg.size, ids)
+                for servo_id in ids:
+                    try:
+                        got[servo_id] = bool(self._read_register(servo_id, "torque_enable"))
+                    except PortError:
+                        raise
+                    except BusError:  # silent, or refusing: not known
+                        continue
             finally:
                 port.slack_ms = slack_ms
-        return {i: bool(self.table.decode("torque_enable", got[i][0])) for i in got}
+        return got
 
     # ----------------------------------------------------------------- on request
 
