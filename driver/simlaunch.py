@@ -32,6 +32,18 @@ from collections.abc import Iterator
 
 from driver.errors import PortError
 
+
+def configured_registers(profile, bus_name: str) -> dict[int, dict[str, int]]:
+    """{servo id: {register: value}} a simulated figure's servos hold as `configure` leaves a
+    real one: their own position limits are the profile's range. (Every other setting the
+    connect check looks at is right at the simulator's power-on values already.)"""
+    from driver.protocols import get_protocol
+
+    low, high = get_protocol(profile.bus(bus_name).protocol).limit_registers
+    return {s.id: {low: s.tick_limits[0], high: s.tick_limits[1]}
+            for s in profile.servos if s.bus == bus_name}
+
+
 #: How ``sim serve`` starts the line saying it could not raise its priority.
 PRIORITY_NOTE = "spatialkey sim: the simulator runs at "
 START_TIMEOUT_S = 30.0  # a cold interpreter on a loaded machine can be slow

@@ -64,6 +64,15 @@ BITS_PER_BYTE = 10  # start, 8 data, stop
 # Protocol 1.0 settings reply comes whole about 3 times in 4.
 SETTINGS_TRIES = 8
 _CORRUPT = object()  # `_read_again`: every reply came corrupted
+#: How much longer than a tick's reads a torque read-back waits for replies (`read_torque`):
+#: a stop confirms what it did, and a servo answering late (a busy line, a slow adapter)
+#: has still done it.
+READBACK_SLACK_MS = 500.0
+#: A hardware error's torque, as the same feedback read found it: a servo cuts its torque
+#: only for the errors its Shutdown mask (Feetech: Unloading Condition) names.
+_TORQUE_AS_READ = {True: ", torque read still on (its shutdown mask does not cut torque "
+                         "for this error)",
+                   False: ", torque read off", None: " (torque not read)"}
 
 
 @dataclass(frozen=True)
@@ -372,10 +381,11 @@ class ServoBus:
                                         for n in self.table.fault_names(bits)))
             detail = "; ".join(f"servo {i} ({self.servo_name(i)}): "
                                f"{', '.join(self.table.fault_names(b)) or hex(b)}"
+                               f"{_TORQUE_AS_READ[feedback[i].torque_on]}"
                                for i, b in sorted(faults.items()))
             raise FeedbackFault(
-                f"hardware error latched ({detail}); the servo has cut its torque. Remove the "
-                f"cause (load, heat, supply voltage), then {self.CLEAR_FAULT}",
+                f"hardware error latched ({detail}). Remove the cause (load, heat, supply "
+                f"voltage), then {self.CLEAR_FAULT}",
                 bus=self.name, faults=faults, names=names, feedback=feedback)
         return feedback
 
@@ -391,6 +401,31 @@ class ServoBus:
         if missing:
             raise self._timeout(missing, positions)
         return positions
+
+    def read_torque(self, ids: Sequence[int] | None = None) -> dict[int, bool]:
+        """Torque Enable of `ids` (default all) as read back, servo by servo, each reply given
+        `READBACK_SLACK_MS` more than a tick's (with the usual retries); a servo that gave
+        no reply is left out. Unicast, not a sync read: in a sync read each servo answers
+        after the one before it, so late servos add up, and the read-back is for a stop,
+        when a few round trips cost nothing."""
+        ids = self._ids(ids)
+        got = {}
+        with self._lock:
+            self._require_connected()
+            port = self._link.port
+            slack_ms = port.slack_ms
+            port.slack_ms = max(slack_ms, READBACK_SLACK_MS)
+            try:
+                for servo_id in ids:
+                    try:
+                        got[servo_id] = bool(self._read_register(servo_id, "torque_enable"))
+                    except PortError:
+                        raise
+                    except BusError:  # silent, or refusing: not known
+                        continue
+            finally:
+                port.slack_ms = slack_ms
+        return got
 
     # ----------------------------------------------------------------- on request
 

@@ -30,7 +30,6 @@ import time
 
 from driver import signals
 from driver.cli.scan import PROTOCOL_CHOICES
-from driver.protocols import get_protocol
 
 _SERVO = re.compile(r"^\s*(\d+)\s*:\s*([^@\s]+)\s*(?:@\s*(\d+)\s*)?$")
 _DEG = re.compile(r"^([+-]?(?:\d+(?:\.\d*)?|\.\d+))deg$")
@@ -163,6 +162,7 @@ def bus_configs(args) -> list[tuple[str, str, list, int | None, dict[int, int],
         if args.protocol or args.servo or args.baud is not None:
             raise ValueError("give either a PROFILE or --protocol/--servo/--baud, not both")
         from driver.profile import load_profile
+        from driver.simlaunch import configured_registers
 
         profile = load_profile(args.profile)
         configs = []
@@ -174,12 +174,10 @@ def bus_configs(args) -> list[tuple[str, str, list, int | None, dict[int, int],
                                 {}))
                 continue
             # The figure starts at rest in its zero pose, as if posed there before power-up,
-            # and set up as `configure` leaves it: its own position limits the profile's range.
-            low, high = get_protocol(b.protocol).limit_registers
+            # and set up as `configure` leaves it.
             configs.append((b.name, b.protocol, [(s.id, s.model) for s in servos], b.baudrate,
                             {s.id: s.zero_ticks for s in servos},
-                            {s.id: {low: s.tick_limits[0], high: s.tick_limits[1]}
-                             for s in servos}))
+                            configured_registers(profile, b.name)))
         return configs
     if not args.protocol or not args.servo:
         raise ValueError("give a rig PROFILE, or --protocol and at least one --servo ID:MODEL")

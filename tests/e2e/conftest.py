@@ -16,6 +16,7 @@ from driver.input.devices import FakeClock
 from driver.kinematics import joint_rotation
 from driver.profile import load_profile
 from driver.session import input_config
+from driver.simlaunch import configured_registers
 from sim import SimulatedBus, running_buses
 from spatialkey import KeyframeSet
 
@@ -78,9 +79,14 @@ def rig_bus(profile, sim: SimulatedBus) -> RigBus:
 
 
 def start_sim(profile) -> SimulatedBus:
+    """The profile's one bus, simulated and set up as `configure` leaves it (as --sim's)."""
     (bus,) = profile.buses
-    return SimulatedBus(bus.protocol, {s.id: s.model for s in profile.servos},
-                        baudrate=bus.baudrate, name=bus.name).start()
+    sim = SimulatedBus(bus.protocol, {s.id: s.model for s in profile.servos},
+                       baudrate=bus.baudrate, name=bus.name).start()
+    for servo_id, values in configured_registers(profile, bus.name).items():
+        for field, value in values.items():
+            sim.poke(servo_id, field, value)
+    return sim
 
 
 def keyset(profile, joints=None, poses=POSES) -> KeyframeSet:

@@ -404,11 +404,11 @@ def test_an_edit_the_disk_refuses_is_refused_and_teach_goes_on(tmp_path, monkeyp
     write = spatialkey.files.atomic_write_text
     on_disk = []  # the file as each save finds it
 
-    def full_disk_at_times(path, text):  # the 2nd and 4th save meet a full disk
+    def full_disk_at_times(path, text, **options):  # the 2nd and 4th save meet a full disk
         on_disk.append(Path(path).read_bytes() if Path(path).exists() else None)
         if len(on_disk) in (2, 4):
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        write(path, text)
+        write(path, text, **options)
 
     monkeypatch.setattr(spatialkey.files, "atomic_write_text", full_disk_at_times)
     with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
