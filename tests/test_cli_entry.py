@@ -27,6 +27,16 @@ def test_console_module_runs():
     assert out.stdout.startswith("spatialkey ")
 
 
+def test_building_the_parser_leaves_numpy_and_scipy_unimported():
+    # `spatialkey --help` and every `--sim` child build the whole parser: numpy and scipy
+    # (about half a second on a busy machine) load in the handlers that use them.
+    check = ("import sys; from driver.cli import build_parser; build_parser(); "
+             "print(sorted(m for m in ('numpy', 'scipy', 'numba') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
+
+
 def test_warnings_print_as_one_line_naming_the_command(tmp_path, capsys):
     import warnings
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import json
 import os
 import sys
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from spatialkey.rbf import FLAT_SPREAD, LinearRBF
+if TYPE_CHECKING:  # numpy and the core load in the handlers: `spatialkey --help` stays fast
+    import numpy as np
 
 
 def register(sub) -> None:
@@ -46,12 +46,16 @@ def register(sub) -> None:
 
 
 def _cursors(coords: list[float]) -> np.ndarray:
+    import numpy as np
+
     if len(coords) % 3:
         raise ValueError(f"cursor positions come in threes (X Y Z); got {len(coords)} numbers")
     return np.asarray(coords, dtype=float).reshape(-1, 3)
 
 
 def _pose(args) -> int:
+    import numpy as np
+
     from spatialkey import KeyframeSet
 
     ks = KeyframeSet.load(args.keyfile)
@@ -115,6 +119,10 @@ def off_plane(ks) -> tuple[float, float]:
     direction, at each key and the keys' mean: swing, the most a key's weight changes per
     that step (central differences); gap, the most a key's weight differs from the weights
     of the keys pressed flat along it (which are mirrored about it)."""
+    import numpy as np
+
+    from spatialkey.rbf import LinearRBF
+
     layout = ks.layout()
     cursors = np.stack([k.cursor for k in ks.keys])
     mean = cursors.mean(axis=0)
@@ -137,6 +145,10 @@ def layout_lines(ks) -> list[str]:
     the pose swings there. Two stronger lines follow from what is measured, not from the
     spread: the pose swings hard off it (`SWING_HARD`), or it is all but mirrored about it
     (`MIRRORED_GAP`)."""
+    import numpy as np
+
+    from spatialkey.rbf import FLAT_SPREAD
+
     layout = ks.layout()
     spans = {0: "a point (one key: a constant pose)", 1: "a line", 2: "a plane",
              3: "all three dimensions"}
@@ -204,4 +216,6 @@ def _vec(v) -> str:
 
 def rotation_angle_deg(r: np.ndarray) -> float:
     """The rotation's angle about its axis, in degrees."""
+    import numpy as np
+
     return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1) / 2, -1.0, 1.0))))

@@ -5,8 +5,6 @@ from __future__ import annotations
 import contextlib
 import sys
 
-import numpy as np
-
 from driver import realtime
 
 
@@ -44,6 +42,8 @@ class PageCursor:
     def __init__(self, slot, box, layer: int = 0):
         self.slot, self.layer = slot, layer
         self.description = f"the stage's cursor handle of layer {layer}"
+        import numpy as np
+
         self.rest = (np.asarray(box[0]) + np.asarray(box[1])) / 2
 
     def poll(self, now_s: float):
