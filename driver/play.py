@@ -1,10 +1,10 @@
 """Playback: a recorded cursor path re-rendered through the CURRENT keys.
 
 A recording keeps the cursor of every layer at every tick, so an edited key
-set re-renders the same performance. Owns `recording_source` (one layer of a
-recording as an input source, time-scaled by ``speed``; also the
+set re-renders the same performance. One layer of a recording as an input source,
+time-scaled by ``speed``, is `driver.input.sources.recording` (also the
 ``recording:FILE[#LAYER]`` input of `perform`, so a second pass can be
-recorded over a first), `recorded_cursors` (the layers of several
+recorded over a first); this owns `recorded_cursors` (the layers of several
 recordings, matched to the key sets given), `recording_notes` (a recording
 made on another profile, layers given in the wrong order, edited keys),
 `servo_tracks` / `export_csv`
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import os
 from collections.abc import Sequence
 
@@ -25,50 +24,12 @@ import numpy as np
 
 from driver import safety
 from driver.errors import InputError
-from driver.input import PathSource, mapping, script_path
+from driver.input import mapping
+from driver.input.sources.recording import check_speed, recording_settings
 from driver.rig import Rig, Ticker
 from driver.session import playback_config
 from spatialkey.files import atomic_write_text
 from spatialkey.performance import Performance, file_sha256, read_performance, servo_key
-
-
-def check_speed(speed: float) -> float:
-    """A playback speed factor: positive and finite (0 would never end, < 0 runs backwards)."""
-    if not 0 < speed < math.inf:
-        raise InputError(f"--speed must be a positive number (0.5 = half speed, 2 = twice as "
-                         f"fast), got {speed!r}")
-    return speed
-
-
-def recording_settings(config):
-    """The input settings a recording's cursors are mapped through when played (a path
-    source's: no deadzone or rate, only the box), live and by `servo_tracks` alike."""
-    return config.settings_for("script")
-
-
-def recording_source(perf: Performance, layer: int, config, clock, speed: float = 1.0):
-    """Layer `layer` of a recording as an input source, ``speed`` times as fast."""
-    check_speed(speed)
-    if not 0 <= layer < len(perf.header.layers):
-        raise InputError(f"{perf.path}: has {len(perf.header.layers)} layer(s) "
-                         f"(0..{len(perf.header.layers) - 1}); there is no layer {layer}")
-    if not perf.ticks:
-        raise InputError(f"{perf.path}: the recording has no ticks to play")
-    t = perf.times_s / speed
-    t, keep = np.unique(t, return_index=True)  # script_path needs increasing times
-    xyz = perf.cursor_path(layer)[keep]
-    buttons = np.array([tk.buttons[layer] for tk in perf.ticks])[keep]
-    return PathSource(recording_settings(config), clock, script_path(t - t[0], xyz, buttons),
-                      "recording", f"recording {perf.path} layer "
-                      f"{perf.header.layers[layer].name!r}", float(t[-1] - t[0]))
-
-
-def parse_recording_spec(arg: str) -> tuple[str, int]:
-    """``FILE`` or ``FILE#N`` (layer N, default 0) of a ``recording:`` input."""
-    path, sep, layer = arg.rpartition("#")
-    if sep and layer.isdigit():
-        return path, int(layer)
-    return arg, 0
 
 
 def recorded_cursors(paths: Sequence[str | os.PathLike], n_sets: int):

@@ -83,17 +83,11 @@ def input_config(profile, key_sets: Sequence = ()):
 
 
 def open_input(spec: str | None, profile, clock=time.monotonic, key_sets: Sequence = ()):
-    """An input source: a `driver.input` spec, or ``recording:FILE[#LAYER]``; its cursor
-    box is `cursor_box(profile, key_sets)`."""
-    from driver.input import open_source
-    from driver.play import parse_recording_spec, recording_source
-    from spatialkey.performance import read_performance
+    """An input source (a `driver.input.sources` spec, a recording's included) whose
+    cursor box is `cursor_box(profile, key_sets)`."""
+    from driver.input.sources import open_source
 
-    config = input_config(profile, key_sets)
-    if spec is not None and spec.startswith("recording:"):
-        path, layer = parse_recording_spec(spec.removeprefix("recording:"))
-        return recording_source(read_performance(path), layer, config, clock)
-    return open_source(spec, config, clock)
+    return open_source(spec, input_config(profile, key_sets), clock)
 
 
 def playback_box(profile, keyframe_sets, recorded) -> tuple[np.ndarray, np.ndarray] | None:

@@ -25,11 +25,13 @@ then run `sudo udevadm control --reload-rules && sudo udevadm trigger` and replu
 
 
 def register(sub) -> None:
+    from driver.input import kinds
+
     p = sub.add_parser("devices", help="list HID input devices (3D mice, joysticks, gamepads)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--watch", metavar="SPEC",
-                   help="show the cursor from this input (spacemouse, joystick, keyboard, "
-                        "figure8, script:FILE) until Ctrl-C")
+                   help=f"show the cursor from this input ({', '.join(kinds.specs(True))}) "
+                        "until Ctrl-C")
     p.add_argument("--profile", help="rig profile whose [input] and [cursor] tables to use")
     p.add_argument("--seconds", type=float, help="with --watch: stop after this long")
     p.add_argument("--rate-hz", type=float, default=20.0, help="with --watch: lines per second")
@@ -97,13 +99,11 @@ def watch(spec: str, config, seconds: float | None, rate_hz: float, backend=None
     clock = clock or time.monotonic
     sleep = sleep or time.sleep
     try:
-        opened = open_source(spec, config, clock, backend=backend)
+        # A recording is no live input: `devices --watch` has no recording:.
+        opened = open_source(spec, config, clock, backend=backend, live_only=True)
     except InputError as exc:
         # The input's advice is worded for perform and teach, whose option is --input.
-        # A recording is no live input: `devices --watch` has no recording:.
-        raise InputError(str(exc).replace("--input", "--watch").replace(
-            ", script:FILE or recording:FILE[#LAYER] (perform and teach)", " or script:FILE")
-        ) from None
+        raise InputError(str(exc).replace("--input", "--watch")) from None
     with opened as source, (QuitKey() if source.kind != "keyboard"
                             else contextlib.nullcontext()) as keys:
         # q stops the watch as in every live screen: the keyboard input has it as an

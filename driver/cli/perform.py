@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from driver import realtime, signals
+from driver.input import kinds
 from driver.stage import add_view_arguments
 
 
@@ -19,9 +20,8 @@ def register(sub) -> None:
     p.add_argument("profile", metavar="PROFILE", help="rig profile (TOML)")
     p.add_argument("keys", metavar="KEYS", nargs="+", help="keyframe file(s) (JSON), one per layer")
     p.add_argument("--input", action="append", metavar="SPEC",
-                   help="spacemouse | joystick | keyboard | script:FILE | figure8 | "
-                        "recording:FILE[#LAYER] (repeat: one per KEYS); default: the profile's "
-                        "[input] source, else spacemouse")
+                   help=f"{' | '.join(kinds.specs())} (repeat: one per KEYS); default: the "
+                        f"profile's [input] source, else {kinds.DEFAULT}")
     p.add_argument("--record", metavar="OUT.jsonl", help="record the performance (JSON Lines)")
     p.add_argument("--force", action="store_true",
                    help="let --record/--takes replace an existing recording")

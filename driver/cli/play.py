@@ -52,14 +52,13 @@ def _run(args) -> int:
     from driver import signals
     from driver.cli.perform import exit_code, legend, parse_rate, phases, summary
     from driver.input import QuitKey
+    from driver.input.sources.recording import check_speed, recording_source
     from driver.live import Layer, LiveLoop, make_rig
     from driver.play import (
         check_reach,
-        check_speed,
         export_csv,
         recorded_cursors,
         recording_notes,
-        recording_source,
         servo_tracks,
     )
     from driver.profile import load_profile

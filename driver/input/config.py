@@ -11,7 +11,7 @@ table (`with_box`), not from `[input]`.
 Example::
 
     [input]
-    source = "spacemouse"          # spacemouse | joystick | keyboard | figure8 | script:FILE
+    source = "spacemouse"          # a `driver.input.sources` spec: joystick, script:FILE ...
     device = "256f:c62e"           # vendor:product in hex, or a device path
     mode = "rate"                  # rate | position
     speed_box_per_s = 0.5          # rate: box widths per second at full deflection
@@ -46,10 +46,10 @@ from types import MappingProxyType
 from typing import Any
 
 from driver.errors import ProfileError
+from driver.input import kinds
 from driver.input.hid import AXIS_NAMES
 from driver.input.mapping import ACTIONS, MODES, AxisBinding, MapSettings
 
-SOURCES = ("spacemouse", "joystick", "keyboard", "figure8", "script:FILE")
 CURSOR_AXES = "xyz"
 _TOP_KEYS = ("source", "device", "mode", "speed_box_per_s", "stale_after_s", "range_box",
              "deadzone", "expo",
@@ -229,8 +229,11 @@ def parse_input_config(table: Mapping[str, Any] | None, path: str | Path | None)
     out: dict[str, Any] = {"path": where}
     if "source" in table:
         source = _typed(table, "source", str, "input", fail)
-        if source not in SOURCES[:-1] and not (source.startswith("script:") and len(source) > 7):
-            fail("input.source", f"unknown source {source!r}; use one of {', '.join(SOURCES)}")
+        name, _, arg = source.partition(":")
+        kind = kinds.kinds().get(name)
+        if kind is None or not kind.accepts(arg):
+            fail("input.source", f"unknown source {source!r}; use one of "
+                                 f"{', '.join(kinds.specs())}")
         out["source"] = source
     if "device" in table:
         out["device"] = _typed(table, "device", str, "input", fail)
