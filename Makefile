@@ -1,5 +1,5 @@
 # make demo: the main job on the built-in simulated rig, no hardware.
-# make test: lint and the whole test suite, against the simulated bus.
+# make test: lint, the import contracts and the whole test suite, against the simulated bus.
 # Both create .venv and install what they need first.
 PYTHON ?= python3
 VENV := .venv
@@ -20,6 +20,7 @@ demo: $(STAMP)
 
 test: $(STAMP) browser
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest -q
 
 # The stage's browser tests need a headless Chromium (Debian's package, never a downloaded
