@@ -1,6 +1,7 @@
 # make demo: the main job on the built-in simulated rig, no hardware.
-# make test: lint, the import contracts and the whole test suite, against the simulated bus.
-# Both create .venv and install what they need first.
+# make test: make lint, then the whole test suite, against the simulated bus.
+# make lint: ruff, the import contracts (lint-imports) and the type checker (mypy).
+# Each creates .venv and installs what it needs first.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -18,9 +19,7 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/spatialkey demo
 
-test: $(STAMP) browser
-	$(BIN)/ruff check .
-	$(BIN)/lint-imports --no-cache
+test: lint browser
 	$(BIN)/python -m pytest -q
 
 # The stage's browser tests need a headless Chromium (Debian's package, never a downloaded
@@ -35,6 +34,8 @@ browser:
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/lint-imports --no-cache
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	$(BIN)/spatialkey bench

@@ -29,6 +29,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -43,6 +44,10 @@ from driver.errors import (
 from driver.rig import Rig, Ticker
 from driver.status import LayerStatus, ServoStatus, Snapshot, StatusView, nearest_weights
 from spatialkey.performance import servo_key
+
+if TYPE_CHECKING:
+    from driver.input.base import CursorSource
+    from spatialkey import KeyframeSet
 
 #: Tick statistics cover the last this many ticks (11 minutes at 100 Hz).
 STATS_WINDOW = 1 << 16
@@ -80,9 +85,9 @@ class Layer:
     """One keyframe set of a performance and the input that drives its cursor."""
 
     name: str
-    keys: object  # spatialkey.KeyframeSet
+    keys: KeyframeSet
     keys_path: str
-    source: object  # driver.input.InputSource (poll(now_s) -> InputState)
+    source: CursorSource  # poll(now_s) -> InputState
     input_spec: str
 
 

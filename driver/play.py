@@ -19,6 +19,7 @@ import csv
 import io
 import os
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -30,6 +31,9 @@ from driver.rig import Rig, Ticker
 from driver.session import playback_config
 from spatialkey.files import atomic_write_text
 from spatialkey.performance import Performance, file_sha256, read_performance, servo_key
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 
 def recorded_cursors(paths: Sequence[str | os.PathLike], n_sets: int):
@@ -53,7 +57,8 @@ def recorded_cursors(paths: Sequence[str | os.PathLike], n_sets: int):
     return layers
 
 
-def recording_notes(profile, keys_paths: Sequence[str], keyframe_sets, recorded) -> list[str]:
+def recording_notes(profile: Profile, keys_paths: Sequence[str], keyframe_sets,
+                    recorded) -> list[str]:
     """What a performer should know before `recorded` (from `recorded_cursors`) drives the
     key sets loaded from `keys_paths` on `profile`: ``warning: ...`` for a recording made on another
     profile or a layer recorded for other joints (KEYS given in the wrong order), ``note:
@@ -113,7 +118,7 @@ def check_reach(rig: Rig, keys_paths: Sequence[str], recorded) -> None:
                          f"the take. Nothing was played; {fix}")
 
 
-def servo_tracks(profile, keyframe_sets, recorded, speed: float = 1.0,
+def servo_tracks(profile: Profile, keyframe_sets, recorded, speed: float = 1.0,
                  keys_paths: Sequence[str] | None = None):
     """(t (T,), angles_deg (T, N)) the current keys give along the recorded cursors,
     limited and speed-clamped as the live loop would, starting at the first pose.
@@ -161,7 +166,7 @@ def export_csv(path: str | os.PathLike, servo_names: Sequence[str], t_s: np.ndar
     atomic_write_text(path, buf.getvalue())
 
 
-def tracking_errors_deg(profile, perf: Performance) -> tuple[np.ndarray, np.ndarray]:
+def tracking_errors_deg(profile: Profile, perf: Performance) -> tuple[np.ndarray, np.ndarray]:
     """(t (T,), |last goal − present| in degrees (T, N), NaN for servos not read) at each
     feedback tick.
 
@@ -177,7 +182,7 @@ def tracking_errors_deg(profile, perf: Performance) -> tuple[np.ndarray, np.ndar
     return t, np.abs(rows.reshape(-1, len(keys))) / per_deg
 
 
-def goal_difference_deg(profile, reference: Performance, other: Performance) -> np.ndarray:
+def goal_difference_deg(profile: Profile, reference: Performance, other: Performance) -> np.ndarray:
     """|goal of `other` − goal of `reference` at the same time| in degrees (T, N): how
     closely a playback reproduced a recording (time-interpolated; ticks need not align)."""
     keys = [servo_key(s.bus, s.id) for s in profile.servos]

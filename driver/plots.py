@@ -11,10 +11,14 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from spatialkey.performance import Performance, servo_key
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 RAMP_S = 1.0  # the bumpless start's ramp is over by then: the steady figures start here
 
@@ -73,7 +77,8 @@ def _ramp(ax, settle_s: float, text: str = "start ramp") -> None:
             bbox={"facecolor": "0.85", "edgecolor": "none", "pad": 1})
 
 
-def goal_vs_present(path: str | os.PathLike, profile, perfs: Sequence[tuple[str, Performance]],
+def goal_vs_present(path: str | os.PathLike, profile: Profile,
+                    perfs: Sequence[tuple[str, Performance]],
                     title: str = "", settle_s: float = RAMP_S) -> None:
     """Did each servo go where the performance sent it? One panel per servo, on its own
     scale: the goal every tick (line) and the present angle read back (dots) of the first
@@ -136,7 +141,7 @@ def goal_vs_present(path: str | os.PathLike, profile, perfs: Sequence[tuple[str,
     plt.close(fig)
 
 
-def tracking_error(path: str | os.PathLike, profile, perf: Performance, title: str = "",
+def tracking_error(path: str | os.PathLike, profile: Profile, perf: Performance, title: str = "",
                    settle_s: float = RAMP_S) -> None:
     """How far behind its goal is each servo? |last goal − present| at each feedback
     read after the start ramp: p95 and max per servo as bars (left), and the worst servo's

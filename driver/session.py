@@ -12,6 +12,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,9 +20,12 @@ from driver import __version__
 from driver.rig import Rig
 from spatialkey.performance import servo_key
 
+if TYPE_CHECKING:
+    from driver.profile import Profile
+
 
 @contextlib.contextmanager
-def connected_rig(profile, *, sim: bool = False, control=None,
+def connected_rig(profile: Profile, *, sim: bool = False, control=None,
                   say: Callable[[str], None] | None = None):
     """(profile, connected RigBus); with `sim`, against a simulator child for the profile,
     listening on the control socket `control` (a path) if given. `say` is told each phase
@@ -51,7 +55,7 @@ class CursorBoxWarning(UserWarning):
     """Keys lie outside the profile's cursor box: the cursor can never reach them."""
 
 
-def cursor_box(profile, key_sets: Sequence = ()) -> tuple[np.ndarray, np.ndarray] | None:
+def cursor_box(profile: Profile, key_sets: Sequence = ()) -> tuple[np.ndarray, np.ndarray] | None:
     """The box the cursor is kept in: the profile's [cursor] box, else the bounding box of
     the keys of `key_sets` (KeyframeSets), padded by KEYS_BOX_PAD of its largest side on
     every side, else None (the input's default -1..1). Warns (CursorBoxWarning) naming
@@ -74,7 +78,7 @@ def cursor_box(profile, key_sets: Sequence = ()) -> tuple[np.ndarray, np.ndarray
     return lo - pad, hi + pad
 
 
-def input_config(profile, key_sets: Sequence = ()):
+def input_config(profile: Profile, key_sets: Sequence = ()):
     """The profile's [input] settings, with the cursor box of `cursor_box`."""
     from driver.input.config import parse_input_config
 
@@ -82,7 +86,7 @@ def input_config(profile, key_sets: Sequence = ()):
         cursor_box(profile, key_sets))
 
 
-def open_input(spec: str | None, profile, clock=time.monotonic, key_sets: Sequence = ()):
+def open_input(spec: str | None, profile: Profile, clock=time.monotonic, key_sets: Sequence = ()):
     """An input source (a `driver.input.sources` spec, a recording's included) whose
     cursor box is `cursor_box(profile, key_sets)`."""
     from driver.input.sources import open_source
@@ -90,7 +94,7 @@ def open_input(spec: str | None, profile, clock=time.monotonic, key_sets: Sequen
     return open_source(spec, input_config(profile, key_sets), clock)
 
 
-def playback_box(profile, keyframe_sets, recorded) -> tuple[np.ndarray, np.ndarray] | None:
+def playback_box(profile: Profile, keyframe_sets, recorded) -> tuple[np.ndarray, np.ndarray] | None:
     """The cursor box a playback clamps to: the profile's [cursor] box if it has one (as
     `perform` did), else one around the keys (`cursor_box`) and every recorded
     cursor, so a path recorded around keys since edited is still played as recorded."""
@@ -104,7 +108,7 @@ def playback_box(profile, keyframe_sets, recorded) -> tuple[np.ndarray, np.ndarr
             np.fmax(box[1], np.fmax.reduce(path, axis=0)))
 
 
-def playback_config(profile, keyframe_sets, recorded):
+def playback_config(profile: Profile, keyframe_sets, recorded):
     """The input settings a playback's recording sources map through (`input_config`
     with `playback_box`'s box): the live `play` and its `--export` clamp the recorded
     cursors with these, so both render the same goals."""
@@ -120,7 +124,7 @@ def layer_name(keys_path: str, taken: Sequence[str]) -> str:
     return stem
 
 
-def recording_header(profile, layers: Sequence, rate_hz: float | None):
+def recording_header(profile: Profile, layers: Sequence, rate_hz: float | None):
     """The header of a recording of a run of `layers` (`driver.live.Layer`s)."""
     from spatialkey.performance import RecordedLayer, file_sha256, new_header
 

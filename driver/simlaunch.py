@@ -29,8 +29,12 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 from driver.errors import PortError
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 #: How ``sim serve`` starts the line saying it could not raise its priority.
 PRIORITY_NOTE = "spatialkey sim: the simulator runs at "
@@ -39,7 +43,7 @@ STOP_TIMEOUT_S = 5.0
 
 
 @contextlib.contextmanager
-def simulated_ports(profile, timeout_s: float = START_TIMEOUT_S, *,
+def simulated_ports(profile: Profile, timeout_s: float = START_TIMEOUT_S, *,
                     control: str | os.PathLike | None = None,
                     priority: str = "auto") -> Iterator:
     """The profile with every bus's port replaced by a simulator pty, while the

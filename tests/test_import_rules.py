@@ -49,3 +49,4 @@ def test_the_check_sees_imports_inside_functions_and_skips_our_own(tmp_path):
     (tmp_path / "pkg" / "m.py").write_text(
         "import os\nfrom . import n\nimport pkg.n\n\ndef f():\n    from rich import text\n")
     assert outside_imports("pkg", tmp_path) == {"rich": ["pkg/m.py:6"]}
+

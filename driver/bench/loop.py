@@ -54,8 +54,12 @@ import struct
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 NAME = "loop"
 TITLE = ("Live loop: --rate max vs the wire at 1 Mbps; jitter at 200 Hz; input report → "
@@ -87,7 +91,7 @@ def _profile(folder: Path, n_servos: int):
     return load_profile(path)
 
 
-def _keys(profile):
+def _keys(profile: Profile):
     """Six keys at the corners and centre of the cursor box, each joint at its own angles."""
     from driver.kinematics import joint_rotation
     from spatialkey import KeyframeSet
@@ -155,7 +159,7 @@ def _latencies_ms(report_s, polls, changed, writes_s) -> np.ndarray:
     return np.array(out) * 1e3
 
 
-def _run_fixed(profile, keys, duration_s: float, priority: str) -> dict:
+def _run_fixed(profile: Profile, keys, duration_s: float, priority: str) -> dict:
     """A FIXED_HZ run: its write jitter, on the host and on the simulator's wire."""
     from driver.bench._wiretap import TappedBus
     from driver.bus import RigBus
@@ -191,7 +195,7 @@ def _run_fixed(profile, keys, duration_s: float, priority: str) -> dict:
             "event": result.event}
 
 
-def _run_max(profile, keys, duration_s: float, with_input: bool,
+def _run_max(profile: Profile, keys, duration_s: float, with_input: bool,
              feedback_group: int | None = None, priority: str = "auto") -> dict:
     from driver.bench._wiretap import TappedBus
     from driver.bus import RigBus
@@ -249,7 +253,7 @@ def _run_max(profile, keys, duration_s: float, with_input: bool,
     return out
 
 
-def _run_lerobot(profile, keys, duration_s: float) -> dict:
+def _run_lerobot(profile: Profile, keys, duration_s: float) -> dict:
     """LeRobot teleop: every tick read the follower's positions, then write the action."""
     from driver import safety
     from driver.bench._wiretap import TappedBus

@@ -35,6 +35,10 @@ import tempfile
 import time
 from importlib.resources import files
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 NAME = "stage"
 TITLE = "Stage: the loop with --view (and a browser) vs without, same run (ratios)"
@@ -58,7 +62,7 @@ def _profile(folder: Path):
     return load_profile(path)
 
 
-def _run(profile, bus, keys, keys_path: str, rate_hz, duration_s: float, publisher):
+def _run(profile: Profile, bus, keys, keys_path: str, rate_hz, duration_s: float, publisher):
     """One run as ``perform PROFILE KEYS --sim --input figure8 --status off`` makes it."""
     from driver.live import Layer, LiveLoop
     from driver.session import open_input

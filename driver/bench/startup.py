@@ -32,8 +32,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 NAME = "startup"
 TITLE = "Start-up: perform's first goal on the wire, cold (empty JIT cache) and warm; the tick"
@@ -75,7 +79,7 @@ def _first_goals(sim, command: list[str], env: dict) -> tuple[float, float, str]
     return writes[0] - start_s, second, done.stdout + done.stderr
 
 
-def _tick_us(profile, keys, quick: bool) -> tuple[float, float]:
+def _tick_us(profile: Profile, keys, quick: bool) -> tuple[float, float]:
     from driver import safety
     from driver.bench._timing import per_call_us
     from driver.kinematics import servo_angles_deg

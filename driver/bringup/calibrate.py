@@ -19,9 +19,13 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from driver.bringup.lerobot import limits_deg
 from driver.errors import RigError
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 MARGIN_DEG = 2.0
 MIN_RANGE_DEG = 5.0  # less than this was not a joint moved through its range
@@ -133,7 +137,7 @@ def render_rich(cal: Calibration, title: str, footer: str):
     return table
 
 
-def run_calibration(profile, bus, names: Sequence[str], keys, out, *,
+def run_calibration(profile: Profile, bus, names: Sequence[str], keys, out, *,
                     ask_direction: bool = True, poser=None,
                     clock: Callable[[], float] = time.monotonic) -> list[Result]:
     """The three steps on a connected `bus`; `keys` is a `ui.Keys`."""

@@ -12,6 +12,10 @@ A move never leaves the model's position range.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 STEPS_DEG = {",": -1.0, ".": 1.0, "<": -10.0, ">": 10.0}
 SELECT = {"[": -1, "]": 1}
@@ -26,7 +30,7 @@ HELP = ("simulator: [ ] choose the servo to move by hand, , . turn it 1 degree, 
 class Poser:
     help = HELP
 
-    def __init__(self, control, profile, servo_names: Sequence[str]):
+    def __init__(self, control, profile: Profile, servo_names: Sequence[str]):
         if not servo_names:
             raise ValueError("no servos to pose")
         self.control, self.profile = control, profile

@@ -7,6 +7,10 @@ import contextlib
 import sys
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 
 def register(sub) -> None:
@@ -36,7 +40,7 @@ def register(sub) -> None:
     p.set_defaults(func=_run)
 
 
-def servo_names(profile, wanted) -> list[str]:
+def servo_names(profile: Profile, wanted) -> list[str]:
     """Servo names for `wanted` servo or joint names (default every servo), profile order."""
     if not wanted:
         return [s.name for s in profile.servos]
@@ -48,7 +52,7 @@ def servo_names(profile, wanted) -> list[str]:
     return [s.name for s in profile.servos if s.name in names]
 
 
-def port_overrides(profile, specs) -> dict[str, str]:
+def port_overrides(profile: Profile, specs) -> dict[str, str]:
     ports = {}
     for spec in specs:
         bus, sep, port = spec.rpartition("=")
@@ -95,7 +99,7 @@ def _run(args) -> int:
     return apply_edit(edit, yes=args.yes, dry_run=args.dry_run)
 
 
-def _connect(stack, profile, args, names):
+def _connect(stack, profile: Profile, args, names):
     from driver.bus import RigBus
 
     overrides = port_overrides(profile, args.port)

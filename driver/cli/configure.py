@@ -64,7 +64,7 @@ def _run(args) -> int:
         if not _confirm(args.yes, len(todo)):
             print("nothing written")
             return 1
-        touched = {}
+        touched: dict[tuple[str, int], list] = {}
         try:
             while todo:
                 for item in todo:

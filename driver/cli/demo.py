@@ -12,9 +12,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from driver import realtime
 from driver.stage import add_view_arguments
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 PROFILE = Path(__file__).resolve().parents[2] / "hw_profiles" / "dxl_figure.toml"
 SETTLE_S = 1.0  # the start ramp is over by then; tracking figures after it are the steady ones
@@ -124,7 +128,7 @@ def _run(args) -> int:
                     for res in results.values()) else 1
 
 
-def summary_lines(profile, perf, play, result, took_s: float) -> list[str]:
+def summary_lines(profile: Profile, perf, play, result, took_s: float) -> list[str]:
     """The summary block: the perform run's timing and tracking, and how closely the
     playback (`play`) reproduced the recording (`perf`).
 

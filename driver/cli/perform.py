@@ -214,7 +214,8 @@ def legend(sources, duration_s: float | None, takes: bool) -> str:
     if duration_s is not None:
         parts.append(f"stops after {duration_s:g} s ({stop} sooner)")
     elif ends and all(e is not None for e in ends):
-        parts.append(f"stops at the end of its input, {max(ends):.1f} s ({stop} sooner)")
+        end_s = max(e for e in ends if e is not None)
+        parts.append(f"stops at the end of its input, {end_s:.1f} s ({stop} sooner)")
     else:
         parts.append(f"runs until you stop it: {stop}")
     lines = [parts[0]]

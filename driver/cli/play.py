@@ -107,7 +107,7 @@ def _run(args) -> int:
             if quit_key.active:
                 source = quit_key.wrap(source)
             layers.append(Layer(names[-1], kset, path, source, f"recording:{perf.path}#{i}"))
-        total_s = max(la.source.duration_s for la in layers)
+        total_s = max(la.source.duration_s or 0.0 for la in layers)  # each a recording's
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, status=StatusView(args.status),
                         note=lambda: progress(loop.t_s, total_s),
                         legend=legend([la.source for la in layers], None, False),

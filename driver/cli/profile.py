@@ -11,8 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from driver.cli.scan import PROTOCOL_CHOICES
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 
 def register(sub) -> None:
@@ -35,7 +39,7 @@ def register(sub) -> None:
     p.set_defaults(func=_run)
 
 
-def summary(profile) -> dict:
+def summary(profile: Profile) -> dict:
     return {
         "name": profile.name,
         "buses": [{"name": b.name, "protocol": b.protocol, "port": b.port,
@@ -54,7 +58,7 @@ def summary(profile) -> dict:
     }
 
 
-def render(profile) -> str:
+def render(profile: Profile) -> str:
     lines = [f"{profile.name} ({profile.path}): ok"]
     for b in profile.buses:
         lines.append(f"bus {b.name}: {b.protocol} at {b.baudrate} baud on {b.port}")

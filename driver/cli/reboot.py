@@ -13,6 +13,10 @@ status 1 when any servo is left with an error (or silent).
 from __future__ import annotations
 
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 # Protocols without a REBOOT instruction, and what their servos are called.
 _NO_REBOOT = {"feetech-sts": "Feetech STS", "feetech-scs": "Feetech SCS",
@@ -84,13 +88,13 @@ def _run(args) -> int:
     return 1 if failed else 0
 
 
-def _servo_names(profile, names: list[str]) -> list[str]:
+def _servo_names(profile: Profile, names: list[str]) -> list[str]:
     """Servo names for servo or joint names, in profile order; unknown ones are errors."""
     from driver.errors import ProfileError
 
     joints = {j.name: j.servos for j in profile.joints}
     servos = [s.name for s in profile.servos]
-    wanted = set()
+    wanted: set[str] = set()
     for name in names:
         if name not in joints and name not in servos:
             raise ProfileError(f"no servo or joint named {name!r}; servos: {', '.join(servos)}; "
@@ -111,7 +115,7 @@ def _read(rig, names):
     return feedback, [n for n in asked if n not in feedback]
 
 
-def _say(profile, name: str, message: str, error: bool = False) -> None:
+def _say(profile: Profile, name: str, message: str, error: bool = False) -> None:
     servo = profile.servo(name)
     print(f"bus {servo.bus!r} servo {servo.id} ({name}): {message}",
           file=sys.stderr if error else sys.stdout)

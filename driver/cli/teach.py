@@ -6,9 +6,13 @@ import contextlib
 import signal
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from driver import signals
 from driver.stage import add_view_arguments
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 
 def register(sub) -> None:
@@ -97,7 +101,7 @@ def _run(args) -> int:
     return signals.exit_status(stop) if stop else 0
 
 
-def taught_servos(profile, session) -> list[str]:
+def taught_servos(profile: Profile, session) -> list[str]:
     """The servos a hand moves in teach: those of the taught joints, then the root's."""
     names = [s for j in session.taught for s in profile.joint(j).servos]
     return names + [s for s in session.limp if s not in names and s not in session.taught]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -21,6 +22,21 @@ class InputState:
     cursor: np.ndarray  # (3,), inside the cursor box
     buttons: int  # bit n-1 = button n held
     actions: tuple[str, ...]  # bound actions whose button was pressed since the last poll
+
+
+class CursorSource(Protocol):
+    """What the live loop asks of a layer's source: an `InputSource`, or any object that
+    has these (the stage's page cursor, a source with the terminal's q beside it)."""
+
+    kind: str
+    description: str
+
+    @property
+    def duration_s(self) -> float | None: ...
+
+    def poll(self, now_s: float) -> InputState: ...
+
+    def close(self) -> None: ...
 
 
 class InputSource:
@@ -35,7 +51,8 @@ class InputSource:
         self.settings = settings
         self.state = mapping.initial_state(settings)
         self._last_s = clock()
-        self.stats = {"reports": 0, "skipped": 0, "ignored": 0, "stale": 0, "last_error": ""}
+        self.stats: dict[str, Any] = {"reports": 0, "skipped": 0, "ignored": 0, "stale": 0,
+                                      "last_error": ""}
 
     def poll(self, now_s: float) -> InputState:
         raise NotImplementedError

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
@@ -139,7 +139,7 @@ class InputConfig:
     box_min: tuple[float, float, float] = (-1.0, -1.0, -1.0)
     box_max: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
-    def with_box(self, box: tuple[Sequence[float], Sequence[float]] | None) -> InputConfig:
+    def with_box(self, box: tuple[Iterable[float], Iterable[float]] | None) -> InputConfig:
         """A copy clamping the cursor to `box` = (min, max), e.g. `Profile.cursor_box`."""
         if box is None:
             return self
@@ -180,7 +180,8 @@ class InputConfig:
                 gain=1.0 if o.gain is None else o.gain,
                 deadzone=_first(o.deadzone, self.deadzone, d.deadzone),
                 expo=_first(o.expo, self.expo, d.expo)))
-        center = tuple((a + b) / 2 for a, b in zip(self.box_min, self.box_max, strict=True))
+        lo, hi = self.box_min, self.box_max
+        center = ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2)
         return MapSettings(
             mode=_first(self.mode, d.mode), axes=tuple(axes),
             buttons=MappingProxyType(self._bindings(d, buttons)),

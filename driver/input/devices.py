@@ -153,7 +153,7 @@ class HidHandle:
 
     def drain(self) -> list[bytes]:
         """Every report pending now: a reader that takes one per tick builds lag."""
-        out = []
+        out: list[bytes] = []
         while len(out) < MAX_REPORTS_PER_DRAIN:
             report = self.read()
             if not report:

@@ -20,6 +20,10 @@ import socket
 import sys
 import time
 import warnings
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 DEFAULT_PORT = 8080
 #: How often teach reads the servos for the stage (a sync read each time).
@@ -43,7 +47,7 @@ def shown_url(url: str, host: str) -> str:
     return url
 
 
-def make_stage(profile, layers, *, mode: str, host: str = "127.0.0.1", port: int = 0,
+def make_stage(profile: Profile, layers, *, mode: str, host: str = "127.0.0.1", port: int = 0,
                rate_hz=None, tracks=None, sim_control=None):
     """The stage (not started) for `layers` [(name, keys_path)] as the commands open it:
     each layer's cursor box the one its run uses. The bench opens it this way too."""
@@ -67,7 +71,7 @@ def make_stage(profile, layers, *, mode: str, host: str = "127.0.0.1", port: int
                         rate_hz=rate_hz, tracks=tracks, sim_control=sim_control)
 
 
-def open_stage(profile, layers, args, *, mode: str, rate_hz=None, tracks=None,
+def open_stage(profile: Profile, layers, args, *, mode: str, rate_hz=None, tracks=None,
                sim_control=None):
     """Start the stage for `layers` [(name, keys_path)] and print its ``view:`` line."""
     stage = make_stage(profile, layers, mode=mode, host=args.view_host, port=args.view,

@@ -16,10 +16,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from driver.profile import BASE
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 #: Where a joint without `offset` sits in its parent's frame (metres): straight up.
 DEFAULT_OFFSET = (0.0, 0.0, 0.08)
@@ -66,7 +70,7 @@ class Pose:
 class Figure:
     """A profile's skeleton. `pose(angles_deg)` takes servo angles by servo name."""
 
-    def __init__(self, profile, axis_length: float = 0.03):
+    def __init__(self, profile: Profile, axis_length: float = 0.03):
         specs = list(profile.joints)
         names = [j.name for j in specs]
         parent_name = {j.name: (j.parent if j.parent is not None

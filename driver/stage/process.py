@@ -23,10 +23,14 @@ import multiprocessing
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from driver.stage.slot import SERVO_FIELDS, Slot
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 #: Frames a second the stage draws (each takes the slot's newest state), on a fixed
 #: schedule: the issue asks for at least 30 updates a second, and a sleep after each frame
@@ -39,7 +43,7 @@ READY_TIMEOUT_S = 60.0
 class LoopPublisher:
     """Writes a `driver.live.LiveLoop`'s latest state into `slot` (one call per tick)."""
 
-    def __init__(self, slot: Slot, profile):
+    def __init__(self, slot: Slot, profile: Profile):
         self.slot, self.names = slot, tuple(s.name for s in profile.servos)
         self._perm = None
         self._last = [None] * len(self.names)
@@ -86,7 +90,7 @@ class LoopPublisher:
                                stopped=True)
 
 
-def publish_positions(slot: Slot, profile, present: dict, *, command: dict | None = None,
+def publish_positions(slot: Slot, profile: Profile, present: dict, *, command: dict | None = None,
                       torque: dict | None = None, cursor=None, t_s: float = 0.0,
                       ticks: int = 0) -> None:
     """Write a state that is not a live loop's (teach): present ticks by servo name, the
@@ -108,7 +112,8 @@ def publish_positions(slot: Slot, profile, present: dict, *, command: dict | Non
 class StageProcess:
     """The stage for a run, in its own process. A context manager; `url` once started."""
 
-    def __init__(self, profile, layers, *, mode: str, host: str = "127.0.0.1", port: int = 0,
+    def __init__(self, profile: Profile, layers, *, mode: str, host: str = "127.0.0.1",
+                 port: int = 0,
                  boxes=None, rate_hz: float | None = None, sim_control: str | None = None,
                  tracks=None, ring: int | None = None, light: bool = True):
         from driver.live import STATS_WINDOW
@@ -289,7 +294,7 @@ def _make_stage(config: dict, conn):
     return stage, slot
 
 
-def _sim_mover(profile, socket_path: str):
+def _sim_mover(profile: Profile, socket_path: str):
     """Move a simulated servo by hand through the simulator's control channel."""
     from driver.simcontrol import SimControl
 

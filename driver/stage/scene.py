@@ -23,11 +23,15 @@ import html
 import math
 import time
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from driver.stage.geometry import Figure
 from driver.stage.slot import STOPPED, Frame
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 HOT_C = 60.0
 TRACKING_WARN_DEG = 5.0
@@ -88,7 +92,8 @@ class Stage:
     ``light=False`` draws lines and markers as viser's defaults do (world-unit lines,
     full spheres with shadows): only for `spatialkey bench --only stage` to compare."""
 
-    def __init__(self, profile, layers: Sequence, *, host: str = "127.0.0.1", port: int = 0,
+    def __init__(self, profile: Profile, layers: Sequence, *, host: str = "127.0.0.1",
+                 port: int = 0,
                  mode: str = "perform", boxes: Sequence | None = None,
                  on_command: Callable[[dict], None] | None = None,
                  move_servo: Callable[[str, float], None] | None = None,
@@ -673,7 +678,7 @@ def _timing_text(frame: Frame, target_rate_hz) -> str:
             f"p99 {t.tick_p99_ms:.3f} ms · interval jitter p99 {t.jitter_p99_ms:.3f} ms")
 
 
-def _fault_tables(profile) -> dict:
+def _fault_tables(profile: Profile) -> dict:
     from driver.bus.tables import DYNAMIXEL_X, FEETECH_STS
 
     by_protocol = {"dynamixel2": DYNAMIXEL_X, "feetech-sts": FEETECH_STS}

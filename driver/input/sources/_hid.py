@@ -31,7 +31,8 @@ class HidSource(InputSource):
                  clock: Callable[[], float], kind: str, description: str,
                  stale_after_s: float = 0.0):
         super().__init__(settings, clock)
-        self._handle, self._decode, self._ranges = handle, decode, ranges
+        self._handle: HidHandle | None = handle
+        self._decode, self._ranges = decode, ranges
         self.kind, self.description = kind, description
         self.values: dict[str, int | None] = {}
         self._buttons = 0

@@ -151,16 +151,21 @@ class KeyboardSource(InputSource):
 
     def close(self) -> None:
         if self._saved is not None:
-            import errno
-            import termios
-
             saved, self._saved = self._saved, None
             atexit.unregister(self.close)
-            try:
-                termios.tcsetattr(self._fd, termios.TCSADRAIN, saved)
-            except termios.error as exc:
-                if exc.args[:1] != (errno.EIO,):
-                    raise  # EIO: the terminal hung up (its window closed): no mode to restore
+            _restore(self._fd, saved)
+
+
+def _restore(fd: int, saved: list) -> None:
+    """Put the terminal `fd` back in the mode `saved` (``termios.tcgetattr``)."""
+    import errno
+    import termios
+
+    try:
+        termios.tcsetattr(fd, termios.TCSADRAIN, saved)
+    except termios.error as exc:
+        if exc.args[:1] != (errno.EIO,):
+            raise  # EIO: the terminal hung up (its window closed): no mode to restore
 
 
 class QuitKey:
@@ -195,7 +200,10 @@ class QuitKey:
         return _WithQuitKey(source, self)
 
     def close(self) -> None:
-        KeyboardSource.close(self)  # the same restore, EIO-tolerant
+        if self._saved is not None:
+            saved, self._saved = self._saved, None
+            atexit.unregister(self.close)
+            _restore(self._fd, saved)
 
     def __enter__(self):
         return self

@@ -61,7 +61,9 @@ def load_script(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                 raise InputError(f"{path} line {n}: {len(cells)} values, the header has "
                                  f"{len(header)}")
             rows.append((n, dict(zip(header, cells, strict=True))))
-    t, xyz, buttons = [], [], []
+    t: list[float] = []
+    xyz: list[list[float]] = []
+    buttons: list[int] = []
     for n, row in rows:
         try:
             values = [float(row[k]) for k in ("t", "x", "y", "z")]
