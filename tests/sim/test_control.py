@@ -54,6 +54,26 @@ def _cli(*args, check: bool = True) -> subprocess.CompletedProcess:
     return done
 
 
+def _cli_started(*args) -> subprocess.Popen:
+    """``spatialkey sim ARGS`` in a process started now that runs when told: `_run_now`.
+    Its answer is about that moment, whatever the process took to start (over a second
+    on a loaded machine, longer than the simulated overload takes to latch)."""
+    code = ("import sys; import driver.cli, driver.simcontrol; print('ready', flush=True); "
+            f"sys.stdin.readline(); sys.exit(driver.cli.main({['sim', *map(str, args)]!r}))")
+    started = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               cwd=ROOT)
+    assert started.stdout.readline() == "ready\n", started.communicate(timeout=60)
+    return started
+
+
+def _run_now(started: subprocess.Popen) -> str:
+    """Tell a `_cli_started` command to run; its output (after the ``ready`` line)."""
+    out, err = started.communicate("go\n", timeout=60)
+    assert started.returncode == 0, err
+    return out
+
+
 @contextlib.contextmanager
 def served(*args):
     """``sim serve ARGS --control SOCKET``: yields (ports by bus name, socket path)."""
@@ -137,10 +157,12 @@ def test_move_inject_and_state_through_the_cli():
         assert _cli("move", sock, "body:1", "45deg").stdout.strip() == "body:1 present_position 2560"
         assert ph.read4ByteTxRx(port, 1, PRESENT)[0] == 2560
         assert _cli("move", sock, "1", "-30deg").stdout.strip() == "1 present_position 1707"
-        # Torque on: the hand pushes against the motor.
+        # Torque on: the hand pushes against the motor, until the overload shutdown latches
+        # (about a second): the state is read at once, by a CLI process started before.
+        state = _cli_started("state", sock, "--json")
         assert ph.write1ByteTxRx(port, 2, TORQUE, 1) == (COMM_SUCCESS, 0)
         _cli("move", sock, "2", "3300")
-        servo2 = json.loads(_cli("state", sock, "--json").stdout)["buses"]["body"]["servos"][1]
+        servo2 = json.loads(_run_now(state))["buses"]["body"]["servos"][1]
         assert servo2["present_position"] == 3300 and servo2["blocked"]
         assert abs(servo2["present_current"]) > 100
         _cli("inject", sock, "1", "absent")
