@@ -1,5 +1,6 @@
 # make demo: the main job on the built-in simulated rig, no hardware.
 # make test: make lint, then the whole test suite, against the simulated bus.
+# make test-fast: the inner loop: the tests not marked e2e, browser or slow, no lint.
 # make lint: ruff, the import contracts (lint-imports) and the type checker (mypy).
 # Each creates .venv and installs what it needs first.
 PYTHON ?= python3
@@ -7,7 +8,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean browser
+.PHONY: demo test test-fast lint bench clean browser
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11) and "spatialkey needs Python >= 3.11")'
@@ -21,6 +22,9 @@ demo: $(STAMP)
 
 test: lint browser
 	$(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not e2e and not browser and not slow"
 
 # The stage's browser tests need a headless Chromium (Debian's package, never a downloaded
 # build): installed here as root where apt is, else those tests skip saying how to install it.

@@ -1,10 +1,12 @@
-"""Checks for every suite (python-can style), and the hypothesis profile CI runs with. A test that leaves a `sim.SimulatedBus`
+"""Checks for every suite (python-can style), the hypothesis profile CI runs with, and the
+markers by place (`pytest_collection_modifyitems`). A test that leaves a `sim.SimulatedBus`
 running fails, and the bus is stopped so the leak does not spread to later tests. A
 leaked bus is a leaked process and pty; on a shared 2-core machine it also steals CPU."""
 
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 from hypothesis import settings
@@ -15,6 +17,20 @@ from hypothesis import settings
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+
+E2E = Path(__file__).resolve().parent / "e2e"
+
+
+def pytest_collection_modifyitems(items):
+    """Marks by place and need, so `make test-fast` can leave them out: every test in
+    tests/e2e is ``e2e``; every test that opens a browser (the ``chromium`` fixture) is
+    ``browser``. ``slow`` is set on the tests themselves."""
+    for item in items:
+        if E2E in Path(item.path).parents:
+            item.add_marker(pytest.mark.e2e)
+        if "chromium" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.browser)
 
 
 def _running() -> list:

@@ -7,6 +7,7 @@ from driver.bench import startup
 from tests.bench_headlines import assert_headlines
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_startup_section_reports_cold_warm_and_the_tick():
     figures = startup.run(quick=True)

@@ -8,6 +8,7 @@ from driver.bench import sim as bench_sim
 from tests.bench_headlines import assert_headlines
 
 
+@pytest.mark.slow
 def test_quick_run_reports_ratios_load_and_where_the_time_goes():
     figures = bench_sim.run(quick=True)
     assert_headlines(bench_sim, figures)  # what `spatialkey bench` prints first

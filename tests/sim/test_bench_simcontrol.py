@@ -8,6 +8,7 @@ from driver.bench import simcontrol
 from tests.bench_headlines import assert_headlines
 
 
+@pytest.mark.slow
 def test_quick_run_reports_round_trips_and_the_busy_clients_cost():
     f = simcontrol.run(quick=True)
     assert_headlines(simcontrol, f)  # what `spatialkey bench` prints first

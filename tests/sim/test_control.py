@@ -119,6 +119,7 @@ def _sdk(port_path: str, baudrate: int = 1_000_000):
     return port, PacketHandler(2.0)
 
 
+@pytest.mark.slow
 def test_factory_bag_through_the_cli_garbles_a_real_ping():
     with served("--protocol", "dynamixel2", "--factory", "--servo", "1:XL430-W250",
                 "--servo", "1:XL430-W250", "--servo", "1:XM430-W350") as (ports, sock):
@@ -136,6 +137,7 @@ def test_factory_bag_through_the_cli_garbles_a_real_ping():
         port.closePort()
 
 
+@pytest.mark.slow
 def test_a_factory_profile_is_a_bag_of_servos_on_id_1():
     with served(str(ROOT / "hw_profiles" / "dxl_figure.toml"), "--factory") as (ports, sock):
         bus = json.loads(_cli("state", sock, "--json").stdout)["buses"]["body"]
@@ -148,6 +150,7 @@ def test_a_factory_profile_is_a_bag_of_servos_on_id_1():
         port.closePort()
 
 
+@pytest.mark.slow
 def test_move_inject_and_state_through_the_cli():
     with served("--protocol", "dynamixel2", "--servo", "1:XL430-W250",
                 "--servo", "2:XM430-W350", "--name", "body") as (ports, sock):
@@ -229,6 +232,7 @@ def test_a_client_of_a_socket_nobody_serves_is_told_what_to_start(tmp_path):
     assert "cannot connect" in done.stderr and "sim serve ... --control" in done.stderr
 
 
+@pytest.mark.slow
 def test_a_stale_socket_is_replaced_and_a_live_one_refused():
     with tempfile.TemporaryDirectory(prefix="skc") as tmp:
         path = Path(tmp) / "c.sock"

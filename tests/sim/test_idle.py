@@ -211,6 +211,7 @@ def answered_within_attempts(read, attempts: int, pause, retry) -> list[str]:
     raise AssertionError(f"missed the SDK's timeout {attempts} times in a row: {misses}")
 
 
+@pytest.mark.slow
 def test_sdk_sync_read_after_idle_meets_the_sdk_timeout():
     """20 servos, 1 Mbps, Return Delay 0: a sync write, a pause, a GroupSyncRead of all
     within the SDK's default timeout, repeated; the next request gets its own reply (goal,
@@ -256,6 +257,7 @@ def test_sdk_sync_read_after_idle_meets_the_sdk_timeout():
             port.closePort()
 
 
+@pytest.mark.slow
 def test_easy_sdk_group_read_after_idle():
     """The case the issue reports, through ROBOTIS's easy SDK: three servos, a staged
     SYNC_WRITE of goals, 1.5 s, a staged SYNC_READ of present positions, repeated."""

@@ -1,9 +1,12 @@
 """The `core` bench section runs and reports what the issue asks for (no timing asserted)."""
 
+import pytest
+
 from driver.bench import core
 from tests.bench_headlines import assert_headlines
 
 
+@pytest.mark.slow
 def test_core_section_reports_tick_baseline_and_ratio():
     figures = core.run(quick=True)
     assert_headlines(core, figures)  # what `spatialkey bench` prints first

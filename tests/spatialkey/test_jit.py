@@ -59,6 +59,7 @@ KERNEL_RUN = """
 """
 
 
+@pytest.mark.slow
 def test_editing_a_module_a_kernel_calls_invalidates_its_cache(tmp_path):
     write_package(tmp_path, 1)
     env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONDONTWRITEBYTECODE": "1"}
@@ -75,6 +76,7 @@ def test_editing_a_module_a_kernel_calls_invalidates_its_cache(tmp_path):
     assert result() == (26.0, 1, 0)
 
 
+@pytest.mark.slow
 def test_editing_only_a_constant_a_kernel_imports_invalidates_its_cache(tmp_path):
     write_package(tmp_path, 1)
     env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONDONTWRITEBYTECODE": "1"}
@@ -99,6 +101,7 @@ def test_the_cache_key_covers_the_modules_a_kernel_reaches():
     assert jit._reached_modules(safety._ramp.py_func, set()) == {"driver.safety"}
 
 
+@pytest.mark.slow
 def test_with_no_writable_cache_location_the_rig_still_compiles_and_runs(tmp_path):
     # A read-only install: a copy of the source where no __pycache__ can be made (a file
     # stands in its place, which stops root too), and no writable cache folder anywhere.
@@ -195,6 +198,7 @@ def _age(path: Path, days: float) -> None:
         os.utime(p, (then, then))
 
 
+@pytest.mark.slow
 def test_old_keys_of_a_kernel_are_pruned_once_unused_for_a_month(tmp_path):
     from spatialkey.jit import LAST_USED
 

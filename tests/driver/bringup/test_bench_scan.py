@@ -1,9 +1,12 @@
 """The `scan` bench section runs and finds what is on its lines (no timing asserted)."""
 
+import pytest
+
 from driver.bench import scan
 from tests.bench_headlines import assert_headlines
 
 
+@pytest.mark.slow
 def test_quick_scan_bench_finds_the_servos_at_its_two_rates():
     figures = scan.run(quick=True)
     assert_headlines(scan, figures)  # what `spatialkey bench` prints first

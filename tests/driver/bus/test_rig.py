@@ -158,6 +158,7 @@ def test_simulated_ports_reports_a_simulator_that_fails(tmp_path):
         pass
 
 
+@pytest.mark.slow
 def test_buses_bench_section_runs_two_and_four_simulated_buses():
     from driver.bench import buses
 

@@ -136,6 +136,7 @@ class SettingsContract:
             low, high = bus.tick_limits(2)
         assert self.limits(sim, 2) == (low, high)  # exactly the profile's range
 
+    @pytest.mark.slow
     def test_a_servo_that_does_not_confirm_writes_is_refused_and_fixed_blind(self, sim):
         level, needed = self.LEVEL
         sim.poke(2, level, 0)
