@@ -1,10 +1,10 @@
 """Playback: a recorded cursor path re-rendered through the CURRENT keys.
 
 A recording keeps the cursor of every layer at every tick, so an edited key
-set re-renders the same performance. Owns `recording_source` (one layer of a
-recording as an input source, time-scaled by ``speed``; also the
+set re-renders the same performance. One layer of a recording as an input source,
+time-scaled by ``speed``, is `driver.input.sources.recording` (also the
 ``recording:FILE[#LAYER]`` input of `perform`, so a second pass can be
-recorded over a first), `recorded_cursors` (the layers of several
+recorded over a first); this owns `recorded_cursors` (the layers of several
 recordings, matched to the key sets given), `recording_notes` (a recording
 made on another profile, layers given in the wrong order, edited keys),
 `servo_tracks` / `export_csv`
@@ -17,58 +17,23 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import os
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from driver import safety
 from driver.errors import InputError
-from driver.input import PathSource, mapping, script_path
+from driver.input import mapping
+from driver.input.sources.recording import check_speed, recording_settings
 from driver.rig import Rig, Ticker
 from driver.session import playback_config
 from spatialkey.files import atomic_write_text
 from spatialkey.performance import Performance, file_sha256, read_performance, servo_key
 
-
-def check_speed(speed: float) -> float:
-    """A playback speed factor: positive and finite (0 would never end, < 0 runs backwards)."""
-    if not 0 < speed < math.inf:
-        raise InputError(f"--speed must be a positive number (0.5 = half speed, 2 = twice as "
-                         f"fast), got {speed!r}")
-    return speed
-
-
-def recording_settings(config):
-    """The input settings a recording's cursors are mapped through when played (a path
-    source's: no deadzone or rate, only the box), live and by `servo_tracks` alike."""
-    return config.settings_for("script")
-
-
-def recording_source(perf: Performance, layer: int, config, clock, speed: float = 1.0):
-    """Layer `layer` of a recording as an input source, ``speed`` times as fast."""
-    check_speed(speed)
-    if not 0 <= layer < len(perf.header.layers):
-        raise InputError(f"{perf.path}: has {len(perf.header.layers)} layer(s) "
-                         f"(0..{len(perf.header.layers) - 1}); there is no layer {layer}")
-    if not perf.ticks:
-        raise InputError(f"{perf.path}: the recording has no ticks to play")
-    t = perf.times_s / speed
-    t, keep = np.unique(t, return_index=True)  # script_path needs increasing times
-    xyz = perf.cursor_path(layer)[keep]
-    buttons = np.array([tk.buttons[layer] for tk in perf.ticks])[keep]
-    return PathSource(recording_settings(config), clock, script_path(t - t[0], xyz, buttons),
-                      "recording", f"recording {perf.path} layer "
-                      f"{perf.header.layers[layer].name!r}", float(t[-1] - t[0]))
-
-
-def parse_recording_spec(arg: str) -> tuple[str, int]:
-    """``FILE`` or ``FILE#N`` (layer N, default 0) of a ``recording:`` input."""
-    path, sep, layer = arg.rpartition("#")
-    if sep and layer.isdigit():
-        return path, int(layer)
-    return arg, 0
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 
 def recorded_cursors(paths: Sequence[str | os.PathLike], n_sets: int):
@@ -92,7 +57,8 @@ def recorded_cursors(paths: Sequence[str | os.PathLike], n_sets: int):
     return layers
 
 
-def recording_notes(profile, keys_paths: Sequence[str], keyframe_sets, recorded) -> list[str]:
+def recording_notes(profile: Profile, keys_paths: Sequence[str], keyframe_sets,
+                    recorded) -> list[str]:
     """What a performer should know before `recorded` (from `recorded_cursors`) drives the
     key sets loaded from `keys_paths` on `profile`: ``warning: ...`` for a recording made on another
     profile or a layer recorded for other joints (KEYS given in the wrong order), ``note:
@@ -152,7 +118,7 @@ def check_reach(rig: Rig, keys_paths: Sequence[str], recorded) -> None:
                          f"the take. Nothing was played; {fix}")
 
 
-def servo_tracks(profile, keyframe_sets, recorded, speed: float = 1.0,
+def servo_tracks(profile: Profile, keyframe_sets, recorded, speed: float = 1.0,
                  keys_paths: Sequence[str] | None = None):
     """(t (T,), angles_deg (T, N)) the current keys give along the recorded cursors,
     limited and speed-clamped as the live loop would, starting at the first pose.
@@ -201,7 +167,7 @@ def export_csv(path: str | os.PathLike, servo_names: Sequence[str], t_s: np.ndar
     atomic_write_text(path, buf.getvalue(), replace=replace)
 
 
-def tracking_errors_deg(profile, perf: Performance) -> tuple[np.ndarray, np.ndarray]:
+def tracking_errors_deg(profile: Profile, perf: Performance) -> tuple[np.ndarray, np.ndarray]:
     """(t (T,), |last goal − present| in degrees (T, N), NaN for servos not read) at each
     feedback tick.
 
@@ -217,7 +183,7 @@ def tracking_errors_deg(profile, perf: Performance) -> tuple[np.ndarray, np.ndar
     return t, np.abs(rows.reshape(-1, len(keys))) / per_deg
 
 
-def goal_difference_deg(profile, reference: Performance, other: Performance) -> np.ndarray:
+def goal_difference_deg(profile: Profile, reference: Performance, other: Performance) -> np.ndarray:
     """|goal of `other` − goal of `reference` at the same time| in degrees (T, N): how
     closely a playback reproduced a recording (time-interpolated; ticks need not align)."""
     keys = [servo_key(s.bus, s.id) for s in profile.servos]

@@ -29,11 +29,14 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
+from typing import TYPE_CHECKING
 
 from driver.errors import PortError
 
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
-def configured_registers(profile, bus_name: str) -> dict[int, dict[str, int]]:
+def configured_registers(profile: Profile, bus_name: str) -> dict[int, dict[str, int]]:
     """{servo id: {register: value}} a simulated figure's servos hold as `configure` leaves a
     real one: their own position limits are the profile's range. (Every other setting the
     connect check looks at is right at the simulator's power-on values already.)"""
@@ -51,7 +54,7 @@ STOP_TIMEOUT_S = 5.0
 
 
 @contextlib.contextmanager
-def simulated_ports(profile, timeout_s: float = START_TIMEOUT_S, *,
+def simulated_ports(profile: Profile, timeout_s: float = START_TIMEOUT_S, *,
                     control: str | os.PathLike | None = None,
                     priority: str = "auto") -> Iterator:
     """The profile with every bus's port replaced by a simulator pty, while the

@@ -194,7 +194,8 @@ class PerformanceWriter:
         self.header = header
         self._n_layers = len(header.layers)
         #: Ticks written whole so far, and the last one's time: what a failed write leaves.
-        self.ticks_written, self.last_t_s = 0, None
+        self.ticks_written: int = 0
+        self.last_t_s: float | None = None  # the time of the last tick written
         if self._n_layers < 1:
             raise PerformanceError("a recording needs at least one layer", path=path)
         try:
@@ -240,7 +241,8 @@ class PerformanceWriter:
         if len(cursors) != self._n_layers or len(buttons) != self._n_layers:
             raise ValueError(f"{self.path}: expected {self._n_layers} cursor(s) and button "
                              f"word(s), one per layer; got {len(cursors)} and {len(buttons)}")
-        line = {"t": round(float(t_s), 6), "cursor": _jsonable_cursor(cursors[0]),
+        t = round(float(t_s), 6)
+        line: dict[str, object] = {"t": t, "cursor": _jsonable_cursor(cursors[0]),
                 "buttons": int(buttons[0]),
                 "goals": {k: int(v) for k, v in goals.items()}}
         if self._n_layers > 1:
@@ -249,7 +251,7 @@ class PerformanceWriter:
         if present is not None:
             line["present"] = {k: int(v) for k, v in present.items()}
         self._write(line)
-        self.ticks_written, self.last_t_s = self.ticks_written + 1, line["t"]
+        self.ticks_written, self.last_t_s = self.ticks_written + 1, t
 
     def close(self, stop_reason: str | None = None, message: str = "", t_s: float = 0.0) -> None:
         """Write the stop line (if a reason is given) and close. Idempotent."""

@@ -37,7 +37,7 @@ from driver.errors import PortError
 try:
     import fcntl
 except ImportError:  # Windows: the OS gives a COM port to one program at a time anyway
-    fcntl = None
+    fcntl = None  # type: ignore[assignment]
 
 PROC_LOCKS = Path("/proc/locks")
 _COMMAND_CHARS = 200  # of a holder's command line, in a message

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from driver import realtime, signals
+from driver.input import kinds
 from driver.stage import add_view_arguments
 
 
@@ -21,9 +22,8 @@ def register(sub) -> None:
     p.add_argument("profile", metavar="PROFILE", help="rig profile (TOML)")
     p.add_argument("keys", metavar="KEYS", nargs="+", help="keyframe file(s) (JSON), one per layer")
     p.add_argument("--input", action="append", metavar="SPEC",
-                   help="spacemouse | joystick | keyboard | script:FILE | figure8 | "
-                        "recording:FILE[#LAYER] (repeat: one per KEYS); default: the profile's "
-                        "[input] source, else spacemouse")
+                   help=f"{' | '.join(kinds.specs())} (repeat: one per KEYS); default: the "
+                        f"profile's [input] source, else {kinds.DEFAULT}")
     p.add_argument("--record", metavar="OUT.jsonl", help="record the performance (JSON Lines)")
     p.add_argument("--force", action="store_true",
                    help="let --record/--takes replace an existing recording")
@@ -236,7 +236,8 @@ def legend(sources, duration_s: float | None, takes: bool) -> str:
     if duration_s is not None:
         parts.append(f"stops after {duration_s:g} s ({stop} sooner)")
     elif ends and all(e is not None for e in ends):
-        parts.append(f"stops at the end of its input, {max(ends):.1f} s ({stop} sooner)")
+        end_s = max(e for e in ends if e is not None)
+        parts.append(f"stops at the end of its input, {end_s:.1f} s ({stop} sooner)")
     else:
         parts.append(f"runs until you stop it: {stop}")
     lines = [parts[0]]

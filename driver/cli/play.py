@@ -51,14 +51,13 @@ def _run(args) -> int:
     from driver import signals
     from driver.cli.perform import exit_code, legend, parse_rate, phases, summary
     from driver.input import QuitKey
+    from driver.input.sources.recording import check_speed, recording_source
     from driver.live import Layer, LiveLoop, check_timing, make_rig
     from driver.play import (
         check_reach,
-        check_speed,
         export_csv,
         recorded_cursors,
         recording_notes,
-        recording_source,
         servo_tracks,
     )
     from driver.profile import load_profile
@@ -107,7 +106,7 @@ def _run(args) -> int:
             if quit_key.active:
                 source = quit_key.wrap(source)
             layers.append(Layer(names[-1], kset, path, source, f"recording:{perf.path}#{i}"))
-        total_s = max(la.source.duration_s for la in layers)
+        total_s = max(la.source.duration_s or 0.0 for la in layers)  # each a recording's
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, status=StatusView(args.status),
                         note=lambda: progress(loop.t_s, total_s),
                         legend=legend([la.source for la in layers], None, False),

@@ -11,7 +11,7 @@ table (`with_box`), not from `[input]`.
 Example::
 
     [input]
-    source = "spacemouse"          # spacemouse | joystick | keyboard | figure8 | script:FILE
+    source = "spacemouse"          # a `driver.input.sources` spec: joystick, script:FILE ...
     device = "256f:c62e"           # vendor:product in hex, or a device path
     mode = "rate"                  # rate | position
     speed_box_per_s = 0.5          # rate: box widths per second at full deflection
@@ -39,17 +39,17 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
 from driver.errors import ProfileError
+from driver.input import kinds
 from driver.input.hid import AXIS_NAMES
 from driver.input.mapping import ACTIONS, MODES, AxisBinding, MapSettings
 
-SOURCES = ("spacemouse", "joystick", "keyboard", "figure8", "script:FILE")
 CURSOR_AXES = "xyz"
 _TOP_KEYS = ("source", "device", "mode", "speed_box_per_s", "stale_after_s", "range_box",
              "deadzone", "expo",
@@ -139,7 +139,7 @@ class InputConfig:
     box_min: tuple[float, float, float] = (-1.0, -1.0, -1.0)
     box_max: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
-    def with_box(self, box: tuple[Sequence[float], Sequence[float]] | None) -> InputConfig:
+    def with_box(self, box: tuple[Iterable[float], Iterable[float]] | None) -> InputConfig:
         """A copy clamping the cursor to `box` = (min, max), e.g. `Profile.cursor_box`."""
         if box is None:
             return self
@@ -180,7 +180,8 @@ class InputConfig:
                 gain=1.0 if o.gain is None else o.gain,
                 deadzone=_first(o.deadzone, self.deadzone, d.deadzone),
                 expo=_first(o.expo, self.expo, d.expo)))
-        center = tuple((a + b) / 2 for a, b in zip(self.box_min, self.box_max, strict=True))
+        lo, hi = self.box_min, self.box_max
+        center = ((lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2)
         return MapSettings(
             mode=_first(self.mode, d.mode), axes=tuple(axes),
             buttons=MappingProxyType(self._bindings(d, buttons)),
@@ -229,8 +230,11 @@ def parse_input_config(table: Mapping[str, Any] | None, path: str | Path | None)
     out: dict[str, Any] = {"path": where}
     if "source" in table:
         source = _typed(table, "source", str, "input", fail)
-        if source not in SOURCES[:-1] and not (source.startswith("script:") and len(source) > 7):
-            fail("input.source", f"unknown source {source!r}; use one of {', '.join(SOURCES)}")
+        name, _, arg = source.partition(":")
+        kind = kinds.kinds().get(name)
+        if kind is None or not kind.accepts(arg):
+            fail("input.source", f"unknown source {source!r}; use one of "
+                                 f"{', '.join(kinds.specs())}")
         out["source"] = source
     if "device" in table:
         out["device"] = _typed(table, "device", str, "input", fail)

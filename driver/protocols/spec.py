@@ -10,8 +10,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from driver.bus.base import ServoBus
-    from driver.bus.tables import ControlTable
+    from driver.protocols.table import ControlTable
 
 
 _EMPTY: Mapping = MappingProxyType({})
@@ -104,8 +103,10 @@ class Protocol:
             return ""
         return self.limit_modes.get((low, high), self.limit_mode_default)
 
-    def bus_class(self) -> type[ServoBus]:
-        """The ServoBus class of this protocol, imported now (a missing SDK fails here)."""
+    def bus_class(self) -> type:
+        """The ServoBus class of this protocol (driver.bus.base), imported now: a missing SDK
+        fails here. Named by module and class so that this package, which the buses import,
+        imports none of them."""
         from driver.errors import BusError
 
         module_name, class_name = self.backend

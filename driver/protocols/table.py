@@ -105,18 +105,20 @@ class ControlTable:
         each, in `names`' order, from one precompiled `struct` unpack (a feedback read
         decodes every servo's block every tick: a fifth of `decode` called per name).
         Two's complement fields unpack signed; sign-magnitude ones are fixed after."""
-        fields = sorted(((layout.offsets[n], k, self.registers[n]) for k, n in enumerate(names)),
-                        key=lambda f: f[:2])
-        fields = [(offset, reg, k) for offset, k, reg in fields]
+        by_offset = sorted(((layout.offsets[n], k, self.registers[n])
+                            for k, n in enumerate(names)), key=lambda f: f[:2])
+        fields = [(offset, reg, k) for offset, k, reg in by_offset]
         codes = {1: "b", 2: "h", 4: "i"}
         if (len(fields) < 2 or len(set(names)) < len(names)
                 or any(reg.size not in codes for _, reg, _ in fields)):
             return lambda data: tuple(self.decode(n, data, layout.offsets[n]) for n in names)
-        fmt, at, fixes = ">" if self.big_endian else "<", 0, []
+        fmt, at = ">" if self.big_endian else "<", 0
+        fixes: list[tuple[int, int, int]] = []  # (index, sign bit, size) fixed after unpacking
         for offset, reg, k in fields:
             code = codes[reg.size]
             signed = reg.sign_bit is not None
-            if signed and (self.sign_magnitude or reg.sign_bit != 8 * reg.size - 1):
+            if reg.sign_bit is not None and (self.sign_magnitude
+                                             or reg.sign_bit != 8 * reg.size - 1):
                 fixes.append((k, reg.sign_bit, reg.size))
                 signed = False
             fmt += "x" * (offset - at) + (code if signed else code.upper())
