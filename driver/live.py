@@ -47,6 +47,7 @@ from spatialkey.performance import servo_key
 
 if TYPE_CHECKING:
     from driver.input.base import CursorSource
+    from driver.profile import Profile
     from spatialkey import KeyframeSet
 
 #: Tick statistics cover the last this many ticks (11 minutes at 100 Hz).
@@ -223,7 +224,7 @@ def write_jitter_ms(due_s: np.ndarray, write_s: np.ndarray, q: float = 99.0) -> 
     return float(np.percentile(np.abs(late - np.median(late)), q) * 1e3)
 
 
-def make_rig(profile, keyframe_sets, keys_paths) -> Rig:
+def make_rig(profile: Profile, keyframe_sets, keys_paths) -> Rig:
     """The tick math for these layers, each set named by its file: in a set that does not
     fit the profile, and in the refusal of a cursor out of a set's reach."""
     for path, kset in zip(keys_paths, keyframe_sets, strict=True):
@@ -316,7 +317,7 @@ def _gc_frozen():
         gc.unfreeze()
 
 
-def check_timing(profile, rate_hz: float | None, feedback_every: int | None = None,
+def check_timing(profile: Profile, rate_hz: float | None, feedback_every: int | None = None,
                  feedback_group: int | None = None, *, rate_from: str = "--rate") -> None:
     """Refuse a rate, or a spacing of feedback reads, under which a safety check would be
     meaningless (a ValueError naming the flag and the bound; `rate_from` names where the
@@ -369,7 +370,7 @@ class LiveLoop:
     as the run starts, what it got (and, short of real-time, how to allow it).
     """
 
-    def __init__(self, profile, bus, layers: Sequence[Layer], *, rate_hz: float | None = 100.0,
+    def __init__(self, profile: Profile, bus, layers: Sequence[Layer], *, rate_hz: float | None = 100.0,
                  duration_s: float | None = None, feedback_every: int | None = None,
                  feedback_group: int | None = None, recorder=None,
                  takes: Callable[[int], object] | None = None,
@@ -854,13 +855,13 @@ def result_torque_text(result: RunResult) -> str:
     return torque_text(result.action, bool(result.offending), not result.torque_off_failed)
 
 
-def where(profile, names) -> str:
+def where(profile: Profile, names) -> str:
     """The servos `names` as bus, id and name, in profile order."""
     return ", ".join(f"bus {s.bus!r} servo {s.id} ({s.name})"
                      for s in profile.servos if s.name in names)
 
 
-def unreached(profile, failed, action: str, switched_on) -> str:
+def unreached(profile: Profile, failed, action: str, switched_on) -> str:
     """What a torque policy `action` could not do to the servos `failed` ({servo name: the
     error}), servo by servo with bus and id, and what that leaves each in. `switched_on`:
     the servos torque on may have gone to before (for a torque off not confirmed)."""

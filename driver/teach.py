@@ -30,6 +30,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from driver.errors import BusError, RigError
 from driver.live import unreached
 from driver.rig import Rig
 from spatialkey import Keyframe, KeyframeError, KeyframeSet
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 CURSOR_EVERY_S = 0.25
 #: A key's cursor is stored to this many decimals (the display shows 3).
@@ -103,7 +107,7 @@ class TeachSession:
     `joints`: the joints to teach (default: all of the key set's); ``"root"`` among
     them teaches the profile's `[root]` servos too (taught by default)."""
 
-    def __init__(self, profile, bus, keys_path: str | Path, joints: Sequence[str] | None = None,
+    def __init__(self, profile: Profile, bus, keys_path: str | Path, joints: Sequence[str] | None = None,
                  *, sleep: Callable[[float], None] = time.sleep):
         self.profile, self.bus, self.path, self._sleep = profile, bus, Path(keys_path), sleep
         named = None if joints is None else tuple(joints)

@@ -7,8 +7,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-#: Still untyped: in modules being reworked elsewhere at the time; annotate and remove.
-UNTYPED_PROFILE_LEFT = {"driver/live.py": 2, "driver/teach.py": 1, "driver/bus/rig.py": 1}
 
 
 def test_every_profile_parameter_is_typed():
@@ -22,4 +20,4 @@ def test_every_profile_parameter_is_typed():
                     if arg.arg == "profile" and arg.annotation is None:
                         where = str(path.relative_to(ROOT))
                         untyped[where] = untyped.get(where, 0) + 1
-    assert untyped == UNTYPED_PROFILE_LEFT
+    assert untyped == {}

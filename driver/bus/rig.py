@@ -30,15 +30,19 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
+from typing import TYPE_CHECKING
 
 from driver.bus.base import BusStats, Feedback, FeedbackFault, FeedbackTimeout, ServoBus
 from driver.bus.servoconfig import ServoConfigError
 from driver.bus.transport import replies_in
 from driver.errors import BusError
 
+if TYPE_CHECKING:
+    from driver.profile import Profile
+
 
 class RigBus:
-    def __init__(self, profile, **options):
+    def __init__(self, profile: Profile, **options):
         from driver.bus import open_bus
 
         self.profile = profile
