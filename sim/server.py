@@ -77,7 +77,7 @@ from sim.dynamixel1 import Dynamixel1Codec
 from sim.feetech import FeetechCodec, ScsCodec
 from sim.priority import current as current_priority
 from sim.priority import raise_priority
-from sim.pty import open_pty
+from sim.pty import FLUSH_READ, FLUSH_WRITE, open_pty, read_master
 from sim.servo import HARDWARE_ERROR_BITS, Servo, make_servo
 from sim.tables import MODELS, model
 from sim.wire import BITS_PER_BYTE, Codec, Parser, Request, Segment
@@ -200,7 +200,8 @@ class BusServer:
         self.counters = dict(packets_in=0, packets_out=0, bytes_in=0, bytes_out=0,
                              checksum_errors=0, wire_time_s=0.0, last_transaction_s=0.0,
                              late_max_s=0.0, late_total_s=0.0, end_late_total_s=0.0,
-                             last_request_s=None, last_reply_s=None)
+                             last_request_s=None, last_reply_s=None,
+                             client_input_flushes=0, client_output_flushes=0)
 
     @property
     def servos(self) -> dict[int, Servo]:
@@ -540,10 +541,16 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
                 if k is None:
                     continue
                 try:
-                    data = os.read(fd, 65536)
+                    data, status = read_master(fd)
                 except (BlockingIOError, InterruptedError):
                     continue
-                inbox.append((k, data, servers[k].clock(), _port_baudrate(ptys[k].slave_fd)))
+                if status:  # the client flushed its port (see `sim.pty`)
+                    c = servers[k].counters
+                    c["client_input_flushes"] += bool(status & FLUSH_READ)
+                    c["client_output_flushes"] += bool(status & FLUSH_WRITE)
+                if data:
+                    inbox.append((k, data, servers[k].clock(),
+                                  _port_baudrate(ptys[k].slave_fd)))
             if inbox:
                 k, data, stamp_s, baudrate = inbox.popleft()
                 servers[k].receive(data, stamp_s, baudrate)

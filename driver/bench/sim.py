@@ -555,6 +555,91 @@ def ratio_4mbps_loaded(runs: int, duration_s: float, quick: bool = False) -> dic
     return figures
 
 
+#: The flushing client: Protocol 1.0 at 1 Mbps, the four servos pypot's users ran.
+FLUSH_SERVOS = {1: "AX-12A", 2: "MX-28", 3: "AX-18A", 4: "MX-64"}
+FLUSH_ROUNDS = 200
+FLUSH_PAUSE_S = 0.005  # between rounds: a user's loop
+TORQUE_ENABLE_1 = 24  # Protocol 1.0's Torque Enable
+REPLY_GOAL_S = 0.001  # issue 20: a reply within the servo's Return Delay Time + 1 ms
+
+
+def flushing_client(rounds: int) -> dict:
+    """A client that flushes its port both ways before every packet, as pypot's DxlIO does
+    (pyserial's ``reset_input_buffer`` / ``reset_output_buffer``: ``tcflush`` TCIFLUSH and
+    TCOFLUSH), against a Protocol 1.0 bus of `FLUSH_SERVOS`: each round a SYNC WRITE of
+    Torque Enable (no reply, so the next flush follows at once), then a READ of it from
+    servo 1, waited for as pyax12 does (until its bytes are in, up to 100 ms).
+
+    ``lost``: SYNC WRITEs the simulator never received (its packet count); ``wrong``:
+    reads that did not see the value written; ``reply_*``: the READ's reply, from the
+    client's write to its last byte in the client's port, less the wire and the servo's
+    Return Delay Time (what the client sees of the host: both pty hand-overs and its own
+    wakeup); ``sim_late_*``: from the simulator's read of the request to its write of the
+    reply, less the same (what the simulator adds); ``request_*``: from the client's write
+    to the simulator's read of the request (the pty's hand-over in)."""
+    import serial
+
+    from sim import SimulatedBus
+    from sim import dynamixel1 as d1
+
+    ids = sorted(FLUSH_SERVOS)
+    read = d1.encode(1, d1.READ, bytes([TORQUE_ENABLE_1, 1]))
+    reply_bytes = 6 + 1  # header, id, length, error, one byte, checksum
+    lost = wrong = 0
+    replies_s, sim_late_s, requests_s = [], [], []
+    with SimulatedBus("dynamixel1", FLUSH_SERVOS, baudrate=1_000_000, name="flush") as bus:
+        rdt_s = 2e-6 * bus.peek(1, "return_delay_time")
+        wire_s = (len(read) + reply_bytes) * 10 / 1_000_000
+        with serial.Serial(bus.port, 1_000_000, timeout=0.1) as port:
+            start_in = bus.stats()["packets_in"]
+            for k in range(rounds):
+                value = k % 2
+                port.reset_input_buffer()
+                port.reset_output_buffer()
+                port.write(d1.encode(d1.BROADCAST_ID, d1.SYNC_WRITE, bytes(
+                    [TORQUE_ENABLE_1, 1, *(b for i in ids for b in (i, value))])))
+                port.reset_input_buffer()
+                port.reset_output_buffer()
+                sent_s = time.perf_counter()
+                port.write(read)
+                got = b""
+                while len(got) < reply_bytes and time.perf_counter() - sent_s < 0.1:
+                    got += port.read(port.in_waiting or 1)
+                in_s = time.perf_counter()
+                stats = bus.stats()
+                if len(got) < reply_bytes or got[5] != value:
+                    wrong += 1
+                if len(got) >= reply_bytes and stats["last_reply_s"] is not None:
+                    replies_s.append(in_s - sent_s - wire_s - rdt_s)
+                    sim_late_s.append(stats["last_reply_s"] - stats["last_request_s"]
+                                      - wire_s - rdt_s)
+                    requests_s.append(stats["last_request_s"] - sent_s)
+                time.sleep(FLUSH_PAUSE_S)
+            received = bus.stats()["packets_in"] - start_in
+    lost = 2 * rounds - received  # a READ lost shows as a wrong read too
+    replies_s.sort()
+    sim_late_s.sort()
+    return {"rounds": rounds, "lost": lost, "wrong": wrong,
+            "reply_p99_ms": _quantile(replies_s, 0.99) * 1e3,
+            "reply_worst_ms": replies_s[-1] * 1e3 if replies_s else float("nan"),
+            "sim_late_p99_ms": _quantile(sim_late_s, 0.99) * 1e3,
+            "sim_late_worst_ms": sim_late_s[-1] * 1e3 if sim_late_s else float("nan"),
+            "request_worst_ms": max(requests_s, default=float("nan")) * 1e3,
+            "rdt_ms": rdt_s * 1e3}
+
+
+def flushing_client_figures(rounds: int, quick: bool = False) -> dict:
+    """`flushing_client` on the machine as it is, then under `machine_load`."""
+    from driver.bench._load import machine_load
+
+    figures = {f"flush_{k}": v for k, v in flushing_client(rounds).items()}
+    with machine_load(1, hog=False) if quick else machine_load() as procs:
+        figures["flush_loaded_procs"] = procs
+        figures.update({f"flush_loaded_{k}": v for k, v in flushing_client(rounds).items()})
+        figures["flush_loaded_load_avg_1min"] = os.getloadavg()[0]
+    return figures
+
+
 def _quantile(sorted_values: list[float], q: float) -> float:
     if not sorted_values:
         return float("nan")
@@ -600,6 +685,7 @@ def run(quick: bool = False) -> dict:
     figures.update(outside_clients_loaded(*((1, 15) if quick else (OUTSIDE_BLOCKS,
                                                                    OUTSIDE_CYCLES)),
                                           quick=quick))
+    figures.update(flushing_client_figures(40 if quick else FLUSH_ROUNDS, quick=quick))
     figures["ratio"] = figures["ratio_1mbps"]
     return figures
 
@@ -659,4 +745,27 @@ def headline(f: dict):
             detail("the load", f"{f['loaded_load_procs']:.0f} burner processes, load average "
                                f"{f['loaded_load_avg_1min']:.1f}"),
         ])
-    return [rate, idle, outside]
+    def flushing(prefix: str) -> str:
+        return (f"{f[prefix + 'lost']:.0f} of {2 * f[prefix + 'rounds']:.0f} packets lost, "
+                f"{f[prefix + 'wrong']:.0f} reads wrong; reply past RDT + wire, client "
+                f"p99 / worst {f[prefix + 'reply_p99_ms']:.2f} / "
+                f"{f[prefix + 'reply_worst_ms']:.2f} ms, simulator's own p99 / worst "
+                f"{f[prefix + 'sim_late_p99_ms']:.2f} / {f[prefix + 'sim_late_worst_ms']:.2f}"
+                f" ms, request's way in worst {f[prefix + 'request_worst_ms']:.2f} ms")
+
+    flush = Headline(
+        "a flushing client (pypot's pattern, Protocol 1.0): SYNC WRITEs lost to its "
+        "flush", f["flush_lost"], f"of {2 * f['flush_rounds']:.0f} packets",
+        goal=at_most(0, source="issue 20: a flush must not eat a packet"),
+        details=[
+            detail("machine as found", flushing("flush_")),
+            detail(f"loaded ({f['flush_loaded_procs']:.0f} burners, load average "
+                   f"{f['flush_loaded_load_avg_1min']:.1f})", flushing("flush_loaded_")),
+        ])
+    slowest = Headline(
+        "slowest reply under load past the servo's Return Delay Time and the wire, "
+        "the simulator's own", f["flush_loaded_sim_late_worst_ms"], "ms",
+        goal=at_most(REPLY_GOAL_S * 1e3, source="issue 20: replies within RDT + 1 ms"),
+        details=[detail("as the client saw it (both pty hand-overs, its own wakeup)",
+                        f["flush_loaded_reply_worst_ms"], "ms")])
+    return [rate, idle, outside, flush, slowest]

@@ -46,3 +46,13 @@ def test_quick_run_reports_ratios_load_and_where_the_time_goes():
             assert figures[f"outside_{sdk}_wire_ms"] < figures[f"outside_{sdk}_timeout_ms"]
         assert figures[f"outside_dxl_{priority}_realtime"] in (0.0, 1.0)
     assert figures["outside_dxl_normal_realtime"] == 0.0
+    # The flushing client (issue 20), quiet and loaded: packets counted, and no reply
+    # sooner than the servo's Return Delay Time and the wire allow.
+    for prefix in ("flush_", "flush_loaded_"):
+        assert figures[f"{prefix}rounds"] == 40
+        assert 0 <= figures[f"{prefix}lost"] <= 2 * 40
+        assert 0 <= figures[f"{prefix}wrong"] <= 40
+        assert figures[f"{prefix}rdt_ms"] == pytest.approx(0.5)  # an AX's factory 250 x 2 µs
+        if figures[f"{prefix}wrong"] < 40:  # some read answered
+            assert figures[f"{prefix}sim_late_worst_ms"] >= -0.01
+            assert figures[f"{prefix}reply_worst_ms"] >= figures[f"{prefix}sim_late_worst_ms"]
