@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import statistics
 import tempfile
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -109,6 +110,28 @@ def _rig(layout: dict[str, int], tmp: Path, baudrate: int = BAUDRATE, together: 
             sim.stop()
 
 
+#: Each timed figure runs in this many blocks of its rounds, one after another; a block's
+#: figure is its median, the section's the median of the blocks', and the spread of the
+#: blocks' ratios (``*_min`` / ``*_max``) says how far one block's could swing.
+BLOCKS = 5
+
+
+def _blocks(calls, rounds: int) -> list[list[float]]:
+    """`BLOCKS` blocks of `rounds` / `BLOCKS` interleaved rounds of `calls` (`per_call_us`):
+    per block, each call's median µs."""
+    from driver.bench._timing import per_call_us
+
+    return [per_call_us(calls, [None], max(rounds // BLOCKS, 3)) for _ in range(BLOCKS)]
+
+
+def _medians(blocks: list[list[float]]) -> list[float]:
+    return [statistics.median(column) for column in zip(*blocks, strict=True)]
+
+
+def _spread(key: str, ratios: list[float]) -> dict:
+    return {f"{key}_min": min(ratios), f"{key}_max": max(ratios)}
+
+
 def _ticks(rig):
     """(the rig's tick, its busiest bus's tick alone): goals (where the servos are, so
     nothing moves) written to every bus, then a feedback read."""
@@ -148,17 +171,18 @@ def _cpu(sims, tick, alone, busiest_sim, n: int) -> dict:
     sims_s = cpu_s() - sims_before
     late = max(late_s(s) - b for s, b in zip(sims, late_before, strict=True)) / n
     alone_before = late_s(busiest_sim)
+    host_before = time.process_time()
     for _ in range(n):
         alone(None)
+    alone_host_s = time.process_time() - host_before
     alone_late = (late_s(busiest_sim) - alone_before) / n
     return {"host_ms": host_s / n * 1e3, "sims_ms": sims_s / n * 1e3,
+            "alone_host_ms": alone_host_s / n * 1e3,
             "late_us": late * 1e6, "alone_late_us": alone_late * 1e6}
 
 
 def _four(layout: dict[str, int], tmp: Path, rounds: int, prefix: str,
           baudrate: int = BAUDRATE) -> dict:
-    from driver.bench._timing import per_call_us
-
     with (_rig(layout, tmp, baudrate) as (rig, sims),
           ThreadPoolExecutor(len(layout)) as pool):
         tick, alone, busiest = _ticks(rig)
@@ -168,20 +192,23 @@ def _four(layout: dict[str, int], tmp: Path, rounds: int, prefix: str,
             for future in [pool.submit(b.read_feedback) for b in buses]:
                 future.result()
 
-        tick_us, alone_us, read_us, read_alone_us, threads_us = per_call_us(
-            [tick, alone, lambda _: rig.read_feedback(), lambda _: busiest.read_feedback(),
-             threads], [None], rounds)
+        blocks = _blocks([tick, alone, lambda _: rig.read_feedback(),
+                          lambda _: busiest.read_feedback(), threads], rounds)
+        tick_us, alone_us, read_us, read_alone_us, threads_us = _medians(blocks)
         busiest_sim = next(s for s in sims if s.name == busiest.name)
         cpu = _cpu(sims, tick, alone, busiest_sim, max(rounds // 3, 10))
         wire_ms = busiest.feedback_wire_s(len(busiest.ids)) * 1e3
     return {
         f"{prefix}_tick_ms": tick_us / 1000, f"{prefix}_busiest_tick_ms": alone_us / 1000,
         f"{prefix}_tick_vs_busiest": tick_us / alone_us,
+        **_spread(f"{prefix}_tick_vs_busiest", [b[0] / b[1] for b in blocks]),
         f"{prefix}_read_ms": read_us / 1000, f"{prefix}_busiest_read_ms": read_alone_us / 1000,
         f"{prefix}_read_vs_busiest": read_us / read_alone_us,
+        **_spread(f"{prefix}_read_vs_busiest", [b[2] / b[3] for b in blocks]),
         f"{prefix}_threads_read_ms": threads_us / 1000,
         f"{prefix}_read_wire_ms": wire_ms,
         f"{prefix}_cpu_host_ms": cpu["host_ms"], f"{prefix}_cpu_sims_ms": cpu["sims_ms"],
+        f"{prefix}_busiest_cpu_host_ms": cpu["alone_host_ms"],
         f"{prefix}_sims_late_us": cpu["late_us"], f"{prefix}_busiest_sim_late_us": cpu["alone_late_us"],
         # The CPU a tick asks of the machine's cores within the busiest bus's own tick:
         # near 1, four simulators and the host cannot all be on time.
@@ -213,7 +240,6 @@ def _loop_rate(layout: dict[str, int], tmp: Path, duration_s: float) -> float:
 
 
 def run(quick: bool = False) -> dict:
-    from driver.bench._timing import per_call_us
     from driver.realtime import loop_priority
 
     rounds = 30 if quick else 300
@@ -226,10 +252,11 @@ def run(quick: bool = False) -> dict:
         figures["priority"] = priority.text
         with _rig(TWO, Path(tmp)) as (rig, _):
             a, b = rig.buses["a"], rig.buses["b"]
-            one_ms, sequential_ms, parallel_ms = (us / 1000 for us in per_call_us(
-                [lambda _: a.read_feedback(),
-                 lambda _: (a.read_feedback(), b.read_feedback()),
-                 lambda _: rig.read_feedback()], [None], rounds))
+            blocks = _blocks([lambda _: a.read_feedback(),
+                              lambda _: (a.read_feedback(), b.read_feedback()),
+                              lambda _: rig.read_feedback()], rounds)
+            one_ms, sequential_ms, parallel_ms = (us / 1000 for us in _medians(blocks))
+        figures.update(_spread("parallel_vs_one", [blk[2] / blk[0] for blk in blocks]))
         figures.update({
             "one_bus_ms": one_ms,
             "two_buses_sequential_ms": sequential_ms,
@@ -240,7 +267,7 @@ def run(quick: bool = False) -> dict:
         figures.update(_four(EVEN, Path(tmp), rounds, "even"))
         with _rig(EVEN, Path(tmp), together=False) as (rig, _):
             tick, alone, _ = _ticks(rig)
-            tick_us, alone_us = per_call_us([tick, alone], [None], rounds)
+            tick_us, alone_us = _medians(_blocks([tick, alone], rounds))
         figures["even_procs_tick_vs_busiest"] = tick_us / alone_us
         figures.update(_four(UNEVEN, Path(tmp), rounds, "uneven"))
         figures.update(_four(EVEN, Path(tmp), max(rounds // 6, 5), "slow", SLOW_BAUDRATE))
@@ -253,6 +280,8 @@ def run(quick: bool = False) -> dict:
             rates["alone"].append(_loop_rate({"a": EVEN["a"]}, Path(tmp), 1.0 if quick else 2.0))
         figures["loop_four_hz"], figures["loop_alone_hz"] = max(rates["four"]), max(rates["alone"])
         figures["loop_alone_vs_four"] = figures["loop_alone_hz"] / figures["loop_four_hz"]
+        figures.update(_spread("loop_alone_vs_four", [alone / four for four, alone in zip(
+            rates["four"], rates["alone"], strict=True)]))
     return figures
 
 
@@ -261,6 +290,9 @@ def headline(f: dict):
 
     goal = "issue 13: N buses ≤ 1.1× the slowest"
 
+    def spread(key: str, what: str = f"the ratio over its {BLOCKS} blocks of rounds"):
+        return detail(f"{what}, min – max", f"{f[key + '_min']:.3g} – {f[key + '_max']:.3g}")
+
     def four(prefix: str, what: str) -> Headline:
         return Headline(
             f"a tick (goal write + feedback read) of {what}", f[f"{prefix}_tick_ms"], "ms",
@@ -268,13 +300,16 @@ def headline(f: dict):
             ratio=f[f"{prefix}_tick_vs_busiest"], ratio_name="× the busiest bus",
             goal=at_most(1.1, on="ratio", source=goal),
             details=[
+                spread(f"{prefix}_tick_vs_busiest"),
                 detail("feedback read alone", f"{f[f'{prefix}_read_ms']:.3g} ms, "
                        f"{f[f'{prefix}_read_vs_busiest']:.3g}× the busiest bus's "
                        f"{f[f'{prefix}_busiest_read_ms']:.3g} ms (wire "
                        f"{f[f'{prefix}_read_wire_ms']:.3g} ms)"),
                 detail("the same read with a thread per bus",
                        f[f"{prefix}_threads_read_ms"], "ms"),
-                detail("CPU a tick: host, simulators", f"{f[f'{prefix}_cpu_host_ms']:.3g} ms, "
+                detail("CPU a tick: host (the busiest bus alone), simulators",
+                       f"{f[f'{prefix}_cpu_host_ms']:.3g} ms "
+                       f"({f[f'{prefix}_busiest_cpu_host_ms']:.3g} ms), "
                        f"{f[f'{prefix}_cpu_sims_ms']:.3g} ms = "
                        f"{f[f'{prefix}_cpu_share']:.0%} of {f['cores']} cores over the "
                        "busiest bus's tick"),
@@ -296,7 +331,9 @@ def headline(f: dict):
             f["loop_four_hz"], "Hz", baseline=f["loop_alone_hz"],
             baseline_name="the same loop on the busiest bus alone",
             ratio=f["loop_alone_vs_four"], ratio_name="× the busiest bus alone's tick",
-            goal=at_most(1.1, on="ratio", source=goal))] if "loop_four_hz" in f else []),
+            goal=at_most(1.1, on="ratio", source=goal),
+            details=[spread("loop_alone_vs_four", "the ratio round by round")])]
+          if "loop_four_hz" in f else []),
         Headline(
             f"feedback read of 2 buses × {f['servos_per_bus']} servos in parallel",
             f["two_buses_parallel_ms"], "ms",
@@ -304,6 +341,7 @@ def headline(f: dict):
             ratio=f["parallel_vs_one"], ratio_name="× one bus",
             goal=at_most(1.1, on="ratio", source=goal),
             details=[
+                spread("parallel_vs_one"),
                 detail("the two one after the other", f["two_buses_sequential_ms"], "ms"),
                 detail("sequential / parallel (2 is ideal)", f["ratio"], "×"),
             ]),
