@@ -135,12 +135,12 @@ def test_dynamixel_python_pings_reads_and_writes(dxl2_bus, p1_bus):
     assert motors.write(3, 24, 1, 1).ok
     assert motors.read(3, 24, 1).data == 1
     assert p1_bus.peek(3, "torque_enable") == 1
-    # Its SYNC WRITE gets no reply, as on a real bus (it waits for one and times out).
+    # A SYNC WRITE gets no reply, as on a real bus (this version waits for one, in vain).
     params = v1.SyncParams(30, 2)
     params.add_value(1, 600)
     params.add_value(3, 800)  # an AX-18A: 10 bits
     before = p1_bus.stats()["packets_in"]
-    assert not motors.sync_write(params).ok
+    motors.sync_write(params)
     _landed(p1_bus, before + 1)
     assert (p1_bus.peek(1, "goal_position"), p1_bus.peek(3, "goal_position")) == (600, 800)
 
