@@ -754,8 +754,8 @@ def headline(f: dict):
                 f" ms, request's way in worst {f[prefix + 'request_worst_ms']:.2f} ms")
 
     flush = Headline(
-        "a flushing client (pypot's pattern, Protocol 1.0): SYNC WRITEs lost to its "
-        "flush", f["flush_lost"], f"of {2 * f['flush_rounds']:.0f} packets",
+        "a flushing client (pypot's pattern, Protocol 1.0): packets lost to its flush",
+        f["flush_lost"], f"of {2 * f['flush_rounds']:.0f} packets",
         goal=at_most(0, source="issue 20: a flush must not eat a packet"),
         details=[
             detail("machine as found", flushing("flush_")),
