@@ -96,8 +96,9 @@ def test_the_simulator_hears_a_client_flush_its_port(pypot_io, p1_bus):
 @pytest.fixture
 def pyax12_conn(p1_bus):
     connection = pytest.importorskip("pyax12.connection")
-    # Its own fixed wait for a reply (20 ms by default), with room for a machine at load 4.
-    conn = connection.Connection(port=p1_bus.port, baudrate=1_000_000, waiting_time=0.1)
+    # Its own fixed wait for a reply (20 ms by default), with room for a machine at load 4
+    # (the host alone has held a reply back 41 ms there: README, the simulator).
+    conn = connection.Connection(port=p1_bus.port, baudrate=1_000_000, waiting_time=0.25)
     yield conn
     conn.close()
 
