@@ -1,7 +1,7 @@
 """Outside clients nobody here wrote, from PyPI, against the simulator through a real pty:
 pypot's `DxlIO` (the Poppy project's, Protocol 1.0), pyax12 (Protocol 1.0, sends, waits a
-fixed time, reads what came), dynamixel-python's `dxl2.v1` (Protocol 1.0) and
-feetech-cli's `PacketHandler` (Feetech SCS, big-endian, and STS).
+fixed time, reads what came), dynamixel-python's `dxl2.v1` and `dxl2.v2` (Protocol 1.0
+and 2.0) and feetech-cli's `PacketHandler` (Feetech SCS, big-endian, and STS).
 
 A client that flushes its port's output (TCOFLUSH) straight after a write that gets no
 reply can discard that write on a pty before the kernel has handed it over (README:
@@ -144,6 +144,36 @@ def test_dynamixel_python_pings_reads_and_writes(dxl2_bus, p1_bus):
     motors.sync_write(params)
     _landed(p1_bus, before + 1)
     assert (p1_bus.peek(1, "goal_position"), p1_bus.peek(3, "goal_position")) == (600, 800)
+
+
+@pytest.fixture
+def dxl2_v2_bus():
+    v2 = pytest.importorskip("dxl2.v2")
+    with SimulatedBus("dynamixel2", {1: "XL430-W250", 2: "XM430-W350", 3: "XL330-M288"}) as bus:
+        motors = v2.MotorBus(bus.port, baudrate=1_000_000, timeout=0.5)
+        motors.connect()
+        yield v2, motors, bus
+        motors.disconnect()
+
+
+def test_dynamixel_python_protocol_2_sync_and_fast_sync_read(dxl2_v2_bus):
+    v2, motors, bus = dxl2_v2_bus
+    assert [motors.ping(i).data["model_number"] for i in (1, 2, 3)] == [1060, 1020, 1200]
+    assert motors.ping(9).timeout
+    goals = v2.SyncParams(116, 4)  # Goal Position
+    for i, goal in ((1, 1000), (2, 3000), (3, 2500)):
+        goals.add_value(i, goal)
+    before = bus.stats()["packets_in"]
+    motors.sync_write(goals)
+    _landed(bus, before + 1)
+    assert [bus.peek(i, "goal_position") for i in (1, 2, 3)] == [1000, 3000, 2500]
+    for i in (1, 2, 3):
+        bus.move(i, 1500 + 100 * i)  # by hand, torque off: the horns stay there
+    present = v2.SyncParams(132, 4)
+    for i in (1, 2, 3):
+        present.add_motor(i)
+    assert motors.sync_read(present).data == [1600, 1700, 1800]
+    assert motors.fast_sync_read(present).data == [1600, 1700, 1800]
 
 
 # --- feetech-cli -------------------------------------------------------------------------
