@@ -112,6 +112,14 @@ against after, interleaved (4 rounds of 3 x 0.5 s, other people's load average 5
 4 Mbps 0.28 -> 0.56 of the wire limit (``server_late`` 1106 -> 26 µs a cycle),
 1 Mbps 0.57 -> 0.79.
 
+A flushing client (issue 20: "a flush must not eat a packet, and replies come on time
+under load"): `flushing_client`, pypot's pattern in raw pyserial on a Protocol 1.0 bus,
+on the machine as found and under `machine_load` (``flush_*``, ``flush_loaded_*``):
+packets lost (``_lost``, from the simulator's packet count), reads that saw a stale
+value, and the READ's reply past the servo's Return Delay Time and the wire, as the
+client saw it and the simulator's own part. What is lost is lost in the kernel's pty
+hand-over, before the simulator can read it (`sim.pty`; README: the simulator).
+
 Where the simulator's own time goes, per 20-servo sync write + sync read cycle, in
 process (`server_cpu_per_cycle_s`; CPU time; quiet 430-460 µs, 770-830 µs with this
 machine at load 7-9): parsing both packets 22 µs; the sync write's handler about half
