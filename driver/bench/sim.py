@@ -112,7 +112,7 @@ against after, interleaved (4 rounds of 3 x 0.5 s, other people's load average 5
 4 Mbps 0.28 -> 0.56 of the wire limit (``server_late`` 1106 -> 26 µs a cycle),
 1 Mbps 0.57 -> 0.79.
 
-A flushing client (issue 20: "a flush must not eat a packet, and replies come on time
+A flushing client ("a flush must not eat a packet, and replies come on time
 under load"): `flushing_client`, pypot's pattern in raw pyserial on a Protocol 1.0 bus,
 on the machine as found and under `machine_load` (``flush_*``, ``flush_loaded_*``):
 packets lost (``_lost``, from the simulator's packet count), reads that saw a stale
@@ -568,7 +568,7 @@ FLUSH_SERVOS = {1: "AX-12A", 2: "MX-28", 3: "AX-18A", 4: "MX-64"}
 FLUSH_ROUNDS = 200
 FLUSH_PAUSE_S = 0.005  # between rounds: a user's loop
 TORQUE_ENABLE_1 = 24  # Protocol 1.0's Torque Enable
-REPLY_GOAL_S = 0.001  # issue 20: a reply within the servo's Return Delay Time + 1 ms
+REPLY_GOAL_S = 0.001  # a reply within the servo's Return Delay Time + 1 ms
 
 
 def flushing_client(rounds: int) -> dict:
@@ -764,7 +764,7 @@ def headline(f: dict):
     flush = Headline(
         "a flushing client (pypot's pattern, Protocol 1.0): packets lost to its flush",
         f["flush_lost"], f"of {2 * f['flush_rounds']:.0f} packets",
-        goal=at_most(0, source="issue 20: a flush must not eat a packet"),
+        goal=at_most(0, source="a flush must not eat a packet"),
         details=[
             detail("machine as found", flushing("flush_")),
             detail(f"loaded ({f['flush_loaded_procs']:.0f} burners, load average "
@@ -773,7 +773,7 @@ def headline(f: dict):
     slowest = Headline(
         "slowest reply under load past the servo's Return Delay Time and the wire, "
         "the simulator's own", f["flush_loaded_sim_late_worst_ms"], "ms",
-        goal=at_most(REPLY_GOAL_S * 1e3, source="issue 20: replies within RDT + 1 ms"),
+        goal=at_most(REPLY_GOAL_S * 1e3, source="replies within the Return Delay Time + 1 ms"),
         details=[detail("as the client saw it (both pty hand-overs, its own wakeup)",
                         f["flush_loaded_reply_worst_ms"], "ms")])
     return [rate, idle, outside, flush, slowest]
