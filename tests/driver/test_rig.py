@@ -333,7 +333,12 @@ def test_play_of_an_edited_recording_with_a_far_cursor_is_refused_naming_it(tmp_
     import dataclasses
 
     from driver.play import recorded_cursors, servo_tracks
-    from spatialkey.performance import PerformanceWriter, RecordedLayer, new_header
+    from spatialkey.performance import (
+        PerformanceError,
+        PerformanceWriter,
+        RecordedLayer,
+        new_header,
+    )
 
     servos = [f"{s.bus}:{s.id}" for s in FIGURE.servos]
     header = new_header(profile=FIGURE.name, rate_hz=100.0, servos=servos, layers=[
@@ -352,8 +357,11 @@ def test_play_of_an_edited_recording_with_a_far_cursor_is_refused_naming_it(tmp_
     with pytest.raises(KeyframeError, match=r"cursor \[3000000000.0, 0.0, 0.0\] is more than "
                                             r"1e\+06 times the layout's size \(1.41\)"):
         servo_tracks(no_box, [head_set()], edited)
-    with pytest.raises(KeyframeError, match=r"cursor \[nan, 0.0, 0.0\] is not finite"):
-        servo_tracks(no_box, [head_set()], recording("nan.jsonl", [0.0, np.nan, 0.1, 0.1]))
+    # A cursor that is not a number is the reader's to refuse, naming the line, before
+    # any playback or export sees it.
+    with pytest.raises(PerformanceError, match=r"nan.jsonl, line 3: the tick's 'cursor' must "
+                                               r"be finite numbers, got \[nan, 0.0, 0.0\]"):
+        recording("nan.jsonl", [0.0, np.nan, 0.1, 0.1])
     high_x = FIGURE.cursor_box[1][0]
     _, at_edge = servo_tracks(FIGURE, [head_set()], recording("edge.jsonl",
                                                               [0.0, 0.2, high_x, 0.1]))
