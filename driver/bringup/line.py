@@ -75,6 +75,25 @@ def model_name(protocol: str, model_number: int) -> str | None:
                  if m.protocol == protocol and m.model_number == model_number), None)
 
 
+def search_s(port: str, protocol: str, baudrate: int, ids: int | None = None) -> float:
+    """About how long `scan.search` takes on an idle line (no servo answering): a broadcast
+    PING's reply window, or a sweep of every id (`ids` of them) and its tail, as `Line`'s
+    `broadcast_ping` and `sweep` wait. What answers adds its reads on top."""
+    pty = is_pty(port)
+    kind = "pty" if pty else "serial"
+    latency_ms = reply_latency_ms(port, None if pty else latency_timer_ms(port))
+    byte_ms = 10_000.0 / baudrate
+    slack_ms = SWEEP_SLACK_MS[kind]
+    spec = PROTOCOLS[protocol]
+    if spec.broadcast_ping:
+        wait_ms = (10 * byte_ms + BROADCAST_SLOT_MS * spec.max_id + 2.0 * latency_ms + slack_ms)
+        return wait_ms / 1000.0
+    ping_ms = 2 * STS_PING_BYTES * byte_ms + STS_MAX_RETURN_DELAY_MS + slack_ms
+    n = spec.max_id + 1 if ids is None else ids
+    tail_ms = max(4 * ping_ms, SWEEP_TAIL_MS[kind]) + 2.0 * latency_ms
+    return (n * ping_ms + tail_ms) / 1000.0
+
+
 class Line:
     """A port opened at `baudrate` for `protocol` (a context manager; `close()` is
     idempotent). Errors are `BusError`s naming the port and what to check."""

@@ -105,11 +105,27 @@ def plan(protocols: Sequence[str] | None = None, bauds: Sequence[int] | None = N
     return pairs
 
 
-def serial_ports() -> list[str]:
-    """Every serial adapter the OS lists (pyserial's list_ports)."""
+def serial_ports() -> tuple[list[str], list[str]]:
+    """(USB serial adapters, other serial ports) the OS lists (pyserial's list_ports). A
+    servo adapter (U2D2, URT-1, a Feetech or Waveshare board, any FTDI/CH340/CP210x cable)
+    is a USB device; a port with no USB ids is a motherboard UART or a console (/dev/ttyS0),
+    which a scan would spend half a minute on for nothing unless it is named."""
     from serial.tools import list_ports
 
-    return sorted(p.device for p in list_ports.comports())
+    usb, other = [], []
+    for p in list_ports.comports():
+        (usb if p.vid is not None else other).append(p.device)
+    return sorted(usb), sorted(other)
+
+
+def estimate_s(ports: Sequence[str], protocols: Sequence[str] | None = None,
+               bauds: Sequence[int] | None = None, ids: Sequence[int] | None = None) -> float:
+    """About how long `scan` takes on these ports if nothing answers (`line.search_s` for
+    each protocol and rate the SDKs can drive)."""
+    from driver.bringup.line import search_s
+
+    return sum(search_s(port, p, b, None if ids is None else len(ids))
+               for port in ports for p, b in plan(protocols, bauds))
 
 
 def scan(ports: Iterable[str], protocols: Sequence[str] | None = None,

@@ -34,14 +34,24 @@ def register(sub) -> None:
 
 
 def _run(args) -> int:
-    from driver.bringup.scan import render, scan, serial_ports
+    from driver.bringup.scan import estimate_s, render, scan, serial_ports
     from driver.errors import PortError
 
-    ports = [args.port] if args.port else serial_ports()
+    if args.port:
+        ports = [args.port]
+    else:
+        ports, others = serial_ports()
+        if others:
+            print(f"spatialkey scan: not searching {', '.join(others)} (no USB serial adapter; "
+                  "a servo adapter is one): name a port to search it", file=sys.stderr)
     if not ports:
-        raise PortError("no serial adapter found; plug in the servos' USB adapter (U2D2, "
+        raise PortError("no USB serial adapter found; plug in the servos' USB adapter (U2D2, "
                         "URT-1, Waveshare board ...) and give its port, e.g. "
                         "`spatialkey scan /dev/ttyUSB0`, or scan `spatialkey sim serve`'s port")
+    if not args.json:
+        print(f"spatialkey scan: searching {', '.join(ports)} takes about "
+              f"{estimate_s(ports, args.protocol, args.baud):.0f} s (more for each servo "
+              "found; Ctrl-C stops)", file=sys.stderr, flush=True)
     progress = None if args.json or not sys.stderr.isatty() else (
         lambda text: print(f"\rscanning {text} ...\033[K", end="", file=sys.stderr, flush=True))
     report = scan(ports, args.protocol, args.baud, progress=progress)

@@ -50,3 +50,26 @@ def test_a_rate_no_protocol_asked_for_uses_is_named():
 ])
 def test_the_angle_limit_pair_is_the_mode(protocol, low, high, mode):
     assert PROTOCOLS[protocol].mode_name(None, low, high) == mode
+
+
+def test_scan_with_no_port_searches_usb_adapters_only_and_says_how_long(monkeypatch, capsys):
+    # A motherboard UART (no USB ids, as /dev/ttyS0 lists) is left alone unless named; the
+    # USB adapter is searched, and the time the search takes is said before it starts.
+    from serial.tools import list_ports_common
+
+    from driver.bringup.scan import estimate_s
+    from driver.cli import main
+    from sim import SimulatedBus
+
+    with SimulatedBus("dynamixel2", {3: "XL430-W250"}, baudrate=57_600) as adapter:
+        usb = list_ports_common.ListPortInfo(adapter.port, skip_link_detection=True)
+        usb.vid, usb.pid = 0x0403, 0x6014  # an FTDI FT232H, as in a U2D2
+        uart = list_ports_common.ListPortInfo("/dev/ttyS0", skip_link_detection=True)
+        monkeypatch.setattr("serial.tools.list_ports.comports", lambda: [uart, usb])
+        code = main(["scan", "--protocol", "dynamixel2", "--baud", "57600"])
+        expected_s = estimate_s([adapter.port], ["dynamixel2"], [57_600])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    assert "not searching /dev/ttyS0 (no USB serial adapter" in err
+    assert f"searching {adapter.port} takes about {expected_s:.0f} s" in err
+    assert f"{adapter.port}: 1 servo" in out and "/dev/ttyS0" not in out
