@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import math
+import shlex
 import time
 import warnings
 import weakref
@@ -126,8 +127,9 @@ class ServoBus:
     COMM_SUCCESS: ClassVar[int]
     COMM_RX_TIMEOUT: ClassVar[int]
     COMM_RX_CORRUPT: ClassVar[int]
-    # What clears a latched hardware error, as an instruction to the user.
-    CLEAR_FAULT: ClassVar[str] = "clear it with `spatialkey reboot PROFILE` (reboots the servo)"
+    # What clears a latched hardware error, as an instruction to the user; ``{profile}``
+    # is the profile's path (`clear_fault`).
+    CLEAR_FAULT: ClassVar[str] = "clear it with `spatialkey reboot {profile}` (reboots the servo)"
     # The register that must be 0 for an EEPROM write to take (see `_write_eeprom`).
     EEPROM_GUARD: ClassVar[str]
     # Whether `write_settings` sets the guard back to 1 after (Feetech's Lock: yes;
@@ -260,6 +262,11 @@ class ServoBus:
     def stats(self) -> BusStats:
         return BusStats(**{f.name: self._link.counts[f.name] for f in fields(BusStats)})
 
+    @property
+    def clear_fault(self) -> str:
+        """`CLEAR_FAULT` with this bus's profile named, as a command the user can paste."""
+        return self.CLEAR_FAULT.format(profile=shlex.quote(self.profile_path))
+
     def servo_name(self, servo_id: int) -> str:
         return self._servos[servo_id].name
 
@@ -375,7 +382,7 @@ class ServoBus:
                                for i, b in sorted(faults.items()))
             raise FeedbackFault(
                 f"hardware error latched ({detail}); the servo has cut its torque. Remove the "
-                f"cause (load, heat, supply voltage), then {self.CLEAR_FAULT}",
+                f"cause (load, heat, supply voltage), then {self.clear_fault}",
                 bus=self.name, faults=faults, names=names, feedback=feedback)
         return feedback
 
@@ -411,7 +418,7 @@ class ServoBus:
                         names = self.table.fault_names(bits)
                         raise ServoFaultError(
                             f"refused torque on: hardware error {', '.join(names) or hex(bits)} "
-                            f"is latched; {self.CLEAR_FAULT}", bus=self.name,
+                            f"is latched; {self.clear_fault}", bus=self.name,
                             servo_id=servo_id, status_bits=bits, names=names)
                 except PortError as exc:
                     exc.failures = dict.fromkeys(ids, exc) | failures

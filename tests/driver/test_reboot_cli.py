@@ -3,6 +3,7 @@ cleared by the command (Dynamixel), or named with the power-cycle advice (Feetec
 
 from __future__ import annotations
 
+import re
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 
 from driver.bus import FeedbackFault, RigBus
 from driver.cli import main
+from driver.errors import ServoFaultError
 from driver.profile import load_profile
 from sim import SimulatedBus
 
@@ -34,9 +36,13 @@ def test_reboots_the_servos_that_report_an_error_and_checks_it_cleared(tmp_path,
         sim.inject("hardware_error", servo_id=3, kind="overload")
         # Not an overheat: that one holds through a reboot while the motor is still hot.
         sim.inject("hardware_error", servo_id=6, kind="input_voltage")
-        with RigBus(load_profile(path)) as rig, pytest.raises(
-                FeedbackFault, match=r"clear it with `spatialkey reboot PROFILE`"):
-            rig.read_feedback()  # what the live loop reports names the command
+        # What the live loop reports names the command, with this profile's path to paste.
+        fix = re.escape(f"clear it with `spatialkey reboot {path}` (reboots the servo)")
+        with RigBus(load_profile(path)) as rig:
+            with pytest.raises(FeedbackFault, match=fix):
+                rig.read_feedback()
+            with pytest.raises(ServoFaultError, match=fix):
+                rig.set_torque(["jaw"], on=True)
         assert main(["reboot", str(path)]) == 0
         out = capsys.readouterr().out
         assert "bus 'body' servo 3 (jaw): rebooted, no hardware error" in out
