@@ -88,8 +88,20 @@ def open_stage(profile, layers, args, *, mode: str, rate_hz=None, tracks=None,
                        rate_hz=rate_hz, tracks=tracks, sim_control=sim_control)
     stage.start()
     atexit.register(stage.close)
-    print(f"view: {shown_url(stage.url, args.view_host)}", flush=True)
+    print(f"view: {shown_url(stage.url, args.view_host)}{moved_note(args.view, stage.url)}",
+          flush=True)
     return stage
+
+
+def moved_note(asked_port: int, url: str) -> str:
+    """What the ``view:`` line adds when the stage is not on the port asked for (another
+    stage or server has it, and the stage took the next free one); "" when it is."""
+    from urllib.parse import urlsplit
+
+    port = urlsplit(url).port
+    if not asked_port or port == asked_port:
+        return ""
+    return f" (port {asked_port} is in use, so the stage took {port})"
 
 
 def watch(loop, args, *, tracks=None):

@@ -60,7 +60,7 @@ def _start(args: list[str], **kwargs) -> tuple[subprocess.Popen, str]:
         if not line:
             break
         seen.append(line)
-        found = re.match(r"view: (http://\S+)$", line.strip())
+        found = re.match(r"view: (http://\S+)", line.strip())  # (a moved port adds a note)
         if found:
             # The rest is read as it comes, so a chatty command never blocks on the pipe.
             proc.seen = seen
