@@ -20,6 +20,8 @@ from tomlkit.exceptions import TOMLKitError
 from driver.errors import ProfileError
 from spatialkey.files import atomic_write_text
 
+#: A comment saying a value is not measured yet (`spatialkey profile new` writes them).
+PLACEHOLDER = "# placeholder"
 # Servo keys a profile may leave out, and what leaving them out means.
 OPTIONAL_DEFAULTS = {"homing_offset": 0, "drive_reverse": False}
 
@@ -48,8 +50,10 @@ class ProfileEdit:
         return servos[name]
 
     def set_servo(self, name: str, **values) -> None:
-        """Set keys of ``[servos.NAME]``; a key the table lacks is added at its end, unless
-        it is an optional key set to its default (`OPTIONAL_DEFAULTS`)."""
+        """Set keys of ``[servos.NAME]``, measured values all: a key the table lacks is
+        added right after the table's last key (not after the blank lines and comments
+        that lead into the next table), unless it is an optional key set to its default
+        (`OPTIONAL_DEFAULTS`); a value set loses a ``# placeholder`` comment it had."""
         table = self.servo_table(name)
         for key, value in values.items():
             if isinstance(value, float):
@@ -59,8 +63,14 @@ class ProfileEdit:
             old = table.get(key)
             old = old.unwrap() if hasattr(old, "unwrap") else old
             if key in table and old == value and type(old) is type(value):
+                if _drop_placeholder(table.item(key)):  # measured where the guess was
+                    self.changed.setdefault(name, {})[key] = value
                 continue
-            table[key] = value
+            if key in table:
+                table[key] = value
+                _drop_placeholder(table.item(key))
+            else:
+                _add_after_last_key(table, key, value)
             self.changed.setdefault(name, {})[key] = value
 
     @property
@@ -92,3 +102,26 @@ class ProfileEdit:
     def write(self) -> None:
         self.check()
         atomic_write_text(self.path, self.after)
+
+
+def _drop_placeholder(item) -> bool:
+    """A measured value is no placeholder: its ``# placeholder: ...`` comment goes.
+    True if there was one."""
+    trivia = getattr(item, "trivia", None)
+    if trivia is None or not trivia.comment.startswith(PLACEHOLDER):
+        return False
+    trivia.comment_ws = trivia.comment = ""
+    return True
+
+
+def _add_after_last_key(table, key: str, value) -> None:
+    """`key` = `value` in `table` just after its last key. tomlkit's own ``table[key] =``
+    appends to the table's body, which holds the blank lines and comments before the next
+    table header (a ``# Geometry`` block above ``[joints...]``), so the key would land
+    below them."""
+    body = table.value.body
+    last = max((i for i, (k, _) in enumerate(body) if k is not None), default=-1)
+    if last + 1 >= len(body):  # nothing after the last key: appending is right
+        table[key] = value
+    else:
+        table.value._insert_at(last + 1, key, value)  # the one call tomlkit keeps private

@@ -95,6 +95,49 @@ def test_an_edit_that_would_not_load_leaves_the_file(tmp_path):
     assert path.read_text() == SO101.read_text()
 
 
+def test_a_key_added_goes_after_its_tables_last_key_not_below_the_next_comment(tmp_path):
+    # The shipped SO-101 profile has no homing_offset, and a comment block above
+    # [joints.shoulder_pan] that tomlkit counts as [servos.gripper]'s: import-lerobot adds
+    # the key to every servo, the gripper's right under its max_speed_dps.
+    path = tmp_path / "so101.toml"
+    shutil.copy(SO101, path)
+    names = [s.name for s in load_profile(SO101).servos]
+    cal = tmp_path / "cal.json"
+    cal.write_text(json.dumps({n: {"id": i + 1, "drive_mode": 0, "homing_offset": -10 * (i + 1),
+                                   "range_min": 700, "range_max": 3400}
+                               for i, n in enumerate(names)}))
+    edit, _ = import_calibration(cal, path)
+    edit.write()
+    lines = path.read_text().splitlines()
+    for i, name in enumerate(names):
+        table = lines.index(f"[servos.{name}]")
+        end = lines.index("", table)  # the table's keys end at its first blank line
+        assert lines[end - 1] == f"homing_offset = {-10 * (i + 1)}", lines[table:end + 1]
+    geometry = next(k for k, line in enumerate(lines) if line.startswith("# Geometry"))
+    assert lines[geometry - 1] == "" and lines[geometry + 5] == "[joints.shoulder_pan]"
+    assert load_profile(path).servo("gripper").homing_offset == -60
+
+
+def test_a_measured_value_drops_its_placeholder_comment(tmp_path):
+    from driver.bringup.scan import Found
+    from driver.bringup.skeleton import skeleton
+
+    path = tmp_path / "rig.toml"
+    path.write_text(skeleton([Found("/dev/ttyUSB0", "dynamixel2", 57600, i, "XL430-W250", 1060,
+                                    "46") for i in (1, 2)], "/dev/ttyUSB0", "rig"))
+    assert path.read_text().count("zero = 2048              # placeholder: ") == 2
+    edit = ProfileEdit(path)
+    edit.set_servo("servo_1", zero=2100, direction=1)  # calibrate's measurements
+    edit.set_servo("servo_2", zero=2048)  # measured exactly where the placeholder was
+    edit.write()
+    text = path.read_text()
+    assert "zero = 2100\n" in text and "zero = 2048\n" in text
+    assert "# placeholder: `spatialkey calibrate` measures it" not in text
+    # What calibrate does not measure keeps its placeholder comment.
+    assert text.count('axes = "z"               # placeholder: the axis') == 2
+    assert edit.changed == {"servo_1": {"zero": 2100}, "servo_2": {"zero": 2048}}
+
+
 def _calibration(tmp_path, **changes) -> Path:
     motors = {"shoulder_pan": {"id": 1, "drive_mode": 0, "homing_offset": -1196,
                                "range_min": 725, "range_max": 3449}}
