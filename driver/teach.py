@@ -281,7 +281,8 @@ class TeachSession:
             return name
         # Replace in place: the key keeps its slot in the file and its extra fields.
         old = self.keys.get(existing)
-        new = Keyframe(name or existing, cursor, root, rotations, old.extra, self.captured_deg)
+        new = Keyframe(name or existing, cursor, root, rotations, old.extra, self.captured_deg,
+                       old.as_read)  # what the new pose leaves as it was is written as read
         self._commit(KeyframeSet(self.keys.joints, tuple(new if k is old else k
                                                          for k in self.keys.keys),
                                  self.keys.extra), f"the new pose of {existing}")

@@ -14,7 +14,9 @@ file the project reads goes through `parse_json`, which refuses nesting deeper t
 `MAX_JSON_DEPTH` as a `json.JSONDecodeError` at its line and column (so no reader or
 writer of what it returns can run out of stack).
 
-Writing is atomic: a temporary file in the same folder, flushed and fsynced,
+Writing gives back what was read: a key's values no edit changed are written as its
+file had them (`keyframes_document`), so a capture then an undo leaves the file as it
+was. Writing is atomic: a temporary file in the same folder, flushed and fsynced,
 then `os.replace`d over the target, so a crash or a full disk leaves the old
 file whole; the file keeps its mode. `check_output` is the one rule for every
 command's output (recordings, takes, key files, exports, profiles): never over
@@ -138,7 +140,8 @@ class _Reader:
         matrices = [self.rotation(rotations[j], f"{key}.rotations.{j}") for j in joints]
         extra = {k: v for k, v in item.items() if k not in _KNOWN_KEY}
         hints = self.angle_hints(item.get("angles_deg", {}), f"{key}.angles_deg", joints)
-        return Keyframe(name, cursor, root, np.array(matrices).reshape(-1, 3, 3), extra, hints)
+        return Keyframe(name, cursor, root, np.array(matrices).reshape(-1, 3, 3), extra, hints,
+                        as_read=item)
 
     def angle_hints(self, hints, key: str, joints: tuple[str, ...]) -> dict:
         if not isinstance(hints, dict):
@@ -250,31 +253,72 @@ def read_keyframes(path: str | Path) -> KeyframeSet:
     return reader.document(doc)
 
 
-def keyframes_document(ks: KeyframeSet, rotation_format: str = "quat_xyzw") -> dict:
-    """The JSON object for a set: known fields first, then the kept unknown ones."""
-    if rotation_format not in ROTATION_FORMATS:
+def keyframes_document(ks: KeyframeSet, rotation_format: str | None = None) -> dict:
+    """The JSON object for a set: known fields first, then the kept unknown ones.
+
+    What a key still has as its file had it (`Keyframe.as_read`) is written back as read,
+    digit for digit: a key no edit touched comes back as it was, and a moved or renamed
+    one keeps its rotations (read again, a quaternion gives its matrix only to float
+    noise, and written from that matrix its last digits would change every save). A
+    rotation counts as unchanged within `AS_READ_TOL`. `rotation_format` None writes each
+    rotation read in the format it was read in and a new one as ``quat_xyzw``;
+    ``"quat_xyzw"`` or ``"matrix"`` writes every rotation in that format."""
+    if rotation_format is not None and rotation_format not in ROTATION_FORMATS:
         raise ValueError(f"unknown rotation format {rotation_format!r}; choose from "
                          f"{', '.join(ROTATION_FORMATS)}")
-
-    def rotation(m: np.ndarray) -> dict:
-        if rotation_format == "matrix":
-            return {"matrix": m.tolist()}
-        return {"quat_xyzw": matrix_to_quat_xyzw(m).tolist()}
-
-    keys = [{
-        "name": k.name,
-        "cursor": k.cursor.tolist(),
-        "root": k.root.tolist(),
-        "rotations": {j: rotation(r) for j, r in zip(ks.joints, k.rotations, strict=True)},
-        **({"angles_deg": {j: list(a) for j, a in k.angles_deg.items()}} if k.angles_deg
-           else {}),
-        **{n: v for n, v in k.extra.items() if n not in _KNOWN_KEY},
-    } for k in ks.keys]
+    keys = [_key_document(k, ks.joints, rotation_format) for k in ks.keys]
     return {"format": FORMAT, "joints": list(ks.joints), "keyframes": keys,
             **{n: v for n, v in ks.extra.items() if n not in _KNOWN_TOP}}
 
 
-def write_keyframes(path: str | Path, ks: KeyframeSet, rotation_format: str = "quat_xyzw",
+#: A rotation within this of the one its file entry reads as is that entry, written back.
+AS_READ_TOL = 1e-12
+
+
+def _key_document(k: Keyframe, joints: tuple[str, ...], rotation_format: str | None) -> dict:
+    read = k.as_read if isinstance(k.as_read, dict) else {}
+
+    def kept(field: str, value, default=None) -> bool:
+        """Whether the file's `field` still reads as `value` (a missing one as `default`)."""
+        if field not in read and default is None:
+            return False
+        raw = read.get(field, default)
+        try:
+            return bool(np.array_equal(np.asarray(raw, dtype=float), value))
+        except (TypeError, ValueError):
+            return False
+
+    def rotation(j: str, m: np.ndarray) -> dict:
+        entry = read.get("rotations", {}).get(j) if isinstance(read.get("rotations"),
+                                                               dict) else None
+        if isinstance(entry, dict) and (rotation_format is None or rotation_format in entry):
+            try:
+                was = _Reader("").rotation(entry, j)
+            except KeyframeError:
+                was = None
+            if was is not None and np.max(np.abs(was - m)) <= AS_READ_TOL:
+                return entry
+        if rotation_format == "matrix":
+            return {"matrix": m.tolist()}
+        return {"quat_xyzw": matrix_to_quat_xyzw(m).tolist()}
+
+    zero_root = not np.any(k.root)
+    hints = {j: list(a) for j, a in k.angles_deg.items()}
+    read_hints = read.get("angles_deg", {})
+    doc = {
+        "name": k.name,
+        "cursor": read["cursor"] if kept("cursor", k.cursor) else k.cursor.tolist(),
+        **({} if "root" not in read and zero_root and read else
+           {"root": read["root"] if kept("root", k.root) else k.root.tolist()}),
+        "rotations": {j: rotation(j, r) for j, r in zip(joints, k.rotations, strict=True)},
+        **({"angles_deg": read_hints if isinstance(read_hints, dict) and read_hints == hints
+            else hints} if k.angles_deg else {}),
+        **{n: v for n, v in k.extra.items() if n not in _KNOWN_KEY},
+    }
+    return dict(read) if doc == read else doc  # unchanged: in its file's order, too
+
+
+def write_keyframes(path: str | Path, ks: KeyframeSet, rotation_format: str | None = None,
                     *, replace: bool = True) -> None:
     """Save a set atomically; the old file survives any failure (`atomic_write_text`)."""
     atomic_write_text(path, dumps(keyframes_document(ks, rotation_format)) + "\n",

@@ -113,6 +113,8 @@ class Keyframe:
     whose servos can reach one rotation several ways (a 3-axis chain's two branches,
     a servo turning more than half a turn) is performed near this key the way it was
     taught (`driver.rig`); a key without a hint gets the solver's default choice.
+    `as_read` is the key's JSON object as its file had it (None for a new key): a save
+    writes back each of its values the key still has as read, digit for digit.
     """
 
     name: str
@@ -121,6 +123,7 @@ class Keyframe:
     rotations: np.ndarray
     extra: Mapping = field(default_factory=dict)
     angles_deg: Mapping = field(default_factory=dict)
+    as_read: Mapping | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name:
@@ -233,10 +236,12 @@ class KeyframeSet:
 
         return read_keyframes(path)
 
-    def save(self, path: str | Path, *, rotation_format: str = "quat_xyzw",
+    def save(self, path: str | Path, *, rotation_format: str | None = None,
              replace: bool = True) -> None:
-        """Write atomically (a crash leaves the old file); `rotation_format` "quat_xyzw" |
-        "matrix"; ``replace=False`` leaves an existing file (`FileExistsError`)."""
+        """Write atomically (a crash leaves the old file); what a key still has as read is
+        written back as read (`spatialkey.files.keyframes_document`); `rotation_format`
+        "quat_xyzw" | "matrix" writes every rotation so (default: as read, new ones as
+        quaternions); ``replace=False`` leaves an existing file (`FileExistsError`)."""
         from spatialkey.files import write_keyframes
 
         write_keyframes(path, self, rotation_format=rotation_format, replace=replace)
@@ -271,13 +276,13 @@ class KeyframeSet:
         i = self._index(name)
         k = self.keys[i]
         return self._replace(i, Keyframe(k.name, cursor, k.root, k.rotations, k.extra,
-                                         k.angles_deg))
+                                         k.angles_deg, k.as_read))
 
     def rename(self, old: str, new: str) -> KeyframeSet:
         i = self._index(old)
         k = self.keys[i]
         return self._replace(i, Keyframe(new, k.cursor, k.root, k.rotations, k.extra,
-                                         k.angles_deg))
+                                         k.angles_deg, k.as_read))
 
     def remove(self, name: str) -> KeyframeSet:
         i = self._index(name)

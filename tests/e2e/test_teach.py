@@ -2,6 +2,7 @@
 
 import contextlib
 import io
+import json
 import os
 import threading
 import time
@@ -153,6 +154,24 @@ axes = "z"
 servos = ["lift"]
 deg_per_unit = [360.0]
 """
+
+
+def test_a_capture_then_an_undo_leaves_the_file_byte_for_byte(tmp_path):
+    from tests.spatialkey.test_files import _hand_written
+
+    profile = figure_profile(tmp_path)
+    keys_path = tmp_path / "keys.json"
+    original = _hand_written(keys_path)  # 7-digit quaternions, a matrix, integer cursors
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        session = TeachSession(profile, bus, keys_path)
+        session.begin()
+        _pose_by_hand(sim, profile, POSES["up"][1], ["neck", "jaw"])
+        session.capture([0, 1, 0], "up")
+        kept = json.loads(keys_path.read_bytes())["keyframes"]
+        assert kept[:2] == json.loads(original)["keyframes"]  # the others as they were
+        assert session.undo() == "the capture of up at (+0.000, +1.000, +0.000)"
+        assert keys_path.read_bytes() == original
+        session.end("exit")
 
 
 def test_teach_on_a_rooted_rig_captures_the_root_from_its_servos(tmp_path):

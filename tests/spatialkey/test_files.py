@@ -537,3 +537,49 @@ def test_parse_json_bounds_nesting_but_not_brackets_in_strings():
     assert parse_json(text, max_depth=2) == json.loads(text)
     with pytest.raises(json.JSONDecodeError, match=r"nested more than 2 deep: line 2 column 7"):
         parse_json('{"a":\n  [1, [[2]]]}', max_depth=2)
+
+
+def _hand_written(path: Path) -> bytes:
+    """A key file as another tool or a hand writes one: 7-digit quaternions (unit to 1e-7,
+    one with w < 0), a matrix, integer cursors, a key without a root, hints, an extra key."""
+    from spatialkey.files import dumps
+
+    doc = {"format": "spatialkey.keyframes/1", "joints": ["neck", "jaw"], "keyframes": [
+        {"name": "left", "cursor": [1, 0, 0],
+         "rotations": {"neck": {"quat_xyzw": [0.0, 0.0, 0.7071068, 0.7071068]},
+                       "jaw": {"quat_xyzw": [0.1825742, 0.3651484, 0.5477226, -0.7302967]}},
+         "angles_deg": {"neck": [90, 0]}, "note": "by hand"},
+        {"name": "right", "cursor": [-1, 0, 0.25], "root": [0, 0, 0.1],
+         "rotations": {"neck": {"matrix": [[0, -1, 0], [1, 0, 0], [0, 0, 1]]},
+                       "jaw": {"quat_xyzw": [0.258819, 0.0, 0.0, 0.9659258]}}}]}
+    text = (dumps(doc) + "\n").encode()
+    path.write_bytes(text)
+    return text
+
+
+def test_a_save_writes_back_what_was_read(tmp_path):
+    path = tmp_path / "keys.json"
+    original = _hand_written(path)
+    ks = KeyframeSet.load(path)
+    ks.save(path)  # nothing edited: the very bytes
+    assert path.read_bytes() == original
+    doc = json.loads(original)
+    left, right = doc["keyframes"]
+    # A key added: the others as they were, the new one in the file's format.
+    ks.add("up", [0, 1, 0], ks.get("left").rotations).save(path)
+    saved = json.loads(path.read_bytes())
+    assert saved["keyframes"][:2] == [left, right]
+    assert set(saved["keyframes"][2]["rotations"]["neck"]) == {"quat_xyzw"}
+    ks.save(path)  # and taken away again (an undo): the file as it was
+    assert path.read_bytes() == original
+    # Moved and renamed: the rotations, hints and root as read, the new values written.
+    ks.move("left", [0.5, 0, 0]).rename("right", "back").save(path)
+    moved, renamed = json.loads(path.read_bytes())["keyframes"]
+    assert moved == {**left, "cursor": [0.5, 0.0, 0.0]}
+    assert renamed == {**right, "name": "back"}
+    # A format asked for converts every rotation; a changed pose is written from its value.
+    ks.save(path, rotation_format="quat_xyzw")
+    assert set(json.loads(path.read_bytes())["keyframes"][1]["rotations"]["neck"]) == {
+        "quat_xyzw"}
+    ks.add("up", [0, 1, 0], ks.get("right").rotations).remove("left").save(path)
+    assert json.loads(path.read_bytes())["keyframes"][0] == right
