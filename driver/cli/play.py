@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import sys
 import time
@@ -16,7 +17,9 @@ def register(sub) -> None:
         usage="%(prog)s [options] PROFILE KEYS... RECORDING.jsonl...",
         description="Re-render a recording: its cursor path(s) drive the CURRENT keys, so an "
                     "edited key set re-renders the same performance. Give one recorded layer per "
-                    "KEYS file, in order (a layered recording supplies several). With --view "
+                    "KEYS file, in order (a layered recording supplies several). With --export "
+                    "it only writes the tracks (in seconds, no bus opened, nothing moved); add "
+                    "--and-play to play the take on the figure too. With --view "
                     "the stage stays up after the take, to scrub it through the keys, until "
                     "q or Ctrl-C (or the end of standard input, off a terminal).")
     p.add_argument("profile", metavar="PROFILE", help="rig profile (TOML)")
@@ -25,10 +28,14 @@ def register(sub) -> None:
                         "KEYS... RECORDING.jsonl...")
     p.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="play X times as fast (default 1)")
-    p.add_argument("--export", metavar="CSV", help="write per-servo angle tracks (degrees)")
+    p.add_argument("--export", metavar="CSV",
+                   help="write per-servo angle tracks (degrees), the ticks play would send, "
+                        "and stop there: no bus is opened and the figure does not move")
+    p.add_argument("--and-play", action="store_true",
+                   help="with --export: then play the take on the figure as well")
     p.add_argument("--force", action="store_true", help="let --export replace an existing CSV")
-    p.add_argument("--no-drive", action="store_true",
-                   help="only export (needs --export); do not open the bus")
+    # What --export alone does now; kept so scripts that say it still run.
+    p.add_argument("--no-drive", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--rate", metavar="HZ|max", help="loop rate (default: the recording's)")
     p.add_argument("--status", default="auto", choices=("auto", "rich", "plain", "off"),
                    help="live status display (auto: rich on a terminal, plain lines otherwise)")
@@ -70,6 +77,7 @@ def _run(args) -> int:
 
     keys_paths, recordings = split_files(args.files)
     check_speed(args.speed)
+    plays = _check_export_options(args)
     if args.export:
         check_output(args.export, force=args.force, inputs=[args.profile, *args.files],
                      verb="export")
@@ -85,11 +93,10 @@ def _run(args) -> int:
         t_s, angles = servo_tracks(profile, sets, recorded, args.speed, keys_paths)
         export_csv(args.export, [s.name for s in profile.servos], t_s, angles,
                    replace=args.force)
-        print(f"wrote {args.export}: {len(t_s)} rows, {len(profile.servos)} servos")
-    if args.no_drive:
-        if not args.export:  # the files were checked; nothing else was asked for
-            raise ValueError("--no-drive without --export does nothing: give --export OUT.csv, "
-                             "or drop --no-drive to play the recording on the figure")
+        took = f"{t_s[-1]:.1f} s of take" if len(t_s) else "no ticks"
+        print(f"wrote {args.export}: {len(t_s)} rows, {len(profile.servos)} servos, {took}"
+              + ("" if plays else "; not played (--and-play plays it on the figure too)"))
+    if not plays:
         return 0
     rate_hz = parse_rate(args.rate) if args.rate else header.rate_hz
     check_timing(profile, rate_hz, rate_from="--rate" if args.rate else
@@ -122,6 +129,36 @@ def _run(args) -> int:
         # the page stays up to scrub the take through the keys, until the user quits.
         stay_up(stage, "play: the take is over")
     return exit_code(result)
+
+
+#: Options that only a playback uses, as argparse leaves them when not given.
+PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto"}
+
+
+def _check_export_options(args) -> bool:
+    """Whether the run plays the take on the figure: without --export, yes; with it, only
+    given --and-play. Options that make no sense together are refused before anything is
+    read; a playback option given to an export alone is noted (it does nothing)."""
+    if args.no_drive and not args.export:  # the files were checked; nothing else was asked
+        raise ValueError("--no-drive without --export does nothing: give --export OUT.csv, "
+                         "or drop --no-drive to play the recording on the figure")
+    if args.and_play and not args.export:
+        raise ValueError("--and-play is for --export (write the tracks, then play): without "
+                         "--export, play plays the take anyway; drop --and-play")
+    if args.and_play and args.no_drive:
+        raise ValueError("--no-drive and --and-play contradict each other: --export alone "
+                         "only writes the tracks, --and-play also plays the take")
+    if not args.export:
+        return True
+    if not args.and_play:
+        unused = [f"--{name.replace('_', '-')}" for name, default in PLAYBACK_OPTIONS.items()
+                  if getattr(args, name, default) != default]
+        if unused:
+            print(f"spatialkey play: note: {', '.join(unused)} "
+                  f"{'is' if len(unused) == 1 else 'are'} for playing the take, and --export "
+                  "alone only writes the tracks (add --and-play to play the take too)",
+                  file=sys.stderr)
+    return args.and_play
 
 
 def progress(t_s: float, total_s: float) -> str:

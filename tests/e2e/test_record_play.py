@@ -149,6 +149,38 @@ def test_play_command_exports_without_a_bus(tmp_path):
     assert bad.returncode == 1 and "keyframe file(s) first" in bad.stderr
 
 
+def test_play_export_writes_the_tracks_and_plays_only_when_asked(tmp_path, capsys):
+    # The Quick start's step: `play P keys take --sim --export tracks.csv` after a take.
+    profile = figure_profile(tmp_path)
+    keys = keyset(profile)
+    _, take = _perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "take.jsonl",
+                       duration_s=0.3)
+    keys_json, csv_path = str(tmp_path / "keys.json"), tmp_path / "tracks.csv"
+    base = ["play", str(profile.path), keys_json, str(take.path), "--export", str(csv_path)]
+    assert main([*base, "--sim"]) == 0
+    captured = capsys.readouterr()
+    rows = csv_path.read_text().splitlines()
+    assert (f"wrote {csv_path}: {len(rows) - 1} rows, {len(profile.servos)} servos, "
+            f"{take.times_s[-1]:.1f} s of take; not played (--and-play plays it on the figure "
+            "too)") in captured.out
+    # Nothing started: no simulator, no bus, no loop.
+    assert "spatialkey play:" not in captured.out and "ticks in" not in captured.out
+    assert ("spatialkey play: note: --sim is for playing the take, and --export alone only "
+            "writes the tracks (add --and-play to play the take too)") in captured.err
+    # Both, when asked: the tracks, then the take on the (simulated) figure.
+    assert main([*base, "--force", "--sim", "--and-play", "--status", "plain"]) == 0
+    out = capsys.readouterr().out
+    assert out.index(f"wrote {csv_path}") < out.index("spatialkey play: starting the simulator")
+    assert re.search(r"^exit: .* ticks in", out, re.M), out
+    assert main(["play", str(profile.path), keys_json, str(take.path), "--and-play"]) == 1
+    assert "--and-play is for --export" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["play", "--help"])
+    helped = " ".join(capsys.readouterr().out.split())
+    assert "With --export it only writes the tracks" in helped and "--and-play" in helped
+    assert "--no-drive" not in helped  # the old spelling of --export alone: still taken
+
+
 def test_feedback_groups_take_the_servos_in_turn(tmp_path):
     profile = figure_profile(tmp_path)
     keys = keyset(profile)
@@ -329,7 +361,7 @@ def test_export_renders_what_play_sends_for_a_cursor_outside_the_box(tmp_path, c
     monkeypatch.setattr(driver.live, "LiveLoop", RecordedLoop)
     csv_path = tmp_path / "tracks.csv"
     code = main(["play", str(profile.path), str(keys_json), str(take), "--sim",
-                 "--export", str(csv_path), "--status", "off"])
+                 "--export", str(csv_path), "--and-play", "--status", "off"])
     assert code == 0, capsys.readouterr().err
     live = read_performance(played)
     rig = make_rig(profile, [keys], [str(keys_json)])
