@@ -97,6 +97,9 @@ def _run(args) -> int:
         print(f"wrote {args.export}: {len(t_s)} rows, {len(profile.servos)} servos, {took}"
               + ("" if plays else "; not played (--and-play plays it on the figure too)"))
     if not plays:
+        if not args.export:  # the files were checked; nothing else was asked for
+            raise ValueError("--no-drive without --export does nothing: give --export OUT.csv, "
+                             "or drop --no-drive to play the recording on the figure")
         return 0
     rate_hz = parse_rate(args.rate) if args.rate else header.rate_hz
     check_timing(profile, rate_hz, rate_from="--rate" if args.rate else
@@ -136,12 +139,10 @@ PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto"}
 
 
 def _check_export_options(args) -> bool:
-    """Whether the run plays the take on the figure: without --export, yes; with it, only
-    given --and-play. Options that make no sense together are refused before anything is
-    read; a playback option given to an export alone is noted (it does nothing)."""
-    if args.no_drive and not args.export:  # the files were checked; nothing else was asked
-        raise ValueError("--no-drive without --export does nothing: give --export OUT.csv, "
-                         "or drop --no-drive to play the recording on the figure")
+    """Whether the run plays the take on the figure: without --export, yes (unless the old
+    --no-drive says no); with it, only given --and-play. Options that contradict each other
+    are refused before anything is read; a playback option given to an export alone is
+    noted (it does nothing)."""
     if args.and_play and not args.export:
         raise ValueError("--and-play is for --export (write the tracks, then play): without "
                          "--export, play plays the take anyway; drop --and-play")
@@ -149,7 +150,7 @@ def _check_export_options(args) -> bool:
         raise ValueError("--no-drive and --and-play contradict each other: --export alone "
                          "only writes the tracks, --and-play also plays the take")
     if not args.export:
-        return True
+        return not args.no_drive  # refused once the files are checked (it does nothing)
     if not args.and_play:
         unused = [f"--{name.replace('_', '-')}" for name, default in PLAYBACK_OPTIONS.items()
                   if getattr(args, name, default) != default]
