@@ -97,6 +97,34 @@ class DuplicatePosition(CaptureRefused):
                          "pose, or move the cursor")
 
 
+def taught_keys(profile, keys_path: str | Path, joints: Sequence[str] | None = None
+                ) -> tuple[KeyframeSet, tuple[str, ...], bool]:
+    """(the key set, the joints taught, whether the `[root]` servos are) for teaching the
+    file `keys_path` on `profile`: its keys (a new set if there is no file), checked to fit
+    the profile and `joints`, and the file checked writable. `teach` calls it before a
+    simulator starts or a bus opens, so a wrong file costs nothing."""
+    from spatialkey.files import check_writable
+
+    path = Path(keys_path)
+    named = None if joints is None else tuple(joints)
+    teach_root = profile.root is not None and (named is None or ROOT in named)
+    picked = None if named is None else tuple(j for j in named if j != ROOT)
+    keys = (KeyframeSet.load(path) if path.exists()
+            else KeyframeSet(tuple(picked or (j.name for j in profile.joints))))
+    check_writable(path, "save keys to")  # every edit is saved at once
+    known = {j.name for j in profile.joints}
+    unknown = [j for j in keys.joints if j not in known]
+    if unknown:
+        raise KeyframeError(f"{path}: joint(s) {', '.join(unknown)} are not in profile "
+                            f"{profile.path}; its joints are {', '.join(sorted(known))}")
+    taught = keys.joints if picked is None else picked
+    outside = [j for j in taught if j not in keys.joints]
+    if outside:
+        raise KeyframeError(f"{path}: cannot teach joint(s) {', '.join(outside)}: the "
+                            f"key set covers {', '.join(keys.joints)}")
+    return keys, tuple(taught), teach_root
+
+
 class TeachSession:
     """A keyframe file being taught on a connected `RigBus`. Every edit saves at once.
 
@@ -106,23 +134,7 @@ class TeachSession:
     def __init__(self, profile, bus, keys_path: str | Path, joints: Sequence[str] | None = None,
                  *, sleep: Callable[[float], None] = time.sleep):
         self.profile, self.bus, self.path, self._sleep = profile, bus, Path(keys_path), sleep
-        named = None if joints is None else tuple(joints)
-        self.teach_root = profile.root is not None and (named is None or ROOT in named)
-        picked = None if named is None else tuple(j for j in named if j != ROOT)
-        if self.path.exists():
-            self.keys = KeyframeSet.load(self.path)
-        else:
-            self.keys = KeyframeSet(tuple(picked or (j.name for j in profile.joints)))
-        known = {j.name for j in profile.joints}
-        unknown = [j for j in self.keys.joints if j not in known]
-        if unknown:
-            raise KeyframeError(f"{self.path}: joint(s) {', '.join(unknown)} are not in profile "
-                                f"{profile.path}; its joints are {', '.join(sorted(known))}")
-        self.taught = self.keys.joints if picked is None else picked
-        outside = [j for j in self.taught if j not in self.keys.joints]
-        if outside:
-            raise KeyframeError(f"{self.path}: cannot teach joint(s) {', '.join(outside)}: the "
-                                f"key set covers {', '.join(self.keys.joints)}")
+        self.keys, self.taught, self.teach_root = taught_keys(profile, self.path, joints)
         self.rig = Rig(profile, [])
         root_servos = profile.root.servos if self.teach_root else ()
         # Servo and joint names as `RigBus.set_torque` takes them: what the hand moves.

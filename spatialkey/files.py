@@ -341,8 +341,10 @@ def check_output(path: str | os.PathLike, *, force: bool = False,
                  inputs: Iterable[str | os.PathLike] = (), verb: str = "write") -> None:
     """Refuse (`FileExistsError`, naming `path`) to write a recording, key file, export or
     profile over a file: never over one of this run's `inputs`, and over any other file
-    only with `force` (a command's ``--force``). Commands call it before any work, so a
-    refusal costs nothing; `verb` says what the command does (``record``, ``export``)."""
+    only with `force` (a command's ``--force``); and refuse (`check_writable`) a path
+    that cannot be written. Commands call it before any work, so a refusal costs
+    nothing; `verb` says what the command does (``record``, ``export``)."""
+    check_writable(path, verb)
     if not os.path.lexists(path):
         return
     for other in inputs:
@@ -352,6 +354,25 @@ def check_output(path: str | os.PathLike, *, force: bool = False,
     if not force:
         raise FileExistsError(f"{path} exists; {verb} to a new file, or give --force to "
                               "replace it")
+
+
+def check_writable(path: str | os.PathLike, verb: str = "write") -> None:
+    """Refuse (an `OSError` naming `path` and what to do) a file that could not be written:
+    its folder missing or not writable, the path a folder, or an existing file read-only.
+    Commands check every output this way before a simulator starts or a bus opens."""
+    path = Path(path)
+    folder = path.parent
+    if not folder.is_dir():
+        raise FileNotFoundError(f"cannot {verb} {path}: the folder {folder} does not exist; "
+                                "create it or choose another")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PermissionError(f"cannot {verb} {path}: the folder {folder} is not writable; "
+                              "choose a folder you may write to")
+    if path.is_dir():
+        raise IsADirectoryError(f"cannot {verb} {path}: that is a folder; give a file's path")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise PermissionError(f"cannot {verb} {path}: the file is read-only; make it writable "
+                              "or choose another")
 
 
 def atomic_write_text(path: str | Path, text: str, *, replace: bool = True) -> None:

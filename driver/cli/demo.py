@@ -18,6 +18,9 @@ from driver.stage import add_view_arguments
 
 PROFILE = Path(__file__).resolve().parents[2] / "hw_profiles" / "dxl_figure.toml"
 SETTLE_S = 1.0  # the start ramp is over by then; tracking figures after it are the steady ones
+#: The files the demo writes into --out.
+WRITTEN = ("performance.jsonl", "playback.jsonl", "servo-tracks.csv", "keys_cursor_path.png",
+           "goal_vs_present.png", "tracking_error.png")
 
 
 def register(sub) -> None:
@@ -58,10 +61,17 @@ def _run(args) -> int:
     from driver.stage import watch
     from driver.status import StatusView
     from spatialkey import KeyframeSet
+    from spatialkey.files import check_writable
     from spatialkey.performance import PerformanceWriter, read_performance
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"cannot write the demo's files to {out}: {exc.strerror or exc}; give "
+                      "--out a folder you may write to") from None
+    for name in WRITTEN:  # every output checked before the simulator starts
+        check_writable(out / name, "write the demo's")
     keys_path = str(files("spatialkey") / "examples" / "figure_keys.json")
     keys = KeyframeSet.load(keys_path)
     profile = load_profile(PROFILE)
@@ -111,9 +121,7 @@ def _run(args) -> int:
     tracking_error(out / "tracking_error.png", profile, perf, settle_s=SETTLE_S)
     print("\n".join(summary_lines(profile, perf, play, results["perform"],
                                   time.monotonic() - started)))
-    written = ("performance.jsonl", "playback.jsonl", "servo-tracks.csv", "keys_cursor_path.png",
-               "goal_vs_present.png", "tracking_error.png")
-    print(f"  files                {', '.join(str(out / n) for n in written)}")
+    print(f"  files                {', '.join(str(out / n) for n in WRITTEN)}")
     if args.view is None:
         print("  watch it live        spatialkey demo --view, then open the view: address it "
               "prints in a browser")

@@ -42,7 +42,7 @@ def _run(args) -> int:
     from driver.profile import load_profile
     from driver.session import connected_rig, open_input
     from driver.stage import teach_view
-    from driver.teach import ROOT, TeachSession, run_teach
+    from driver.teach import ROOT, TeachSession, run_teach, taught_keys
 
     profile = load_profile(args.profile)
     joints = [j.strip() for j in args.joints.split(",")] if args.joints else None
@@ -51,6 +51,11 @@ def _run(args) -> int:
             profile.joint(joint)  # a clear error naming the profile for an unknown joint
     if args.control and not args.sim:
         raise ValueError("--control is for --sim (the simulator's control socket)")
+    taught_keys(profile, args.keys, joints)  # the key file read and checked before anything
+    if args.control:
+        from spatialkey.files import check_writable
+
+        check_writable(args.control, "listen on")  # the simulator's socket goes there
     # The input first: a missing device fails before a bus or simulator is started.
     with contextlib.ExitStack() as stack:
         source = stack.enter_context(open_input(args.input, profile))

@@ -289,3 +289,47 @@ def test_keys_too_close_for_the_cursor_box_are_refused_at_load_and_named_by_keys
                      "whose cursor goes there stops", out), out
     assert main(["keys", str(FIGURE_KEYS)]) == 0
     assert "reach" not in capsys.readouterr().out
+
+
+SO101_KEYS = ROOT / "spatialkey" / "examples" / "so101_keys.json"
+
+
+@pytest.mark.parametrize("what", ["perform record", "perform takes", "teach keys elsewhere",
+                                  "teach another profile's keys", "play export", "demo out"])
+def test_every_file_is_checked_before_a_simulator_starts(tmp_path, capsys, what):
+    nodir = tmp_path / "nodir"
+    perform = ["perform", str(FIGURE), str(FIGURE_KEYS), "--input", "figure8", "--sim",
+               "--status", "plain"]
+    teach = ["teach", str(FIGURE), "KEYS", "--input", "figure8", "--sim"]
+    if what == "perform record":
+        argv, said = [*perform, "--record", str(nodir / "x.jsonl")], \
+            f"cannot record {nodir / 'x.jsonl'}: the folder {nodir} does not exist"
+    elif what == "perform takes":
+        argv, said = [*perform, "--takes", str(nodir / "t")], \
+            f"cannot record {nodir / 't-1.jsonl'}: the folder {nodir} does not exist"
+    elif what == "teach keys elsewhere":
+        argv = [str(nodir / "k.json") if a == "KEYS" else a for a in teach]
+        said = f"cannot save keys to {nodir / 'k.json'}: the folder {nodir} does not exist"
+    elif what == "teach another profile's keys":
+        argv = [str(SO101_KEYS) if a == "KEYS" else a for a in teach]
+        said = f"{SO101_KEYS}: joint(s) shoulder_pan, ... are not in profile {FIGURE}"
+    elif what == "play export":
+        take = tmp_path / "take.jsonl"
+        assert main([*perform[:-2], "--status", "off", "--duration", "0.2", "--record",
+                     str(take)]) == 0
+        capsys.readouterr()
+        argv = ["play", str(FIGURE), str(FIGURE_KEYS), str(take), "--sim", "--status", "plain",
+                "--export", str(nodir / "t.csv"), "--and-play"]
+        said = f"cannot export {nodir / 't.csv'}: the folder {nodir} does not exist"
+    else:  # the demo's folder holds a folder where one of its files goes
+        (tmp_path / "out" / "servo-tracks.csv").mkdir(parents=True)
+        argv = ["demo", "--out", str(tmp_path / "out")]
+        said = (f"cannot write the demo's {tmp_path / 'out' / 'servo-tracks.csv'}: that is a "
+                "folder")
+    assert main(argv) == 1
+    captured = capsys.readouterr()
+    assert re.search(".*".join(map(re.escape, said.split("..."))), captured.err), captured.err
+    # Refused before a simulator started or a bus opened (the phases say each as it begins).
+    for phase in ("starting the simulator", "connecting to", "perform: figure8"):
+        assert phase not in captured.out + captured.err
+    assert not nodir.exists()
