@@ -468,20 +468,19 @@ def run_teach(session: TeachSession, source, *, stdin=None, out=None,
         print(f"  {poser.help}", file=out, flush=True)
     period_s = 1.0 / poll_hz
     shown, shown_s = None, -math.inf
-    last, last_s = None, -math.inf  # line commands: where the cursor last moved, and when
+    last, last_s = None, -math.inf  # where the cursor last moved, and when
     while True:
         now_s = clock()
         state = source.poll(now_s)
-        # Where the cursor is, so a key can be placed: when it moved, a few times a second.
-        # With line commands the user types on this terminal: a line only once the cursor
-        # has come to rest (a scripted path in motion would scroll every line away), and
-        # `w` asks for it at any time.
+        # Where the cursor is, so a key can be placed: a line once it has come to rest
+        # somewhere new (`CURSOR_EVERY_S` still), not while it moves: a scripted path, a 3D
+        # mouse or held arrows would scroll every line away (the commands typed, the edits'
+        # messages). `w` asks for it at any time.
         moved = shown is None or np.linalg.norm(state.cursor - shown) > CURSOR_MOVED
-        if lines is not None:
-            resting = last is not None and np.linalg.norm(state.cursor - last) <= CURSOR_MOVED
-            if not resting:
-                last, last_s = state.cursor.copy(), now_s
-            moved = shown is None or (moved and resting and now_s - last_s >= CURSOR_EVERY_S)
+        resting = last is not None and np.linalg.norm(state.cursor - last) <= CURSOR_MOVED
+        if not resting:
+            last, last_s = state.cursor.copy(), now_s
+        moved = shown is None or (moved and resting and now_s - last_s >= CURSOR_EVERY_S)
         if now_s - shown_s >= CURSOR_EVERY_S and moved:
             print(session.where(state.cursor), file=out, flush=True)
             shown, shown_s = state.cursor.copy(), now_s

@@ -371,6 +371,34 @@ def test_with_line_commands_a_moving_cursor_does_not_scroll_the_terminal(tmp_pat
     assert "w                  where" in out.getvalue()
 
 
+def test_with_the_keyboard_too_the_cursor_line_comes_when_the_cursor_rests(tmp_path):
+    from driver.input import InputState
+
+    class HeldArrow:
+        """The keyboard input while → is held for 2 s, then let go; q at 3 s."""
+
+        kind, estop, quit_key = "keyboard", "the e key", True
+
+        def poll(self, now_s):
+            return InputState(np.array([0.2 * min(now_s, 2.0), 0.0, 0.0]), 0,
+                              ("quit",) if now_s >= 3.0 else ())
+
+    profile = figure_profile(tmp_path)
+    out = io.StringIO()
+    steps = iter(range(10**6))
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        session = TeachSession(profile, bus, tmp_path / "t.json", joints=["neck"])
+        session.begin()
+        # The loop's clock, 20 ms a poll: the same lines on a machine however busy.
+        assert run_teach(session, HeldArrow(), out=out, clock=lambda: 0.02 * next(steps),
+                         poll_hz=1000.0) == "exit"
+        session.end("exit")
+    cursor_lines = [line for line in out.getvalue().splitlines() if line.startswith("cursor (")]
+    # The first line, then the one where the cursor came to rest (it used to be a line
+    # every 0.25 s while the arrow was held: eight more).
+    assert cursor_lines == ["cursor (+0.000, +0.000, +0.000)", "cursor (+0.400, +0.000, +0.000)"]
+
+
 def test_teach_writes_no_goal_to_a_limp_servo_so_torque_on_by_goal_update_keeps_it_limp(
         tmp_path):
     # Drive Mode bit 3 (Torque On by Goal Update): a goal written to a servo with torque off
