@@ -87,11 +87,16 @@ class PathSource(InputSource):
 
     def __init__(self, settings: mapping.MapSettings, clock: Callable[[], float],
                  path: Callable[[float], tuple[np.ndarray, int]], kind: str, description: str,
-                 duration_s: float | None):
+                 duration_s: float | None, *, buttons: bool = True):
         super().__init__(settings, clock)
         self._t0_s: float | None = None
         self._path = path
         self.kind, self.description, self.duration_s = kind, description, duration_s
+        self.buttons = buttons  # the path presses buttons (a script's column); else never
+
+    @property
+    def estop(self) -> str:
+        return super().estop if self.buttons else ""
 
     def poll(self, now_s: float) -> InputState:
         if self._t0_s is None:

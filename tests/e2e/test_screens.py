@@ -150,7 +150,7 @@ def test_q_stops_devices_watch(tmp_path):
     cmd, master = _under_terminal("devices", "--watch", "figure8", "--rate-hz", "20")
     screen = Screen(cmd, master)
     try:
-        screen.wait("(e-stop: button10); q or Ctrl-C stops")
+        screen.wait("(no e-stop on this input); q or Ctrl-C stops")  # no buttons to press
         screen.press(b"", "cursor ")
         import os
 

@@ -18,7 +18,7 @@ SPEC = "figure8"
 def make(arg: str, config: InputConfig, clock: Callable[[], float], backend) -> PathSource:
     settings = config.settings_for("script")
     return PathSource(settings, clock, figure8_path(settings), "figure8",
-                      "built-in figure-eight", None)
+                      "built-in figure-eight", None, buttons=False)
 
 
 def figure8_path(settings: mapping.MapSettings, period_s: float = 8.0):

@@ -99,7 +99,7 @@ class KeyboardSource(InputSource):
     """Arrow keys nudge a target; the cursor slews to it, so no key press is a jump."""
 
     kind = "keyboard"
-    description = "keyboard (arrows x/y, PgUp/PgDn z, space/Enter set key)"
+    description = "the keyboard"
     estop = "the e key"
     quit_key = True
 

@@ -441,3 +441,19 @@ def test_poll_after_close_is_a_clear_error():
     src.close()
     with pytest.raises(InputError, match="SpaceNavigator 046d:c626: polled after close"):
         src.poll(clock.tick())
+
+
+def test_the_e_stop_is_named_where_there_is_one_and_not_where_nothing_can_press_it(tmp_path):
+    # The figure-eight presses no button, so it has no e-stop to offer (it showed the
+    # default binding, button10); a script can press one; the keyboard's is its e key, and
+    # its description (which an e-stop's summary names) lists no key for something else.
+    with open_source("figure8", InputConfig()) as path:
+        assert path.estop == ""
+    script = tmp_path / "s.csv"
+    script.write_text("t,x,y,z,buttons\n0,0,0,0,0\n1,0,0,0,0\n")
+    with open_source(f"script:{script}", InputConfig()) as scripted:
+        assert scripted.estop.startswith("button")
+    from driver.input.sources.keyboard import KeyboardSource
+
+    assert KeyboardSource.estop == "the e key"
+    assert "set key" not in KeyboardSource.description
