@@ -69,6 +69,7 @@ IDLE_ACTIONS = {
     "undo": "u undoes edits in spatialkey teach, not here",
     "move_key": "m moves keys in spatialkey teach, not here",
     "list_keys": "l lists keys in spatialkey teach (or: spatialkey keys KEYFILE)",
+    "where": "w says where the cursor is in spatialkey teach; here the status line shows it",
     "teach": "t: teaching is spatialkey teach, not here",
     "record": "r records takes only with --takes OUT: nothing recorded",
     **dict.fromkeys(("pose_prev", "pose_next", "pose_minus", "pose_plus", "pose_minus10",

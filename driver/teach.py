@@ -77,6 +77,7 @@ step, with Ctrl or Alt a coarse one):
   r                  rename the key nearest the cursor (type the name, then Enter)
   u                  undo the last change
   l                  list the keys
+  w                  where: the cursor and the key nearest it
   q                  quit (torque as the profile's on_exit says)
   e                  e-stop (torque as the profile's on_fault says)"""
 
@@ -432,6 +433,8 @@ class _Actions:
             return session.command("u", cursor)
         if action == "list_keys":
             return session.listing()
+        if action == "where":
+            return session.where(cursor)
         if action == "record" and not self.keyboard:
             return None  # a button's record: nothing is recorded in teach
         if action in ("move_key", "record"):

@@ -255,6 +255,7 @@ def test_keyboard_teach_does_every_edit_from_keys_through_a_terminal(tmp_path):
                 return _until(out, start, expect)
 
             _until(out, 0, "u                  undo")  # the keyboard's own help
+            assert "w                  where" in _until(out, 0, "quit (torque")
             _pose_by_hand(sim, profile, POSES["left"][1], ["neck", "jaw"])
             press(b" ", "captured key1")
             press(b" ", "not done: key 'key1' is already here; capture again")
@@ -266,6 +267,7 @@ def test_keyboard_teach_does_every_edit_from_keys_through_a_terminal(tmp_path):
             press(b" ", "captured key2")
             press(b"\x1b[A\x1b[A", "cursor (+0.400, +0.200, +0.000)")
             press(b"m", "moved key2 to (+0.400, +0.200, +0.000)")
+            press(b"w", "nearest key 'key2', 0.000 away")  # w: where, as the line command
             # Stored as placed: four 0.1 steps are 0.4, not 0.30000000000000004 + 0.1.
             assert KeyframeSet.load(keys_path).get("key2").cursor.tolist() == [0.4, 0.2, 0.0]
             press(b"r", "rename 'key2' to")

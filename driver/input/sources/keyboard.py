@@ -46,7 +46,7 @@ KEY_ACTIONS = {"space": "set_key", "enter": "set_key", "delete": "delete_key",
                "backspace": "delete_key", "r": "record", "t": "teach", "c": "recenter",
                "h": "set_home", "e": "estop", "q": "quit",
                # teach's keyboard-only edits (the terminal is the cursor's; see driver.teach)
-               "u": "undo", "m": "move_key", "l": "list_keys",
+               "u": "undo", "m": "move_key", "l": "list_keys", "w": "where",
                # teach --sim / calibrate --sim: a simulated servo moved by hand (driver.bringup.posing)
                "[": "pose_prev", "]": "pose_next", ",": "pose_minus", ".": "pose_plus",
                "<": "pose_minus10", ">": "pose_plus10"}
