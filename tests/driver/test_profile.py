@@ -306,10 +306,9 @@ def test_root_errors(tmp_path, old, new, match):
         load_profile(write(tmp_path, text))
 
 
-def test_the_readme_example_loads(tmp_path):
-    readme = (SHIPPED.parent / "README.md").read_text()
-    section = readme.split("## Rig profiles", 1)[1]
-    example = section.split("```toml\n", 1)[1].split("```", 1)[0]
+def test_the_profiles_page_example_loads(tmp_path):
+    page = (SHIPPED.parent / "docs" / "profiles.md").read_text()
+    example = page.split("```toml\n", 1)[1].split("```", 1)[0]
     p = load_profile(write(tmp_path, example))
     assert [j.name for j in p.joints] == ["neck"] and p.root.servos == ("lift",)
     assert p.servo("neck_tilt").direction == -1

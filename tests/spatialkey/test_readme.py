@@ -1,4 +1,5 @@
-"""The README's "Keyframe API" section: its Python example runs and its JSON example loads."""
+"""The Keyframe API page (docs/keyframe-api.md): its Python example runs and its JSON
+example loads."""
 
 import re
 from pathlib import Path
@@ -7,20 +8,18 @@ import numpy as np
 
 from spatialkey import KeyframeSet
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+PAGE = Path(__file__).resolve().parents[2] / "docs" / "keyframe-api.md"
 
 
 def section() -> str:
-    text = README.read_text()
-    start = text.index("## Keyframe API")
-    return text[start: text.index("\n## ", start + 1)]
+    return PAGE.read_text()
 
 
 def test_python_example_runs(tmp_path, monkeypatch):
     code = re.search(r"```python\n(.*?)```", section(), re.S).group(1)
     monkeypatch.chdir(tmp_path)
     scope: dict = {}
-    exec(compile(code, str(README), "exec"), scope)
+    exec(compile(code, str(PAGE), "exec"), scope)
     assert scope["keys"].nearest([0.1, -0.5, 0.8]).name == "yes"
     assert "sulk" not in scope["keys"].names
     assert KeyframeSet.load(tmp_path / "my_keys.json").names == scope["keys"].names

@@ -11,7 +11,7 @@ from driver.input.devices import DeviceInfo, FakeBackend, FakeDevice, recognise
 from tests.bench_headlines import assert_headlines
 from tests.driver.input import descriptors as d
 
-README = Path(__file__).parents[3] / "README.md"
+INPUT_PAGE = Path(__file__).parents[3] / "docs" / "input-devices.md"
 
 
 def backend_with(*entries):
@@ -128,8 +128,8 @@ def test_a_3d_mouse_without_permission_is_listed_with_the_fix(capsys):
     assert cli.UDEV_RULE in out
 
 
-def test_readme_carries_the_same_udev_rule():
-    assert cli.UDEV_RULE in README.read_text()
+def test_the_input_devices_page_carries_the_same_udev_rule():
+    assert cli.UDEV_RULE in INPUT_PAGE.read_text()
 
 
 def test_bench_section_runs_and_reports_its_ratio():
