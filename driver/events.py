@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from types import MappingProxyType
 
-#: Each event and what it means, in the order the README lists them.
+#: Each event and what it means, in the order docs/safety.md lists them.
 MEANINGS = MappingProxyType({
     "fault": "a servo reported a hardware error, a port or input device vanished, or the "
              "host failed (a full disk under the recording)",

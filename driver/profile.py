@@ -3,7 +3,7 @@ they move which joint, loaded into frozen dataclasses and validated.
 
 Every problem is a `ProfileError` naming the file and the dotted key path and
 saying what to do; an unknown key suggests the closest known one. The format is
-documented in the README section "Rig profiles". Parsing is stdlib `tomllib`;
+documented in docs/profiles.md. Parsing is stdlib `tomllib`;
 the checks are hand-written because no schema library gives errors in terms of
 servo ranges and joint axes; `driver._toml` keeps their messages uniform. The
 `[input]` table is checked at load by its own parser (`driver.input.config`) and

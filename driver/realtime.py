@@ -2,11 +2,9 @@
 else normal, said once with how to allow it.
 
 A loop that drives motors shares the host with everything else (the simulator, the
-stage's browser drawing WebGL on the CPU, a build). At normal priority a busy host
-decides when it wakes: measured with `spatialkey bench --only loop` at a fixed 200 Hz
-on a 2-core machine at load 8, the sleep before a tick overshot by 6.3 ms at p99
-(0.08 ms at SCHED_FIFO), and the ticks' write times scattered by 2.7 ms p99 (0.14 ms
-with the loop and the simulator both at SCHED_FIFO).
+stage's browser drawing WebGL on the CPU, a build); at normal priority a busy host
+decides when it wakes (`spatialkey bench --only loop` runs both priorities side by
+side; figures in docs/benchmarks.md).
 
 ``loop_priority(mode)`` applies to the calling thread (Linux schedules threads, not
 processes) and restores everything on exit. ``"auto"``, in order:

@@ -3,7 +3,7 @@ clamp, bumpless start, the stall watchdog, and the torque policy.
 
 Pure and frozen: `start` and `step` return new states, nothing here does I/O.
 Positions are goal ticks in the profile's servo order (`Profile.servos`, the
-same order as `driver.rig.Rig`). The guarantees, also stated in the README:
+same order as `driver.rig.Rig`). The guarantees, also stated in docs/safety.md:
 
 - never a command outside a servo's limits (`ServoSpec.tick_limits`, rounded
   inwards, so rounding the command cannot leave them);

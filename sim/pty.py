@@ -12,7 +12,7 @@ simulator at once, at its own priority, just before the flush of its output that
 clients do next. That flush discards what the kernel has not yet handed over to this
 side (a pty hands bytes over in a kernel worker, not in the client's write), and no
 reader on this side can take them sooner: waking the simulator there gives that worker
-a core sooner, which makes the loss rarer, not impossible (README: the simulator).
+a core sooner, which makes the loss rarer, not impossible (docs/simulator.md).
 """
 
 from __future__ import annotations

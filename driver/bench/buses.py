@@ -10,31 +10,18 @@ the wire's speed), all measured in the same run, round by round in turn.
   small share of it.
 - Two buses of 10: the feedback read alone, against one bus and against the two one
   after the other (`ratio` near 2 is ideal).
-- The same four-bus read with a worker thread per bus (how RigBus worked before), for
-  comparison in the same run.
+- The same four-bus read with a worker thread per bus, for comparison in the same run.
 - The live loop itself (`driver.live.LiveLoop`) at ``--rate max`` on the even four, a
   feedback read of every servo every tick, against the same loop on their busiest bus
-  alone: a figure's rate, where the decode of one tick's replies overlaps the next
-  tick's goal write on the wire.
+  alone.
 
 The simulated buses are served by one process, as `sim serve PROFILE` serves a figure's
 (`SimulatedBus.start_together`); the even four are timed with a process per bus too, for
-comparison in the same run. The ticks run at the live loop's priority (``auto``).
-
-Where the time goes (measured here, 2-core machine, one-off probes, load 8): a RigBus
-tick costs the busiest bus's wire time, plus the host's Python per bus: about 12 µs to
-send its goal write and 8 µs its read request, then 20 µs to take in and decode 5
-servos' replies (40 µs for the first bus after the wait: the caches are cold). With
-equal buses every bus's replies are in by the time the first is decoded, so the others
-are decoded in turn after it: that, and each bus's requests going out a little after the
-one before, is a 4 x 5 tick's excess. With a simulator process per bus, four
-simulators took turns on the two cores and the last to run stamped its request (the
-wire's schedule is reckoned from the stamp) 110-230 µs late. The `cpu_*` figures give
-the host's and the simulators' CPU per tick, and what the two ask of the cores within
-the busiest bus's own tick (`cpu_share`); `sims_late_us` how late the slowest
-simulator's last reply of a tick came against the wire's schedule, by its own clock,
-beside the busiest bus's simulator ticking alone: what of a tick's excess is the
-simulators' rather than the driver's. Real servos bring their own processors.
+comparison in the same run. The ticks run at the live loop's priority (``auto``). The
+``cpu_*`` figures give the host's and the simulators' CPU per tick (``cpu_share``: what
+the two ask of the cores within the busiest bus's own tick), ``sims_late_us`` how late
+the slowest simulator's last reply of a tick came against the wire's schedule. Where the
+time goes: docs/design/buses.md.
 """
 
 from __future__ import annotations

@@ -1,138 +1,18 @@
 """Simulator throughput: 20-servo SYNC_WRITE + SYNC_READ cycles per second, and where the time goes.
 
-The client is the real `dynamixel_sdk` through the pty, as a user's loop
-would drive it: write 20 goal positions, read 20 present positions, repeat.
-The baseline is the wire limit for the same traffic, 10 bits per byte at the
-baud rate with Return Delay Time 0: sync write 14 + 20·5 bytes, sync read
-request 14 + 20 bytes, replies 20·15 bytes. ``ratio_*`` is the median of
-`RUNS` runs (the spread is ``ratio_*_min`` / ``_max``); ``load_avg_1min`` is
-the machine's load when the section ran: on this shared 2-core machine a
-load above 2 means the client, the simulator and someone else share cores.
+The client is the real `dynamixel_sdk` through the pty, as a user's loop would drive it:
+write 20 goal positions, read 20 present positions, repeat. The baseline is the wire
+limit for the same traffic (10 bits per byte at the baud rate, Return Delay Time 0);
+``ratio_*`` is the median of `RUNS` runs and ``load_avg_1min`` the machine's load when
+the section ran. The section also times a sync read after a quiet line (``idle_read_*``),
+runs the stock SDKs as outside clients against ``spatialkey sim serve`` on a machine it
+loads itself (`driver.bench._load.machine_load`; ``outside_*``, at ``--priority auto`` and
+``normal``), runs a client that flushes its output after each write (`flushing_client`,
+``flush_*``), and isolates the simulator's own CPU per cycle (``server_cpu_*``).
 
-Where a cycle's wall time goes (``*_us_per_cycle``, from the median run):
-
-- ``wire``: the simulated bytes on the line (the wire limit, when ``ratio`` ≈ 1);
-- ``server_late``: how far behind the simulated wire the simulator wrote the
-  last reply of each sync read (its scheduling, not its CPU);
-- ``line_idle``: the rest, when the line carries nothing: the client's SDK
-  Python between packets and the pty hand-over each way.
-  ``pty_handover_us`` estimates one hand-over from raw PINGs written with
-  pyserial (no SDK): their round trip less their wire time, halved;
-- ``server_cpu`` and ``client_cpu``: each process's CPU time. The SDK's
-  ``rxPacket`` busy-polls the port, so ``client_cpu`` counts its waiting too
-  (it falls short of the wall time only when the scheduler takes the core
-  away). The live ``server_cpu`` includes the simulator's spin just before
-  each reply is due (see `sim.server`), so it tracks the wall time too; the
-  simulator's own work is ``server_cpu_per_cycle_us`` (below).
-
-A ``ratio`` near 1 means the run is wire-limited. Below it, the split says
-who holds the line. Measured so far (load average 1.6-2.6): at 1 Mbps the
-wire takes 80-85 % of a cycle, the rest split between ``server_late`` (the
-simulator woken late on a busy machine, 0.4-0.8 ms) and ``line_idle``
-(0.3-0.4 ms); at 4 Mbps the bytes are short and the client side is the
-bottleneck: ``line_idle`` 0.3-0.45 ms a cycle, of which two pty hand-overs
-are ~0.1 ms and the rest is dynamixel_sdk's per-packet Python and its
-busy-poll reads, while the simulator is late by only ~0.05 ms.
-
-``sync_read_6_*``: one 6-servo sync read of present position at 1 Mbps,
-Return Delay Time 0, timed at the client (fastest and median of the reps)
-against the byte-time theory ``((14 + 6) + 6·15) · 10 µs`` = 1.1 ms.
-
-``server_cpu_share_*`` isolates the simulator: its own CPU time per cycle
-(fed the same packets in-process, no pty, no client) over the cycle's wire
-time.
-
-After a quiet line: a 20-servo sync write of far goals, a pause, a 20-servo
-sync read of present position (1 Mbps, Return Delay Time 0), as an outside
-client's loop that polls now and then does it. ``idle_read_cpu_us_after_*``
-is the simulator's CPU for that read after 0, 0.1, 1.5 and 10 s of simulated
-idle (in process, clock injected, least of `IDLE_TRIES`), which must not grow
-with the idle time; ``idle_read_fastest_ms`` / ``_worst_ms`` time the read at
-the SDK client through the pty after a real ``idle_read_pause_s`` pause,
-against its wire time ``idle_read_wire_ms`` and the SDK's default timeout
-``idle_read_sdk_timeout_ms`` (its 2 x 16 + 2 ms plus the replies' bytes);
-``idle_read_failures`` counts reads that missed it. Measured (load average
-5-9): before the motion was closed-form (integrated in 1 ms steps on each
-request) the read cost 37 ms of CPU after 1.5 s and 127 ms after 10 s, and 3
-of 3 reads timed out; now 0.34-0.38 ms after any idle, none timed out, the
-slowest answered in 21 ms (the host's scheduling: the wire takes 3.3 ms).
-
-Loaded (outside clients' default timeouts must hold on a loaded machine): the
-bench loads the machine itself (`driver.bench._load.machine_load`: two CPU burners
-per core at normal priority and a memory-bandwidth hog, started and stopped here), so
-the figure is reproducible. Then:
-
-- ``ratio_4mbps_loaded_{auto,normal}``: the 4 Mbps ratio above, for the simulator at
-  ``--priority auto`` and ``normal``, interleaved run by run (info: under this load the
-  client's own Python, at normal priority, decides it);
-- ``outside_{dxl,sts}_{auto,normal}_*``: an outside client, the stock
-  ``dynamixel_sdk`` (20 XM430-W350) or ``scservo_sdk`` (20 STS3215) with its own
-  PortHandler, GroupSyncWrite and GroupSyncRead and their default timeouts
-  (``outside_*_timeout_ms``: the replies' bytes + 2 x 16 + 2 ms) against ``spatialkey
-  sim serve`` at 1 Mbps, writing goals and reading present position about 60 times a
-  second, in `OUTSIDE_BLOCKS` blocks of `OUTSIDE_CYCLES` per priority, interleaved.
-  ``_sdk_timeouts``: reads the SDK gave up on; ``_sdk_timeouts_reply_waiting``: of
-  those, how many had the reply in the port by then; ``_sim_misses``: reads whose last
-  reply was not on the pty by the SDK's own deadline (its ``packet_start_time``, set
-  just after it wrote the request, plus its timeout, against the simulator's
-  ``last_request_s`` / ``last_reply_s`` on the same monotonic clock), which is what the
-  goal counts: the request's way through the pty, the simulator's wakeup, its work
-  and the wire, not the client's own scheduling before its write or after the replies
-  are in; ``_written_*_ms``: the SDK's write to the last reply written, split where the
-  simulator read the request: ``_request_worst_ms`` (the pty's kernel worker, the
-  simulator's wakeup) and ``_own_worst_ms`` (wire time and how late the simulator
-  wrote); ``_p99_ms`` / ``_worst_ms``: the client's own times of the reads that
-  answered (they include its own scheduling).
-
-Why an outside client missed its timeout under load, measured with the serve loop
-instrumented (20 XM430 at 1 Mbps, stock dynamixel_sdk at ~60 Hz, 4 burners and the hog,
-load average 8-10): at normal priority the simulator was woken late, and every reply
-time is reckoned from the moment it reads the request, so its lateness came on top:
-replies written p99 43 ms / max 132 ms after they were due, 27 of 300 reads past the
-34 ms timeout. At real-time priority (``--priority auto``) that lateness was p99 0.14 /
-max 0.16 ms, and the 5 of 300 reads the SDK still gave up on each had the whole reply
-waiting in its port: the client was off the core between its read and its deadline
-check (the SDKs read, then check the clock), which no simulator can help; our own port
-keeps reading while input is waiting (`driver.bus.sdkport.TimedPort.isPacketTimeout`).
-Beside two test suites instead of burners, the same stock-SDK trap failed
-``test_a_busy_control_client_does_not_break_the_wire`` once in 6 runs. What is left
-on the way in is the host's: a pty hands bytes over in a kernel worker at normal
-priority, so ``_written_*`` includes the request's wait for it (``_request_worst_ms``).
-
-Measured with this section (other people's load average 6.7 before its own load, 8.4
-with it; 300 reads per SDK and priority): past the SDK's deadline, ``--priority auto``
-0 and 0 of 300 (dynamixel_sdk, scservo_sdk), ``normal`` 2 and 11; the SDKs gave up on
-0 and 1 reads at ``auto``, 18 and 21 at ``normal``; the SDK's write to the last reply
-written, worst, 8.3 / 11.1 ms at ``auto``, 42 / 133 ms at ``normal``; the 4 Mbps ratio
-loaded 0.20 at ``auto``, 0.09 at ``normal``. Under a heavier load the request's way
-to the simulator is what is left: an earlier run, timed from the client's call, had 1
-of 600 at ``auto`` past it, 40.8 ms spent before the simulator read the request. The
-unloaded runs above, the code before the simulator's priority and reply batching
-against after, interleaved (4 rounds of 3 x 0.5 s, other people's load average 5.6):
-4 Mbps 0.28 -> 0.56 of the wire limit (``server_late`` 1106 -> 26 µs a cycle),
-1 Mbps 0.57 -> 0.79.
-
-A flushing client ("a flush must not eat a packet, and replies come on time
-under load"): `flushing_client`, pypot's pattern in raw pyserial on a Protocol 1.0 bus,
-on the machine as found and under `machine_load` (``flush_*``, ``flush_loaded_*``):
-packets lost (``_lost``, from the simulator's packet count), reads that saw a stale
-value, and the READ's reply past the servo's Return Delay Time and the wire, as the
-client saw it and the simulator's own part. What is lost is lost in the kernel's pty
-hand-over, before the simulator can read it (`sim.pty`; README: the simulator).
-
-Where the simulator's own time goes, per 20-servo sync write + sync read cycle, in
-process (`server_cpu_per_cycle_s`; CPU time; quiet 430-460 µs, 770-830 µs with this
-machine at load 7-9): parsing both packets 22 µs; the sync write's handler about half
-(each goal checked against the mode and limits and written, ~8 µs a servo, mostly
-`Servo.get` decoding register bytes, called ~19 times per servo per cycle); the sync
-read's handler the other half (catching 20 motions up 24 µs, encoding 20 status packets
-with their CRC 76 µs). The serve loop's system calls are small beside it: 20 pty writes
-8 µs, 20 ``select`` polls 12 µs, the termios baud look-ups 1 µs. Live, the serve loop
-also spins the last `sim.server._SPIN_S` (30 µs) before each write; at 4 Mbps a reply
-(15 bytes) takes only 37.5 µs, so writing each alone spent most of the reply train
-spinning (live ``server_cpu`` 1180 µs a cycle against 1120 µs of wire); replies now go
-out in batches as a USB adapter hands them over (`sim.server._BATCH_S`, `_BATCH_BYTES`:
-within 1 ms, up to 62 bytes), 4 wakeups where there were 20.
+What each figure means, and the figures measured, are on the benchmarks page
+(docs/benchmarks.md, "sim"); why the simulator is built the way these figures ask, in
+docs/design/simulator-timing.md.
 """
 
 from __future__ import annotations

@@ -48,7 +48,7 @@ FIGURE = Path(__file__).resolve().parents[2] / "hw_profiles" / "dxl_figure.toml"
 SETTLE_S = 2.0
 #: How long the page is watched at rest after a browser run.
 IDLE_S = 2.0
-#: The page's size (as in the figures the README quotes from earlier sessions).
+#: The page's size (as in the figures docs/stage.md quotes from earlier sessions).
 PAGE = (960, 540)
 
 

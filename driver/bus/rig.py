@@ -5,21 +5,8 @@ from the caller's thread, with no hand-off: each bus's requests go out back to b
 the busiest bus's first, and the replies of all buses are waited for together, in one
 `select` over every port that wakes only when a port holds all its replies
 (`transport.replies_in`); each bus is collected, decoded or written the moment its line
-is free. So a tick costs its busiest bus plus a few tens of µs a bus.
-
-Why not a thread per bus (as this did): the SDKs' receive paths are Python loops
-that wake for every chunk the port delivers, so bus threads take turns at the GIL,
-and every call paid a hand-off to the pool and back. Measured on the 2-core
-machine, 2 × 10 XL430 at 1 Mbps (`spatialkey bench --only buses`, quiet, load 0.3):
-one bus 1.89 ms, two with a thread each 2.34 ms (1.24×), two from one thread
-sending both requests and then collecting each in turn 2.16 ms (1.14×, the second
-bus's receive and decode coming after the first's); host CPU per read 0.41 ms for
-one bus, 0.90 with threads, 0.50 from one thread. What a tick on even buses still
-costs over its busiest bus is mostly the host's Python per bus, in turn: sending each
-bus's requests, and decoding each bus's replies (about 20 µs for 5 servos) once they
-are all in (`spatialkey bench --only buses` gives the figures); real servos bring their
-own processors, and the simulator serves a figure's buses from one process
-(`sim.SimulatedBus.start_together`).
+is free. So a tick costs its busiest bus plus the host's work per bus
+(`spatialkey bench --only buses`; why not a thread per bus: docs/design/buses.md).
 
 Connect, torque, reboot and `read_positions` (a start's, not a tick's) keep one worker
 thread per bus: they are many unicast round trips, which wait in turn on each line.

@@ -21,7 +21,7 @@ all. `review` turns one servo's registers (as read, one block per servo) into
   (Return Delay Time 0).
 
 Each finding carries the value `configure` writes. The table of what refuses and
-what warns is in the README, section "Safety". Pure functions, no I/O: the bus
+what warns is tabled in docs/safety.md. Pure functions, no I/O: the bus
 backends read and write, this module only judges.
 """
 

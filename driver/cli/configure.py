@@ -3,7 +3,7 @@ the profile.
 
 `perform`, `teach`, `play` and `demo` refuse to start when a servo holds settings
 that make goals mean something other than the profile thinks (see
-`driver.bus.servoconfig` and the README, "Safety"), and name this command as the fix.
+`driver.bus.servoconfig` and docs/safety.md), and name this command as the fix.
 It reads every servo's settings, shows per servo each register it would change
 (old → new, and why), asks before writing (``--yes`` skips the question; with no
 terminal to ask on it writes nothing), then, servo by servo with torque off,

@@ -71,7 +71,7 @@ def _pose(args) -> int:
     width = max(len(j) for j in ks.joints) if ks.joints else 4
     for c, p in zip(cursors, poses, strict=True):
         weights = np.abs(ks.key_weights(c))
-        share = weights / (weights.sum() or 1.0)  # as the live panel shows it (README)
+        share = weights / (weights.sum() or 1.0)  # as the live panel shows it (docs/performing.md)
         strongest = ", ".join(f"{ks.keys[i].name} {share[i]:.0%}"
                               for i in np.argsort(-share)[:3])
         print(f"cursor {_vec(c)}   root {_vec(p.root)}   largest shares of the pose: "

@@ -4,8 +4,8 @@ fixed time, reads what came), dynamixel-python's `dxl2.v1` and `dxl2.v2` (Protoc
 and 2.0) and feetech-cli's `PacketHandler` (Feetech SCS, big-endian, and STS).
 
 A client that flushes its port's output (TCOFLUSH) straight after a write that gets no
-reply can discard that write on a pty before the kernel has handed it over (README:
-the simulator); pypot does so before every packet. The pypot tests here wait for the
+reply can discard that write on a pty before the kernel has handed it over
+(docs/simulator.md); pypot does so before every packet. The pypot tests here wait for the
 simulator to have each such packet before the next call, as the bus's wire time would
 on hardware, and check everything the client asked for was done.
 """
@@ -97,7 +97,7 @@ def test_the_simulator_hears_a_client_flush_its_port(pypot_io, p1_bus):
 def pyax12_conn(p1_bus):
     connection = pytest.importorskip("pyax12.connection")
     # Its own fixed wait for a reply (20 ms by default), with room for a machine at load 4
-    # (the host alone has held a reply back 41 ms there: README, the simulator).
+    # (the host alone has held a reply back 41 ms there: docs/simulator.md).
     conn = connection.Connection(port=p1_bus.port, baudrate=1_000_000, waiting_time=0.25)
     yield conn
     conn.close()
