@@ -4,7 +4,7 @@ Judged by the unmodified vendor SDKs; never imports `driver`.
 
 - `sim.tables`: control tables and models, as data.
 - `sim.servo`: one servo's registers, access rules, motion and faults.
-- `sim.dynamixel`, `sim.feetech`: the wire protocols, servo side.
+- `sim.protocols`: the wire protocols, servo side, one module each.
 - `sim.server`: the serving process (pty, timing, collisions, the control dispatch).
 - `sim.bus.SimulatedBus`: the Python API that starts, inspects and poses a bus.
 - `sim.control`: the control socket of ``sim serve --control`` (JSON Lines).

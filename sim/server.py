@@ -72,11 +72,11 @@ import termios
 import time
 from collections.abc import Callable, Mapping, Sequence
 
-from sim.dynamixel import DynamixelCodec
-from sim.dynamixel1 import Dynamixel1Codec
-from sim.feetech import FeetechCodec, ScsCodec
 from sim.priority import current as current_priority
 from sim.priority import raise_priority
+from sim.protocols.dynamixel1 import Dynamixel1Codec
+from sim.protocols.dynamixel2 import DynamixelCodec
+from sim.protocols.feetech_sts import FeetechCodec, ScsCodec
 from sim.pty import FLUSH_READ, FLUSH_WRITE, open_pty, read_master
 from sim.servo import HARDWARE_ERROR_BITS, Servo, make_servo
 from sim.tables import MODELS, model

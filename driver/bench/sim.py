@@ -261,7 +261,7 @@ def pty_handover_us(reps: int, baudrate: int = 4_000_000) -> float:
 def server_cpu_per_cycle_s(cycles: int) -> float:
     import struct
 
-    from sim import dynamixel as dx
+    from sim.protocols import dynamixel2 as dx
     from sim.server import BusServer
 
     ids = range(1, SERVO_COUNT + 1)
@@ -292,7 +292,7 @@ def server_cpu_per_cycle_s(cycles: int) -> float:
 def _far_goals(ids, k: int) -> bytes:
     import struct
 
-    from sim import dynamixel as dx
+    from sim.protocols import dynamixel2 as dx
 
     goals = b"".join(bytes([i]) + struct.pack("<i", 1000 + 2000 * (k % 2) + 10 * i) for i in ids)
     return dx.encode(dx.BROADCAST_ID, dx.SYNC_WRITE, struct.pack("<HH", GOAL_POSITION, 4) + goals)
@@ -303,7 +303,7 @@ def idle_read_cpu_s(idle_s: float, tries: int = IDLE_TRIES) -> float:
     goals, in process with its clock injected: the least of `tries` fresh buses."""
     import struct
 
-    from sim import dynamixel as dx
+    from sim.protocols import dynamixel2 as dx
     from sim.server import BusServer
 
     ids = range(1, SERVO_COUNT + 1)
@@ -588,7 +588,7 @@ def flushing_client(rounds: int) -> dict:
     import serial
 
     from sim import SimulatedBus
-    from sim import dynamixel1 as d1
+    from sim.protocols import dynamixel1 as d1
 
     ids = sorted(FLUSH_SERVOS)
     read = d1.encode(1, d1.READ, bytes([TORQUE_ENABLE_1, 1]))

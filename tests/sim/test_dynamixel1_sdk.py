@@ -6,7 +6,8 @@ from __future__ import annotations
 import dynamixel_sdk as dxl
 import pytest
 
-from sim import SimulatedBus, dynamixel1
+from sim import SimulatedBus
+from sim.protocols import dynamixel1
 from sim.server import BusServer
 from tests.sim.helpers import wait_for
 

@@ -8,8 +8,8 @@ import time
 import pytest
 from dynamixel_sdk import COMM_SUCCESS
 
-from sim import dynamixel as dx
 from sim import servo as sv
+from sim.protocols import dynamixel2 as dx
 from tests.sim.helpers import wait_for
 
 TORQUE, GOAL, PRESENT = 64, 116, 132

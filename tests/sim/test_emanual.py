@@ -11,8 +11,8 @@ import struct
 import pytest
 from dynamixel_sdk import COMM_SUCCESS
 
-from sim import dynamixel as dx
 from sim import servo as sv
+from sim.protocols import dynamixel2 as dx
 from sim.server import BusServer
 from sim.tables import MODELS
 from tests.sim.helpers import wait_for

@@ -15,7 +15,7 @@ from dynamixel_sdk import (
 )
 
 from sim import SimulatedBus
-from sim.dynamixel import crc16, encode_status
+from sim.protocols.dynamixel2 import crc16, encode_status
 from sim.server import collide, factory_baudrate
 
 DXL_ID, DXL_BAUD, DXL_TORQUE = 7, 8, 64

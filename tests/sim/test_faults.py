@@ -11,7 +11,7 @@ import serial
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead
 
 from sim import SimulatedBus
-from sim.dynamixel import ALERT
+from sim.protocols.dynamixel2 import ALERT
 from tests.sim.helpers import wait_for
 
 TORQUE, GOAL, PRESENT = 64, 116, 132

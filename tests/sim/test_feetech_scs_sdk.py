@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 import scservo_sdk as scs
 
-from sim import SimulatedBus, feetech
+from sim import SimulatedBus
+from sim.protocols import feetech_sts as feetech
 from sim.server import BusServer
 from tests.sim.helpers import wait_for
 

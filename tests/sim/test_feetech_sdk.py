@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import scservo_sdk as scs
 
-from sim import SimulatedBus, feetech
+from sim import SimulatedBus
+from sim.protocols import feetech_sts as feetech
 from tests.sim.helpers import wait_for
 
 TORQUE, GOAL, PRESENT, MIN_ANGLE, MAX_ANGLE = 40, 42, 56, 9, 11

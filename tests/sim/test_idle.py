@@ -25,9 +25,9 @@ import pytest
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
 from sim import SimulatedBus
-from sim import dynamixel as dx
-from sim import feetech as fe
 from sim import servo as sv
+from sim.protocols import dynamixel2 as dx
+from sim.protocols import feetech_sts as fe
 from sim.server import BusServer
 from sim.wire import BITS_PER_BYTE
 

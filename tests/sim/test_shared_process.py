@@ -14,7 +14,7 @@ import scservo_sdk as scs
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
 
 from sim import SimulatedBus, running_buses
-from sim import dynamixel as dx
+from sim.protocols import dynamixel2 as dx
 
 
 def _dxl(port_path: str, baud: int = 1_000_000):

@@ -105,8 +105,8 @@ def test_replies_due_close_together_go_out_in_one_write_and_none_early():
     (37.5 µs apart) as at 1 Mbps (150 µs apart); at 57 600 baud (2.6 ms apart) one by one."""
     import struct
 
-    from sim import dynamixel as dx
     from sim import server as srv
+    from sim.protocols import dynamixel2 as dx
 
     ids = range(1, 21)
     for baud, spacing_s, sizes in ((4_000_000, 15 * 10 / 4e6, [5] * 4),

@@ -40,7 +40,7 @@ def test_golden_packets_carry_the_sdks_crc():
 
 
 def test_the_simulators_crc_is_the_sdks_on_any_bytes_and_carries_on():
-    from sim import dynamixel as dx
+    from sim.protocols import dynamixel2 as dx
 
     crc = Protocol2PacketHandler().updateCRC
     rng = random.Random(7)

@@ -3,7 +3,7 @@
 Packet: ``FF FF | ID | LEN | INST | params | CHK``, LEN counting INST, params and
 CHK, CHK the inverted low byte of the sum of ID..params (the e-manual's Protocol
 1.0 page); a status packet carries the error byte in place of INST. The framing
-is Feetech's (which copied it), so the parser is `sim.feetech`'s.
+is Feetech's (which copied it), so the parser is `sim.protocols.feetech_sts`'s.
 
 Unlike Protocol 2.0 the error byte is a bit field, and it carries both what went
 wrong with the instruction and the servo's latched hardware errors: bit 0 input
@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from sim import feetech
 from sim import servo as sv
+from sim.protocols import feetech_sts as feetech
 from sim.servo import Servo
 from sim.wire import Request, Segment
 

@@ -1,0 +1,1 @@
+"""The simulator's wire protocols, servo side: one module per protocol."""
