@@ -3,8 +3,10 @@
 Judged by the unmodified vendor SDKs; never imports `driver`.
 
 - `sim.tables`: control tables and models, as data.
-- `sim.servo`: one servo's registers, access rules, motion and faults.
-- `sim.protocols`: the wire protocols, servo side, one module each.
+- `sim.motion`: the horn's motion model (a closed-form trapezoid).
+- `sim.servo`: one servo's registers, access rules and faults, protocol neutral.
+- `sim.protocols`: the wire protocols, servo side, one unit each (codec and firmware),
+  registered in `sim.protocols.PROTOCOLS`.
 - `sim.server`: the serving process (pty, timing, collisions, the control dispatch).
 - `sim.bus.SimulatedBus`: the Python API that starts, inspects and poses a bus.
 - `sim.control`: the control socket of ``sim serve --control`` (JSON Lines).
@@ -15,7 +17,7 @@ from __future__ import annotations
 import importlib
 
 __all__ = ["MODELS", "PROTOCOLS", "SimulatedBus", "running_buses"]
-_HOME = {"MODELS": "sim.tables", "PROTOCOLS": "sim.tables", "SimulatedBus": "sim.bus",
+_HOME = {"MODELS": "sim.tables", "PROTOCOLS": "sim.protocols", "SimulatedBus": "sim.bus",
          "running_buses": "sim.bus"}
 
 

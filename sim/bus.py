@@ -34,7 +34,8 @@ from pathlib import Path
 
 from sim.priority import CHOICES as PRIORITIES
 from sim.priority import Priority
-from sim.server import CODECS, FAULT_ALIASES, FAULTS, factory_baudrate, servo_specs
+from sim.protocols import PROTOCOLS
+from sim.server import FAULT_ALIASES, FAULTS, factory_baudrate, servo_specs
 from sim.tables import model
 
 _START_TIMEOUT_S = 30.0  # a cold interpreter on a loaded 2-core machine can be slow
@@ -53,9 +54,9 @@ class SimulatedBus:
 
     def __init__(self, protocol: str, servos, baudrate: int | None = None,
                  name: str = "bus", *, factory: bool = False, priority: str = "auto"):
-        if protocol not in CODECS:
+        if protocol not in PROTOCOLS:
             raise ValueError(f"bus {name!r}: unknown protocol {protocol!r}; "
-                             f"use one of {', '.join(CODECS)}")
+                             f"use one of {', '.join(PROTOCOLS)}")
         try:
             specs = servo_specs(servos)
         except (TypeError, ValueError) as exc:

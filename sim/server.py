@@ -74,18 +74,12 @@ from collections.abc import Callable, Mapping, Sequence
 
 from sim.priority import current as current_priority
 from sim.priority import raise_priority
-from sim.protocols.dynamixel1 import Dynamixel1Codec
-from sim.protocols.dynamixel2 import DynamixelCodec
-from sim.protocols.feetech_sts import FeetechCodec, ScsCodec
+from sim.protocols import PROTOCOLS, make_servo
 from sim.pty import FLUSH_READ, FLUSH_WRITE, open_pty, read_master
-from sim.servo import HARDWARE_ERROR_BITS, Servo, make_servo
+from sim.servo import HARDWARE_ERROR_BITS, Servo
 from sim.tables import MODELS, model
 from sim.wire import BITS_PER_BYTE, Codec, Parser, Request, Segment
 
-CODECS: dict[str, Callable[[], Codec]] = {"dynamixel2": DynamixelCodec,
-                                          "feetech-sts": FeetechCodec,
-                                          "dynamixel1": Dynamixel1Codec,
-                                          "feetech-scs": ScsCodec}
 FAULTS = ("absent", "corrupt_reply", "delay_reply", "hardware_error", "brownout", "blocked",
           "vanish_port", "corrupt_request", "supply_sag", "line_noise")
 _FAULT_PARAMS = {"delay_reply": {"delay_s"}, "hardware_error": {"kind"},
@@ -180,11 +174,11 @@ class BusServer:
 
     def __init__(self, protocol: str, servos, baudrate: int,
                  clock: Callable[[], float] = time.perf_counter):
-        if protocol not in CODECS:
-            raise ValueError(f"unknown protocol {protocol!r}; use one of {', '.join(CODECS)}")
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"unknown protocol {protocol!r}; use one of {', '.join(PROTOCOLS)}")
         self.protocol = protocol
         self.clock = clock
-        self.codec: Codec = CODECS[protocol]()
+        self.codec: Codec = PROTOCOLS[protocol].codec()
         self.parser: Parser = self.codec.parser()
         now = clock()
         self._servos = [make_servo(model(m, protocol), int(i), now, own or baudrate)

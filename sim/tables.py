@@ -647,8 +647,6 @@ MODELS: MappingProxyType = MappingProxyType({m.name: m for m in (
           ticks_per_rev=1843.2, position_ticks=1024),
 )})
 
-PROTOCOLS = ("dynamixel2", "feetech-sts", "dynamixel1", "feetech-scs")
-
 
 #: Servos of a model as an older firmware lays them out, by "MODEL@FIRMWARE" (what a
 #: simulated bus may be given in place of a model name; a profile names the model only).

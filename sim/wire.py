@@ -5,11 +5,13 @@ arrival time of their first byte; its handler turns one request into the
 `Segment`s the servos put on the wire, in bus order, each after its own
 return delay (after the segment before it, or, for one marked `at_once`, after the
 request: servos that answer together, whose replies overlap). The server owns the
-clock and the timing.
+clock and the timing. A protocol unit (`sim.protocols`) registers its codec and its
+servo firmware as a `ProtocolUnit`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -39,7 +41,8 @@ class Segment:
 
 
 class Parser(Protocol):
-    garbage_bytes: int
+    @property
+    def garbage_bytes(self) -> int: ...
 
     def feed(self, data: bytes, now_s: float) -> list[Request]: ...
 
@@ -99,6 +102,16 @@ class Codec(Protocol):
     def parser(self) -> Parser: ...
 
     def handle(self, request: Request, servos: dict[int, Servo], now_s: float) -> list[Segment]: ...
+
+
+@dataclass(frozen=True)
+class ProtocolUnit:
+    """One wire protocol as the simulator serves it: its name (a bus's ``protocol``), the
+    codec a bus server speaks it with, and the servo firmware every servo on it runs."""
+
+    name: str
+    codec: Callable[[], Codec]
+    servo: type[Servo]
 
 
 class StreamBuffer:

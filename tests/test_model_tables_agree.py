@@ -64,7 +64,7 @@ def test_position_ticks(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_the_simulated_servo_rests_inside_the_drivers_range(name):
-    from sim.servo import make_servo
+    from sim.protocols import make_servo
 
     d = drv.MODELS[name]
     servo = make_servo(sim.MODELS[name], 1)

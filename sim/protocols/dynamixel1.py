@@ -1,4 +1,5 @@
-"""Dynamixel Protocol 1.0, servo side (AX and MX series in 1.0 mode).
+"""Dynamixel Protocol 1.0, servo side (AX and MX series in 1.0 mode): the codec and the
+firmware (`Dynamixel1Servo`).
 
 Packet: ``FF FF | ID | LEN | INST | params | CHK``, LEN counting INST, params and
 CHK, CHK the inverted low byte of the sum of ID..params (the e-manual's Protocol
@@ -16,11 +17,12 @@ REBOOT or CLEAR. Status Return Level 0 answers PING only, 1 PING and READ.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 from sim import servo as sv
 from sim.protocols import feetech_sts as feetech
-from sim.servo import Servo
-from sim.wire import Request, Segment
+from sim.servo import ACCESS_ERROR, ANGLE_LIMIT_ERROR, HARDWARE_ERROR_BITS, OK, Servo
+from sim.wire import ProtocolUnit, Request, Segment
 
 BROADCAST_ID = 0xFE
 PING, READ, WRITE, REG_WRITE, ACTION, RESET = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -147,3 +149,126 @@ class Dynamixel1Codec:
             error = s.read_error(address, length)
             replies.append(self._status(s, _BITS[error], b"" if error else s.read(address, length)))
         return replies
+
+
+class Dynamixel1Servo(Servo):
+    """AX / MX firmware in Protocol 1.0: joint mode within CW..CCW Angle Limit, wheel mode
+    when both are 0 (Moving Speed 0..1023 CCW, 1024..2047 CW), multi-turn on the MX when
+    both are 4095. The AX stops within its Compliance Margin of the goal (on the side it
+    comes from); an MX with P Gain 0 has no holding torque. No Hardware Error Status
+    register: the latched bits are the status packets' error byte, kept here, and as on
+    the real servo only a power cycle (brownout) clears them (Protocol 1.0 has no REBOOT).
+    EEPROM takes writes with torque on; Lock = 1 refuses them until a power cycle."""
+
+    eeprom_needs_torque_off = False
+    _temperature_limit_field = "temperature_limit"
+    _shutdown_field = "alarm_shutdown"
+    _latched = 0
+
+    @property
+    def hardware_error_bits(self) -> int:
+        return self._latched
+
+    def latch_hardware_error(self, kind: str) -> None:
+        if kind not in HARDWARE_ERROR_BITS:
+            super().latch_hardware_error(kind)  # the error naming the kinds
+        self._latched |= HARDWARE_ERROR_BITS[kind]
+        self.set("torque_enable", 0)
+        if kind == "overheating":
+            self.temperature_c = float(self.get(self._temperature_limit_field) + 3)
+        self._fresh.clear()
+
+    def _raise_error(self, kind: str) -> None:
+        # The error byte is kept here (no register); Alarm Shutdown decides the torque.
+        self._latched |= HARDWARE_ERROR_BITS[kind]
+        if self.shutdown_bits:
+            self.set("torque_enable", 0)
+        self._fresh.clear()
+
+    def brownout(self, now_s: float) -> None:
+        self._latched = 0
+        super().brownout(now_s)
+
+    def _boot(self) -> None:
+        super()._boot()
+        self.set("torque_limit", self.get("max_torque"))  # Max Torque is loaded at power-on
+
+    def _wheel(self) -> bool:
+        return self.get("cw_angle_limit") == 0 and self.get("ccw_angle_limit") == 0
+
+    def _multi_turn(self) -> bool:
+        top = self.model.position_ticks - 1
+        return self.get("cw_angle_limit") == top and self.get("ccw_angle_limit") == top
+
+    def _present_from_encoder(self, encoder: float) -> float:
+        if self._multi_turn():
+            return encoder
+        return max(0.0, min(self.model.position_ticks - 1.0, encoder))
+
+    def _encoder_from_present(self, present: float) -> float:
+        return present
+
+    def _speed_tps(self, units: int) -> float:
+        return units * self.model.velocity_unit_rpm * self.model.ticks_per_rev / 60.0
+
+    def _drive(self):
+        no_load = self.model.no_load_speed_tps
+        a_max = self.model.max_accel_tps2
+        if "goal_acceleration" in self.table.by_name and self.get("goal_acceleration"):
+            # 8.583 deg/s² a unit (MX e-manual)
+            a_max = self.get("goal_acceleration") * 8.583 * self.model.ticks_per_rev / 360.0
+        speed = self.get("moving_speed")
+        if self._wheel():
+            v = min(no_load, self._speed_tps(speed & 0x3FF))
+            return None, (-v if speed & 0x400 else v), no_load, a_max
+        if "p_gain" in self.table.by_name and not self.get("p_gain"):
+            return self.motion.position, 0.0, 0.0, a_max  # no stiffness: nothing drives it
+        goal = float(self.get("goal_position"))
+        position = self.motion.position
+        margin_name = "ccw_compliance_margin" if goal > position else "cw_compliance_margin"
+        if margin_name in self.table.by_name:
+            # The controller gives up within the margin: the horn stops short of the goal.
+            margin = self.get(margin_name)
+            if abs(goal - position) <= margin:
+                goal = position
+            else:
+                goal -= math.copysign(margin, goal - position)
+        v_max = min(no_load, self._speed_tps(speed)) if speed else no_load
+        return goal, 0.0, v_max, a_max
+
+    def _value_error(self, name: str, value: int) -> int:
+        if (name == "goal_position" and not self._wheel() and not self._multi_turn()
+                and not self.get("cw_angle_limit") <= value <= self.get("ccw_angle_limit")):
+            return ANGLE_LIMIT_ERROR
+        return OK
+
+    def _direct_write_error(self, address: int, data: bytes) -> int:
+        if self.get("lock") and address < self.table.eeprom_end:
+            return ACCESS_ERROR
+        return super()._direct_write_error(address, data)
+
+    def _make_publishers(self):
+        def sign_magnitude_10(value: float) -> int:
+            # Protocol 1.0 speed and load: 0..1023 CCW, 1024..2047 CW.
+            magnitude = min(1023, round(abs(value)))
+            return magnitude | (0x400 if value < 0 and magnitude else 0)
+
+        publishers = {
+            "present_position": lambda: round(self._present_from_encoder(self.motion.position)),
+            "present_speed": lambda: sign_magnitude_10(
+                self.motion.velocity * 60.0 / self.model.ticks_per_rev
+                / self.model.velocity_unit_rpm),
+            "present_load": lambda: sign_magnitude_10(1023 * self.effort()),
+            "present_voltage": lambda: round(10 * self._voltage_v(0.4)),
+            "present_temperature": lambda: round(self.temperature_c),
+            "moving": lambda: int(abs(self.motion.velocity) > 1.0),
+        }
+        if "realtime_tick" in self.table.by_name:  # the MX: as the X series counts it
+            publishers["realtime_tick"] = lambda: int(self.t_s * 1000) % 32768
+        if "current" in self.table.by_name:  # MX-64/106: 4.5 mA a unit about 2048
+            publishers["current"] = lambda: 2048 + round(
+                self.effort() * self.model.stall_current_ma / 4.5)
+        return publishers
+
+
+PROTOCOL = ProtocolUnit("dynamixel1", codec=Dynamixel1Codec, servo=Dynamixel1Servo)

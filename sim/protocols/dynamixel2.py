@@ -1,4 +1,5 @@
-"""Dynamixel Protocol 2.0, servo side: framing, CRC, byte stuffing, every instruction.
+"""Dynamixel Protocol 2.0, servo side: the codec (framing, CRC, byte stuffing, every
+instruction) and the X-series firmware (`DynamixelServo`).
 
 Packet: ``FF FF FD 00 | ID | LEN_L LEN_H | INST | params | CRC_L CRC_H``, where
 LEN counts INST, params and CRC, the CRC-16 (poly 0x8005, as in the e-manual)
@@ -16,6 +17,10 @@ Fast Sync/Bulk Read replies are one status packet (ID 0xFE) with one
 ``ERR ID DATA CRC`` block per servo, each CRC covering the packet so far, so
 the last one is the packet CRC. They are sent unstuffed, because the SDK
 reads them without un-stuffing.
+
+The firmware maps the encoder angle to the present position through Homing Offset and
+the reverse bit of Drive Mode (``present = raw + offset``), and models time-based
+profiles, the Bus Watchdog and indirect addressing.
 """
 
 from __future__ import annotations
@@ -25,8 +30,9 @@ import struct
 import anycrc
 
 from sim import servo as sv
-from sim.servo import Servo
-from sim.wire import FramedParser, Request, Segment
+from sim.motion import Motion
+from sim.servo import DATA_LIMIT_ERROR, DATA_RANGE_ERROR, OK, Servo
+from sim.wire import FramedParser, ProtocolUnit, Request, Segment
 
 HEADER = b"\xff\xff\xfd\x00"
 BROADCAST_ID = 0xFE
@@ -321,3 +327,179 @@ _HANDLERS = {
     FAST_BULK_READ: DynamixelCodec._fast_bulk_read,
     BULK_WRITE: DynamixelCodec._bulk_write,
 }
+
+_RPM_PER_VELOCITY_UNIT = 0.229  # Dynamixel velocity unit
+_RPM_PER_MIN_PER_ACCEL_UNIT = 214.577  # Dynamixel profile acceleration unit (rev/min²)
+_SINGLE_TURN_MODES = (0, 1, 3, 16)  # Dynamixel modes whose position is read within one turn
+_WATCHDOG_ERROR = 255  # Bus Watchdog reads -1 once it has fired
+_TIME_BASED_PROFILE = 0x04  # Drive Mode bit 2
+_TORQUE_ON_BY_GOAL_UPDATE = 0x08  # Drive Mode bit 3
+_GOALS = ("goal_position", "goal_velocity", "goal_current", "goal_pwm")
+_GOAL_LIMITS = {"goal_velocity": "velocity_limit", "goal_current": "current_limit",
+                "goal_pwm": "pwm_limit"}
+
+
+class DynamixelServo(Servo):
+    """X-series (Protocol 2.0) firmware behaviour: operating modes, limits, shutdown,
+    and the Bus Watchdog: with Bus Watchdog 1..127 (× 20 ms) and torque on, a silence on
+    the bus longer than that stops the horn, sets Bus Watchdog to -1 (255) and refuses
+    goal writes (data range error) until Bus Watchdog is written 0."""
+
+    undefined_write_refused = True
+    last_instruction_s = float("-inf")
+    _timed_profile: tuple[float, float] | None = None  # (v_max, a_max) of a time-based move
+
+    def heard(self, now_s: float) -> None:
+        """An instruction packet went by on the bus (any ID), which feeds the watchdog."""
+        if 0 < self.get("bus_watchdog") <= 127:
+            self.advance(now_s)
+        self.last_instruction_s = now_s
+
+    @property
+    def _watchdog_tripped(self) -> bool:
+        return self.get("bus_watchdog") == _WATCHDOG_ERROR
+
+    def advance(self, now_s: float) -> None:
+        watchdog = self.get("bus_watchdog")
+        if 0 < watchdog <= 127 and self.torque_on:
+            trip_s = self.last_instruction_s + watchdog * 0.020
+            if trip_s < now_s:
+                super().advance(trip_s)
+                self.set("bus_watchdog", _WATCHDOG_ERROR)
+        super().advance(now_s)
+
+    def _present_from_encoder(self, encoder: float) -> float:
+        raw = self.model.ticks_per_rev - encoder if self.get("drive_mode") & 1 else encoder
+        return raw + self.get("homing_offset")
+
+    def _encoder_from_present(self, present: float) -> float:
+        raw = present - self.get("homing_offset")
+        return self.model.ticks_per_rev - raw if self.get("drive_mode") & 1 else raw
+
+    def _direction(self) -> int:
+        return -1 if self.get("drive_mode") & 1 else 1
+
+    def _rpm_to_tps(self, rpm: float) -> float:
+        return rpm * self.model.ticks_per_rev / 60.0
+
+    def _drive(self):
+        mode = self.get("operating_mode")
+        no_load = self.model.no_load_speed_tps
+        accel_units = self.get("profile_acceleration")
+        a_max = (self._rpm_to_tps(accel_units * _RPM_PER_MIN_PER_ACCEL_UNIT) / 60.0
+                 if accel_units else self.model.max_accel_tps2)
+        if self._watchdog_tripped:  # brake to a stop and stay there, torque on
+            return None, 0.0, no_load, a_max
+        if mode in (3, 4, 5):
+            goal = self._encoder_from_present(self.get("goal_position"))
+            if self._timed_profile is not None:
+                return (goal, 0.0, *self._timed_profile)
+            v_units = self.get("profile_velocity")
+            v_max = min(no_load, self._rpm_to_tps(v_units * _RPM_PER_VELOCITY_UNIT)) if v_units else no_load
+            return goal, 0.0, v_max, a_max
+        if mode == 1:
+            v = self._rpm_to_tps(self.get("goal_velocity") * _RPM_PER_VELOCITY_UNIT)
+        elif mode == 0:
+            v = no_load * self.get("goal_current") / max(1, self.get("current_limit"))
+        else:  # 16, PWM: open loop, speed roughly proportional to duty
+            v = no_load * self.get("goal_pwm") / 885.0
+        return None, self._direction() * v, no_load, a_max
+
+    def _value_error(self, name: str, value: int) -> int:
+        mode = self.get("operating_mode")
+        if name == "operating_mode" and value not in self.model.operating_modes:
+            return DATA_RANGE_ERROR
+        if name.startswith("goal_") and self._watchdog_tripped:
+            return DATA_RANGE_ERROR
+        if name == "goal_position":
+            if mode == 3:
+                lo, hi = self.get("min_position_limit"), self.get("max_position_limit")
+                return DATA_LIMIT_ERROR if not lo <= value <= hi else OK
+            return DATA_RANGE_ERROR if abs(value) > 1_048_575 else OK
+        limit = _GOAL_LIMITS.get(name)
+        if limit is not None and abs(value) > self.get(limit):
+            return DATA_LIMIT_ERROR
+        return OK
+
+    def clear_multi_turn(self, now_s: float) -> None:
+        """The CLEAR instruction: the encoder's turn count is dropped."""
+        self.advance(now_s)
+        self.motion = Motion(self.motion.position % self.model.ticks_per_rev, 0.0)
+        self._fresh.clear()
+
+    def _after_write(self, name: str, old: int) -> None:
+        if (name in _GOALS and self.get("drive_mode") & _TORQUE_ON_BY_GOAL_UPDATE
+                and not self.torque_on and not self.shutdown_bits):
+            # e-manual, Drive Mode (10) bit 3, Torque On by Goal Update: a goal written with
+            # torque off turns the torque on and the horn heads for that goal.
+            self.set("torque_enable", 1)
+        if name == "operating_mode" and self.get("operating_mode") in _SINGLE_TURN_MODES:
+            self.clear_multi_turn(self.t_s)  # leaving multi-turn folds back into one turn
+        super()._after_write(name, old)
+        if name in ("goal_position", "torque_enable", "drive_mode"):
+            self._timed_profile = self._plan_timed_profile()
+
+    def _plan_timed_profile(self) -> tuple[float, float] | None:
+        """Drive Mode bit 2 (time-based profile): Profile Velocity is the move's duration and
+        Profile Acceleration its ramp time, both in ms, fixed when the goal is written."""
+        total_ms = self.get("profile_velocity")
+        if not self.get("drive_mode") & _TIME_BASED_PROFILE or not total_ms:
+            return None
+        distance = abs(self._encoder_from_present(self.get("goal_position")) - self.motion.position)
+        ramp_s = min(self.get("profile_acceleration"), total_ms / 2) / 1000
+        cruise_s = total_ms / 1000 - ramp_s
+        v = min(distance / cruise_s, self.model.no_load_speed_tps) if distance else 1.0
+        return v, (v / ramp_s if ramp_s else self.model.max_accel_tps2)
+
+    def _boot(self) -> None:
+        if self.get("operating_mode") in _SINGLE_TURN_MODES:
+            self.motion = Motion(self.motion.position % self.model.ticks_per_rev, 0.0)
+        self._timed_profile = None
+        super()._boot()
+
+    def _make_publishers(self):
+        tpr = self.model.ticks_per_rev
+
+        def present() -> int:
+            return round(self._present_from_encoder(self.motion.position))
+
+        def velocity_units() -> int:
+            return round(self._direction() * self.motion.velocity * 60.0 / tpr
+                         / _RPM_PER_VELOCITY_UNIT)
+
+        def effort() -> float:
+            return self._direction() * self.effort()
+
+        def moving() -> int:
+            threshold = self._rpm_to_tps(self.get("moving_threshold") * _RPM_PER_VELOCITY_UNIT)
+            return int(abs(self.motion.velocity) > threshold)
+
+        def moving_status() -> int:
+            in_position = self.torque_on and abs(self.get("goal_position") - present()) <= 1
+            return int(in_position) | moving() << 1
+
+        def present_pwm() -> int:
+            if not self.torque_on:
+                return 0
+            if self.get("operating_mode") == 16:  # PWM mode: the duty is the goal
+                return self.get("goal_pwm")
+            return round(885 * effort())
+
+        if self.model.load_field == "present_load":  # 0.1 % of stall torque
+            load = ("present_load", lambda: round(1000 * effort()))
+        else:
+            amps = self.model.stall_current_ma / self.model.current_unit_ma
+            load = ("present_current", lambda: round(effort() * amps))
+        return {
+            "present_position": present, "position_trajectory": present,
+            "present_velocity": velocity_units, "velocity_trajectory": velocity_units,
+            "present_pwm": present_pwm, load[0]: load[1],
+            "present_temperature": lambda: round(self.temperature_c),
+            "present_input_voltage": lambda: round(10 * self._voltage_v(0.4)),
+            "realtime_tick": lambda: int(self.t_s * 1000) % 32768,
+            "moving": moving, "moving_status": moving_status,
+            "backup_ready": lambda: int(self.backup is not None),
+        }
+
+
+PROTOCOL = ProtocolUnit("dynamixel2", codec=DynamixelCodec, servo=DynamixelServo)

@@ -1,4 +1,4 @@
-"""Feetech SMS/STS protocol, servo side.
+"""Feetech SMS/STS protocol, servo side: the codec and the STS firmware (`FeetechServo`).
 
 Packet: ``FF FF | ID | LEN | INST | params | CHK``, where LEN counts INST,
 params and CHK and CHK is the inverted low byte of the sum of ID..params.
@@ -10,12 +10,14 @@ speed are sign-magnitude at bit 15 (see `sim.tables`).
 A packet with a bad checksum is dropped without a reply (there is no
 checksum-error status in this protocol), as is an unknown instruction.
 Writes the servo refuses (read-only field, value out of range) are ignored.
+The firmware maps the encoder angle to the present position through Homing Offset
+(``present = raw - offset``).
 """
 
 from __future__ import annotations
 
-from sim.servo import Servo
-from sim.wire import FramedParser, Request, Segment
+from sim.servo import DATA_LENGTH_ERROR, DATA_RANGE_ERROR, OK, Servo
+from sim.wire import FramedParser, ProtocolUnit, Request, Segment
 
 BROADCAST_ID = 0xFE
 PING, READ, WRITE, REG_WRITE, ACTION, RESET = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -128,15 +130,130 @@ class FeetechCodec:
         return replies
 
 
-class ScsCodec(FeetechCodec):
-    """The SCS series (SCS0009, SCS15): the same packets, every word high byte first (that
-    is in its control table, `sim.tables`), and no SYNC_READ: Feetech's SCSCL library
-    offers none, and the simulated SCS firmware does not answer it (the driver probes
-    for it at connect and reads servo by servo without it)."""
+_MIDPOINT_CALIBRATION = 128  # Feetech Torque Enable value
 
-    read_only = frozenset({PING, READ})
 
-    def handle(self, req: Request, servos: dict[int, Servo], now_s: float) -> list[Segment]:
-        if req.instruction == SYNC_READ:
-            return []
-        return super().handle(req, servos, now_s)
+class FeetechServo(Servo):
+    """SMS/STS firmware behaviour: position, wheel (speed) and step modes."""
+
+    eeprom_needs_torque_off = False
+    _error_field = "status"
+    _temperature_limit_field = "max_temperature_limit"
+    _shutdown_field = "unloading_condition"
+
+    def _overload_after_s(self) -> float:
+        return self.get("protection_time") * 0.010  # Protection Time, 10 ms units
+    _step_target: float | None = None  # step mode: where the last relative move ends
+
+    # The memory a READ reaches: one address byte; what no field holds reads 0.
+    _MEMORY_BYTES = 256
+
+    def read_error(self, address: int, length: int) -> int:
+        if length <= 0 or address + length > self._MEMORY_BYTES:
+            return DATA_LENGTH_ERROR
+        return OK
+
+    def read(self, address: int, length: int) -> bytes:
+        inside = super().read(address, max(0, min(length, self.table.size - address)))
+        return inside + bytes(length - len(inside))
+
+    def _value_error(self, name: str, value: int) -> int:
+        if name == "torque_enable" and value not in (0, 1, _MIDPOINT_CALIBRATION):
+            return DATA_RANGE_ERROR
+        return OK
+
+    def _calibrate_midpoint(self, old_torque: int) -> None:
+        """Torque Enable 128 (FTServo's CalibrationOfs, LeRobot's half-turn homing): the
+        Homing Offset is set so the present position reads 2048, kept in EEPROM unless Lock
+        is on; the torque stays as it was."""
+        raw = self.motion.position % self.model.ticks_per_rev
+        offset = max(-2047, min(2047, round(raw) - 2048))
+        self.set("torque_enable", old_torque)
+        self.set("homing_offset", offset)
+        self._persisted = self._persisted_after_write()
+        self.set("goal_position", self._hold_goal())
+        self._fresh.clear()
+
+    def _multi_turn(self) -> bool:
+        # Both angle limits 0 select multi-turn position on the STS series.
+        return self.get("min_angle_limit") == 0 and self.get("max_angle_limit") == 0
+
+    def _present_from_encoder(self, encoder: float) -> float:
+        present = encoder - self.get("homing_offset")
+        if self.get("operating_mode") == 0 and not self._multi_turn():
+            present %= self.model.ticks_per_rev
+        return present
+
+    def _encoder_from_present(self, present: float) -> float:
+        return present + self.get("homing_offset")
+
+    def _hold_goal(self) -> int:
+        return 0 if self.get("operating_mode") == 3 else super()._hold_goal()
+
+    def _drive(self):
+        no_load = self.model.no_load_speed_tps
+        accel = self.get("acceleration")
+        a_max = 100.0 * accel if accel else self.model.max_accel_tps2
+        speed = self.get("goal_speed")
+        mode = self.get("operating_mode")
+        if mode == 1:
+            return None, float(max(-no_load, min(no_load, speed))), no_load, a_max
+        if mode == 2:  # PWM (open loop): no closed-loop target, coast
+            return None, 0.0, no_load, a_max
+        v_max = min(no_load, abs(speed)) if speed else no_load
+        return self._target_encoder, 0.0, v_max, a_max
+
+    @property
+    def _target_encoder(self) -> float:
+        if self._step_target is not None:
+            return self._step_target
+        if self.get("operating_mode") == 3:  # step mode: only a goal write moves the horn
+            return self.motion.position
+        return self._position_target()
+
+    def _position_target(self) -> float:
+        goal = self.get("goal_position")
+        if self.get("operating_mode") == 0 and not self._multi_turn():
+            goal = max(self.get("min_angle_limit"), min(self.get("max_angle_limit"), goal))
+            # Single-turn: the goal is an absolute angle within the present turn.
+            turn_base = self.motion.position - (self.motion.position - self.get("homing_offset")) % 4096
+            return turn_base + goal
+        return self._encoder_from_present(goal)
+
+    def _after_write(self, name: str, old: int) -> None:
+        if name == "torque_enable" and self.get("torque_enable") == _MIDPOINT_CALIBRATION:
+            self._calibrate_midpoint(old)
+            return
+        if name == "goal_position" and self.get("operating_mode") == 3:
+            # Step mode: the goal is a relative move from where the horn is now.
+            self._step_target = self.motion.position + self.get("goal_position")
+        elif name in ("operating_mode", "torque_enable"):
+            # Step mode holds where the horn is (not Goal Position, a relative move) until
+            # the next goal write; the other modes forget the last step.
+            self._step_target = self.motion.position if self.get("operating_mode") == 3 else None
+        super()._after_write(name, old)
+
+    def _boot(self) -> None:
+        self._step_target = None
+        super()._boot()
+
+    def _persisted_after_write(self) -> bytes:
+        # With Lock = 1 EEPROM writes take effect but are not kept through a power cycle.
+        if self.get("lock"):
+            return self._persisted
+        return super()._persisted_after_write()
+
+    def _make_publishers(self):
+        amps = self.model.stall_current_ma / self.model.current_unit_ma
+        return {
+            "present_position": lambda: round(self._present_from_encoder(self.motion.position)),
+            "present_speed": lambda: round(self.motion.velocity),
+            "present_load": lambda: round(1000 * self.effort()),
+            "present_current": lambda: round(self.effort() * amps),
+            "present_voltage": lambda: round(10 * self._voltage_v(0.3)),
+            "present_temperature": lambda: round(self.temperature_c),
+            "moving": lambda: int(abs(self.motion.velocity) > 1.0),
+        }
+
+
+PROTOCOL = ProtocolUnit("feetech-sts", codec=FeetechCodec, servo=FeetechServo)

@@ -9,7 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sim import servo as sv
-from sim.servo import Motion, make_servo, step_motion
+from sim.motion import Motion, step_motion
+from sim.protocols import make_servo
 from sim.tables import MODELS
 
 
