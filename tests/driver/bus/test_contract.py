@@ -207,7 +207,7 @@ class BusContract:
         # the backend's feedback holds Torque Enable.
         with pytest.raises(FeedbackFault, match=rf"servo 2 \(body_2\): overload(, torque read "
                                                 rf"off| \(torque not read\))\).*"
-                                                rf"then {re.escape(bus.CLEAR_FAULT)}$") as info:
+                                                rf"then {re.escape(bus.clear_fault)}$") as info:
             bus.read_feedback()
         fault = info.value
         assert isinstance(fault, ServoFaultError)
@@ -216,7 +216,7 @@ class BusContract:
         assert fault.status_bits == latched != 0
         assert set(fault.feedback) == set(self.MODELS)  # every servo's reading comes along
         with pytest.raises(ServoFaultError, match=r"refused torque on: hardware error overload "
-                                                  rf"is latched; {re.escape(bus.CLEAR_FAULT)}"):
+                                                  rf"is latched; {re.escape(bus.clear_fault)}"):
             bus.set_torque([2], on=True)
         self.clear_fault(sim, bus, 2)
         assert bus.read_feedback()[2].hardware_error == 0
