@@ -2,13 +2,14 @@
 # make test: make lint, then the whole test suite, against the simulated bus.
 # make test-fast: the inner loop: the tests not marked e2e, browser or slow, no lint.
 # make lint: ruff, the import contracts (lint-imports) and the type checker (mypy).
+# make stage-picture: docs/stage.png made anew from a real run of the stage.
 # Each creates .venv and installs what it needs first.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench clean browser
+.PHONY: demo test test-fast lint bench clean browser stage-picture
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11) and "spatialkey needs Python >= 3.11")'
@@ -43,6 +44,10 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/spatialkey bench
+
+# docs/stage.png, from a real run of the stage (perform --sim --view, headless Chromium).
+stage-picture: $(STAMP) browser
+	$(BIN)/python -m driver.stage.picture docs/stage.png
 
 clean:
 	rm -rf $(VENV) build *.egg-info
