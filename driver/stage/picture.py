@@ -61,15 +61,17 @@ def make(out: Path, width: int = 1280, height: int = 720) -> Path:
 def _view_url(proc: subprocess.Popen) -> str:
     deadline = time.monotonic() + START_S
     said = []
+    output = proc.stdout
+    assert output is not None  # started with stdout=PIPE
     while time.monotonic() < deadline:
-        line = proc.stdout.readline()
+        line = output.readline()
         if not line:
             break
         said.append(line.strip())
         found = re.match(r"view: (http://\S+)", line.strip())
         if found:
             # The rest is read as it comes, so the command never blocks on a full pipe.
-            threading.Thread(target=proc.stdout.read, daemon=True).start()
+            threading.Thread(target=output.read, daemon=True).start()
             return found.group(1)
     raise RuntimeError("the stage did not start: " + " / ".join(said[-3:]))
 
