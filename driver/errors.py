@@ -50,6 +50,16 @@ class ServoTimeoutError(BusError, TimeoutError):
     """A servo did not answer within the retry budget."""
 
 
+class OutOfTimeError(ServoTimeoutError):
+    """A request not tried (again): the time allowed for it (a running loop's stall budget)
+    would have run out first. `tries` were made before."""
+
+    def __init__(self, message: str, *, bus: str | None = None, servo_id: int | None = None,
+                 tries: int = 0):
+        self.tries = tries
+        super().__init__(message, bus=bus, servo_id=servo_id)
+
+
 class ServoFaultError(BusError):
     """A servo reports a latched hardware error. `status_bits` holds the raw bits."""
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import signal
 import threading
 import time
@@ -385,6 +386,11 @@ class LiveLoop:
         self.goal_at_read_ticks = np.full(len(self.names), np.nan)  # what the last read met
         self.feedback: dict = {}
         self.feedback_misses = 0  # feedback reads missed in a row
+        # Since when they have been missed (the first one's request), by when the loop stops
+        # unless a read comes whole before (that + stall_timeout_ms), and the miss to report.
+        self.missed_since_s = self.feedback_due_s = math.inf
+        self.missed: ServoTimeoutError | None = None
+        self.read_sent_s = 0.0  # when the read in flight was sent
         self.checks = safety.RunningChecks(
             self.limits, profile.safety,
             tuple(f"bus {s.bus!r} servo {s.id} ({s.name})" for s in profile.servos))
@@ -528,6 +534,8 @@ class LiveLoop:
             self.bus_s = 0.0
             now_s = watchdog.last_s
             self.t_s = now_s - t0_s
+            if now_s > self.feedback_due_s:
+                raise self._feedback_lost(now_s)
             if end_s is not None and self.t_s > end_s:
                 return "exit", f"ran its {round(end_s, 2):g} s"
             inputs = [src.poll(now_s) for src in sources]
@@ -590,7 +598,12 @@ class LiveLoop:
         if self.ticks:  # the first tick starts at once
             self._wait_until(pacer.read_start(self.clock(), read_wire_s[k]))
         sent_s = self.clock()
-        self.bus.begin_feedback([s.name for s in self.feedback_groups[k]])
+        # Its retries end by the stall timeout after it, or after the first read missed.
+        deadline_s = min(self.feedback_due_s, sent_s + self.limits.stall_timeout_s)
+        if self.clock is not time.monotonic:  # the bus keeps time.monotonic's time
+            deadline_s += time.monotonic() - sent_s
+        self.bus.begin_feedback([s.name for s in self.feedback_groups[k]], deadline_s)
+        self.read_sent_s = sent_s
         now_s = self.clock()
         self.bus_s += now_s - sent_s
         pacer.reading(now_s, read_wire_s[k])
@@ -648,33 +661,56 @@ class LiveLoop:
 
     def _finish_feedback(self) -> dict | None:
         """The feedback `_begin_feedback` asked for, by servo name, or None for a read some
-        servo missed (tolerated `FEEDBACK_MISSES_ALLOWED` times in a row: the goals
-        still go out, and a host busy for a moment is not a dead servo). A servo that
-        answered, but too late, is named so ("servo_late"); one that did not answer at all
-        is a "fault"."""
+        servo missed (tolerated `FEEDBACK_MISSES_ALLOWED` times in a row, and for at most
+        the stall timeout from the first missed read's request: the goals still go out,
+        and a host busy for a moment is not a dead servo). A servo that answered, but too
+        late, is named so ("servo_late"); one that did not answer at all is a "fault"."""
         try:
             got = self.bus.finish_feedback()
         except ServoTimeoutError as exc:
             self.feedback.update(getattr(exc, "by_name", {}))
             self.feedback_misses += 1
             late = getattr(exc, "late_ids", ())
+            if self.feedback_misses == 1:
+                self.missed_since_s = self.read_sent_s
+                self.feedback_due_s = self.read_sent_s + self.limits.stall_timeout_s
+            # What the stop will say: the first miss (it had the most time for retries),
+            # unless a later one found whose replies come late.
+            if self.feedback_misses == 1 or (late and not getattr(self.missed, "late_ids", ())):
+                self.missed = exc
             if late:  # what the watchdog names if waiting for them makes a tick late
                 bus = self.bus.buses[exc.bus]
                 self.late_servos = ", ".join(f"bus {exc.bus!r} servo {i} ({bus.servo_name(i)})"
                                              for i in late) + ", whose replies came late"
             if self.feedback_misses > FEEDBACK_MISSES_ALLOWED:
-                if late:
-                    raise SafetyStop("servo_late", str(exc)) from exc
-                raise
+                reported = self.missed or exc
+                if getattr(reported, "late_ids", ()):
+                    raise SafetyStop("servo_late", str(reported)) from exc
+                raise reported from None
+            now_s = self.clock()
+            if now_s > self.feedback_due_s:
+                raise self._feedback_lost(now_s) from exc
             return None
         except ServoFaultError as exc:
             self.feedback.update(getattr(exc, "by_name", {}))
             raise
         self.feedback_misses = 0
+        self.missed_since_s = self.feedback_due_s = math.inf
         late = self.bus.late
         self.late_servos = (f"{', '.join(late)}, whose replies came late" if late
                             else "the servos' replies")
         return got
+
+    def _feedback_lost(self, now_s: float) -> SafetyStop:
+        """The stop for feedback missed for longer than the stall timeout (`feedback_due_s`
+        passed): "servo_late" if a miss found a servo answering late, else "fault"."""
+        exc = self.missed
+        reads = f"{self.feedback_misses} read{'s' * (self.feedback_misses > 1)}"
+        event = "servo_late" if getattr(exc, "late_ids", ()) else "fault"
+        return SafetyStop(event, (
+            f"{exc}; no whole feedback read for {(now_s - self.missed_since_s) * 1000:.0f} ms "
+            f"({reads} missed), over the profile's stall_timeout_ms "
+            f"{self.limits.stall_timeout_s * 1000:g}"))
 
     def _track(self, servos, got: dict) -> dict[str, int]:
         """Keep feedback `got` of `servos` (ServoSpecs, read after the last tick's write),

@@ -97,11 +97,12 @@ class FeedbackTimeout(ServoTimeoutError):
     `late_ids` are the missing servos that did answer, after the reply timeout."""
 
     def __init__(self, message: str, *, bus: str, missing_ids: tuple[int, ...], received: Mapping,
-                 late_ids: tuple[int, ...] = ()):
+                 late_ids: tuple[int, ...] = (), named: bool = True):
         self.missing_ids = missing_ids
         self.received = dict(received)
         self.late_ids = late_ids
-        super().__init__(message, bus=bus, servo_id=missing_ids[0])
+        # `named`: the message can name a servo (not so when none could be told apart).
+        super().__init__(message, bus=bus, servo_id=missing_ids[0] if named else None)
 
 
 class FeedbackFault(ServoFaultError):
@@ -324,16 +325,18 @@ class ServoBus:
             self.begin_feedback(ids)
             return self.finish_feedback()
 
-    def begin_feedback(self, ids: Sequence[int] | None = None) -> None:
+    def begin_feedback(self, ids: Sequence[int] | None = None,
+                       deadline_s: float = math.inf) -> None:
         """The first half of `read_feedback`: send its sync read request and return while
         the replies come in (the live loop computes its next tick meanwhile). Any other
         call on the bus first collects them, since the line is the servos' until they
-        are done; `finish_feedback` returns them."""
+        are done; `finish_feedback` returns them. Servos that miss it are retried only
+        as long as each retry can end by `deadline_s` (monotonic), then reported missing."""
         ids = self._ids(ids)
         at, size = self._fb_at, self._fb_layout.size
         with self._lock:
             self._require_connected()
-            self._link.begin_sync_read(at, size, ids)
+            self._link.begin_sync_read(at, size, ids, deadline_s)
 
     def feedback_wire_s(self, n_servos: int) -> float:
         """Wire time of one feedback read of `n_servos`: request, then replies."""
@@ -364,7 +367,7 @@ class ServoBus:
             self.late_ids = next(((i,) for i in ids if i in self._link.late), ())
             late = tuple(i for i in missing if i in self.late_ids)
         if missing:
-            raise self._timeout(missing, feedback, late)
+            raise self._timeout(missing, feedback, late, read.unasked, read.cut)
         faults = {i: fb.hardware_error for i, fb in feedback.items() if fb.hardware_error}
         if faults:
             self._link.counts["faults"] += 1
@@ -628,22 +631,36 @@ class ServoBus:
         return Feedback(values[0], values[1] / self._models[servo_id].load_full_scale,
                         values[2], hardware_error, bool(values[-1]) if has_torque else None)
 
-    def _timeout(self, missing: Sequence[int], received: Mapping,
-                 late: Sequence[int] = ()) -> FeedbackTimeout:
-        tries = self.retries + 1
+    def _timeout(self, missing: Sequence[int], received: Mapping, late: Sequence[int] = (),
+                 unasked: Sequence[int] = (), cut: bool = False) -> FeedbackTimeout:
+        """`unasked`: missing servos the read's deadline left no retry for; `cut`: it cut
+        the read's retries short, so the others had fewer tries than the bus's."""
+        if cut and not received and len(unasked) == len(missing):
+            return FeedbackTimeout(
+                "no servo's reply to the feedback read came within its reply timeout, and the "
+                "time given to the read ran out before a retry could tell which servo is silent "
+                "or late; check power and cable", bus=self.name, missing_ids=tuple(missing),
+                received=received, named=False)
+        tries = "the tries there was time for" if cut else f"{self.retries + 1} tries"
+        in_a_row = "in every try there was time for" if cut else f"{tries} in a row"
         parts = []
-        silent = [i for i in missing if i not in late]
+        silent = [i for i in missing if i not in late and i not in unasked]
         if late:
             names = ", ".join(f"{i} ({self.servo_name(i)})" for i in late)
             parts.append(f"servo(s) {names} answered late: their replies came after the "
-                         f"reply timeout, {tries} tries in a row; check Return Delay Time "
+                         f"reply timeout, {in_a_row}; check Return Delay Time "
                          "and what else is on the bus")
         if silent:
             names = ", ".join(f"{i} ({self.servo_name(i)})" for i in silent)
-            parts.append(f"servo(s) {names} gave no valid reply in {tries} tries (silent, or "
-                         "replies corrupt); check power and cable")
+            parts.append(f"servo(s) {names} gave no valid reply in {tries} (silent, "
+                         f"{'answering late, ' if cut else ''}or replies corrupt); check power "
+                         "and cable")
+        if unasked:
+            names = ", ".join(f"{i} ({self.servo_name(i)})" for i in unasked)
+            parts.append(f"servo(s) {names} not asked again: the time given to the read ran "
+                         "out before their turn")
         return FeedbackTimeout(
-            "; ".join(parts) + ". The others answered", bus=self.name,
+            "; ".join(parts) + (". The others answered" if received else ""), bus=self.name,
             missing_ids=tuple(missing), received=received, late_ids=tuple(late))
 
     def _check_servos(self) -> None:

@@ -231,8 +231,8 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
         if not self.fast_sync_read:
             return super()._sync_read_rx(start, size, ids, sent)
         got, timeouts, corrupt = self._fast_sync_read_rx(start, size, ids, sent)
-        if not timeouts and not corrupt:
-            return got, 0, 0
+        if (not timeouts and not corrupt) or not self._link.time_for_a_try():
+            return got, timeouts, corrupt
         # One combined packet cannot say who is silent; a plain sync read can.
         self._link.counts["retries"] += 1
         sent = self._sync_read_tx(start, size, ids, fast=False)

@@ -32,6 +32,9 @@ class InTurnReads:
             return super()._sync_read_rx(start, size, ids, sent)
         got, timeouts, corrupt = {}, 0, 0
         for k, servo_id in enumerate(ids):
+            if k and not self._link.time_for_a_try():  # the rest: missing, for the caller
+                timeouts += len(ids) - k
+                break
             comm = sent if k == 0 else self._send_read(servo_id, _at(start, servo_id), size)
             data, comm, error = self._link.exchange(comm, servo_id, size)
             if comm == self.COMM_SUCCESS:

@@ -27,6 +27,7 @@ thread per bus: they are many unicast round trips, which wait in turn on each li
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from functools import partial
@@ -57,6 +58,7 @@ class RigBus:
         self._feedback_plans: dict[tuple[str, ...] | None,
                                    tuple[list[str], dict[str, Callable]]] = {}
         self._read_buses: list[str] = []  # those of the last finish_feedback
+        self._deadline_s = math.inf  # that of the begin_feedback being sent
 
     # ----------------------------------------------------------------- lifecycle
 
@@ -124,22 +126,26 @@ class RigBus:
         return self._merged({b: partial(self.buses[b].read_positions, ids)
                              for b, ids in per_bus.items()}, self._gather)
 
-    def begin_feedback(self, names: Iterable[str] | None = None) -> None:
+    def begin_feedback(self, names: Iterable[str] | None = None,
+                       deadline_s: float = math.inf) -> None:
         """`read_feedback` in two halves (`ServoBus.begin_feedback`): send the requests on
-        every bus and return; `finish_feedback` collects the replies, by servo name."""
+        every bus and return; `finish_feedback` collects the replies, by servo name.
+        Retries of servos that missed it end by `deadline_s` (monotonic), on every bus."""
         key = None if names is None else tuple(names)
         plan = self._feedback_plans.get(key)
         if plan is None:  # the live loop asks for the same groups tick after tick
             per_bus = self._split(key)
             # The busiest bus's request first: the others' replies end before its own anyway.
             order = sorted(per_bus, key=lambda b: -self.buses[b].feedback_wire_s(len(per_bus[b])))
-            plan = list(per_bus), {b: partial(self.buses[b].begin_feedback, per_bus[b])
-                                   for b in order}
+            plan = list(per_bus), {b: partial(self._begin_on, b, per_bus[b]) for b in order}
             if len(self._feedback_plans) < 64:  # a caller making up new groups gains nothing
                 self._feedback_plans[key] = plan
         buses, calls = plan
-        self._in_flight = buses
+        self._in_flight, self._deadline_s = buses, deadline_s
         self._run(calls, partial(self._as_ready, order=buses))
+
+    def _begin_on(self, bus: str, ids: list[int]) -> None:
+        self.buses[bus].begin_feedback(ids, self._deadline_s)
 
     def finish_feedback(self) -> dict[str, Feedback]:
         buses, self._in_flight = self._in_flight, []

@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import math
 import os
 import time
 from pathlib import Path
@@ -235,17 +236,21 @@ def read_packet(port, length: int) -> bytes:
     return data
 
 
-def drain(port, quiet_s: float) -> bytes:
-    """Drop what arrives until the line has been quiet for `quiet_s`; the bytes dropped."""
+def drain(port, quiet_s: float, until_s: float = math.inf) -> tuple[bytes, bool]:
+    """Drop what arrives until the line has been quiet for `quiet_s`, or until `until_s`
+    (monotonic) at the latest: (the bytes dropped, whether it went quiet)."""
     dropped = bytearray()
     deadline = time.monotonic() + quiet_s
-    while time.monotonic() < deadline:
+    while (now := time.monotonic()) < deadline:
+        if now >= until_s:
+            port.ser.reset_input_buffer()
+            return bytes(dropped), False
         data = port.ser.read(port.ser.in_waiting or 1)  # waits up to READ_WAIT_S
         if data:
             dropped += data
             deadline = time.monotonic() + quiet_s
     port.ser.reset_input_buffer()
-    return bytes(dropped)
+    return bytes(dropped), True
 
 
 class PacketHandlerIO:

@@ -31,6 +31,10 @@ loop wake for every chunk the adapter delivers; `replies_in` waits so on several
 lines at once (RigBus). One bus of 6 XL430 at 1 Mbps: 244 -> 172 µs of host CPU per
 feedback read, 20 servos 544 -> 305 µs (wall time unchanged, load 9-11).
 
+A sync read may be given a deadline (a running loop's stall budget): no retry of it,
+nor the wait for the line to go quiet before one, runs past it (`time_for_a_try`); the
+servos it leaves are reported missing (`PendingRead.unasked`: not asked again).
+
 Not thread-safe by itself: callers hold `lock` around a sequence of calls (a
 `ServoBus` does, around each of its operations).
 """
@@ -38,6 +42,7 @@ Not thread-safe by itself: callers hold `lock` around a sequence of calls (a
 from __future__ import annotations
 
 import contextlib
+import math
 import select
 import threading
 import time
@@ -47,7 +52,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from driver.bus.sdkport import PORT_ERRORS, close_port, drain
-from driver.errors import BusError, PortError, ServoTimeoutError
+from driver.errors import BusError, OutOfTimeError, PortError, ServoTimeoutError
 
 try:
     import termios
@@ -70,6 +75,7 @@ class Wire(Protocol):
     COMM_RX_TIMEOUT: int
     COMM_RX_CORRUPT: int
     STATUS_HEAD: bytes  # a status packet's first bytes, up to its sender's id
+    ids: tuple[int, ...]  # the servos on the line
 
     def _send_read(self, servo_id: int, address: int, size: int) -> int: ...
     def _send_write(self, servo_id: int, address: int, data: bytes) -> int: ...
@@ -98,6 +104,10 @@ class PendingRead:
     # not all come unasked (reads in turn), so nothing can wait for them as bytes.
     reply_bytes: int | None = None
     awaited: bool = False  # its replies were waited for whole (`replies_in`)
+    # No retry of it starts that could not end by then (a running loop's stall budget).
+    deadline_s: float = math.inf
+    cut: bool = False  # the deadline cut its retries short
+    unasked: tuple[int, ...] = ()  # missing servos the deadline left no retry for
 
     @property
     def collected(self) -> bool:
@@ -122,10 +132,12 @@ class Transport:
         self.quiet_s = 0.0  # silence that says no late reply is still coming; set at connect
         self.pending: PendingRead | None = None
         self._late_reply_possible = False
-        # The servo whose unicast reply timed out last (None: a broadcast's, or none), and
-        # the servos whose replies `settle` then found arriving late, since `late` was cleared.
-        self._late_from: int | None = None
+        # Whether that is because a reply timed out (not a blind write), and the servos whose
+        # replies `settle` then found arriving late, since `late` was cleared.
+        self._timed_out = False
         self.late: set[int] = set()
+        # While a read with a deadline is collected, its deadline (`time_for_a_try`).
+        self.deadline_s = math.inf
 
     # ----------------------------------------------------------------- the port
 
@@ -160,16 +172,38 @@ class Transport:
     def settle(self) -> None:
         """After a reply timed out it may still come, and would be taken for the answer to
         the next request of the same length (same id, same register size: the protocols
-        carry no sequence number). So before that request, let the line go quiet."""
+        carry no sequence number). So before that request, let the line go quiet; by
+        `deadline_s` at the latest, else the line is still not to be used."""
         if self._late_reply_possible:
-            self._late_reply_possible = False
-            dropped = self.guard(drain, self.port, self.quiet_s)
+            dropped, quiet = self.guard(drain, self.port, self.quiet_s, self.deadline_s)
+            self._late_reply_possible = not quiet
             if dropped:
                 self.counts["stale"] += 1
-                # The servo whose reply timed out answered after all: late, not silent.
-                if (self._late_from is not None
-                        and self.wire.STATUS_HEAD + bytes([self._late_from]) in dropped):
-                    self.late.add(self._late_from)
+                # Replies that came after their timeout: the first one's sender was late;
+                # those after it may only have waited behind it (a sync read's chain, or
+                # retries sent while its late replies were still to come).
+                sender = self._first_sender(dropped) if self._timed_out else None
+                if sender is not None:
+                    self.late.add(sender)
+
+    def _first_sender(self, data: bytes) -> int | None:
+        """The first servo on the line whose status packet is in `data` (a Fast Sync Read's
+        combined packet comes from the broadcast id, no servo's)."""
+        head, ids = self.wire.STATUS_HEAD, self.wire.ids
+        at = data.find(head)
+        while 0 <= at < len(data) - len(head):
+            if data[at + len(head)] in ids:
+                return data[at + len(head)]
+            at = data.find(head, at + 1)
+        return None
+
+    def time_for_a_try(self) -> bool:
+        """Whether one more try (letting the line go quiet first, if it must, then a reply
+        timeout) can end by `deadline_s` (its wire time aside)."""
+        if self.deadline_s == math.inf:
+            return True
+        need_s = self.quiet_s * (2 if self._late_reply_possible else 1)
+        return time.monotonic() + need_s <= self.deadline_s
 
     # ----------------------------------------------------------------- unicast
 
@@ -177,7 +211,8 @@ class Transport:
                  retrying: bool = False):
         """One request/reply with up to `retries` retries; returns (value, error byte).
         `op` sends and takes the reply: (value, comm result, error byte). `retrying`: the
-        first attempt is already a retry (of a failed sync read)."""
+        first attempt is already a retry (of a failed sync read). A retry that could not
+        end by `deadline_s` is not made: OutOfTimeError."""
         wire = self.wire
         self.require_open()
         self.collect_pending()
@@ -185,12 +220,18 @@ class Transport:
         comm = wire.COMM_RX_TIMEOUT
         for attempt in range(attempts):
             if attempt or retrying:
+                if not self.time_for_a_try():
+                    raise OutOfTimeError(f"no time left for another try of {what}",
+                                         bus=self.name, servo_id=servo_id, tries=attempt)
                 self.counts["retries"] += 1
             self.counts["transactions"] += 1
             self.settle()
+            if self._late_reply_possible:  # not quiet by the deadline
+                raise OutOfTimeError(f"the line did not go quiet in time for {what}",
+                                     bus=self.name, servo_id=servo_id, tries=attempt)
             value, comm, error = self.guard(op)
             if comm == wire.COMM_RX_TIMEOUT:
-                self._late_reply_possible, self._late_from = True, servo_id
+                self._late_reply_possible = self._timed_out = True
             if comm == wire.COMM_SUCCESS:
                 if wire._request_corrupted(error):
                     # The request reached the servo damaged and was not obeyed: another try.
@@ -241,7 +282,7 @@ class Transport:
         self.settle()
         self.counts["transactions"] += 1
         self.guard(self.wire._send_write, servo_id, address, data)
-        self._late_reply_possible = True
+        self._late_reply_possible, self._timed_out = True, False
 
     # ----------------------------------------------------------------- sync reads
 
@@ -257,20 +298,33 @@ class Transport:
         self.pending = None
         return self._collect(pending)
 
-    def begin_sync_read(self, start, size: int, ids: Sequence[int]) -> PendingRead:
+    def begin_sync_read(self, start, size: int, ids: Sequence[int],
+                        deadline_s: float = math.inf) -> PendingRead:
         """Send a SYNC_READ request and leave its replies coming in, as `pending`: any
-        other request on the line first collects them (`collect_pending`)."""
+        other request on the line first collects them (`collect_pending`). No retry of
+        it starts that could not end by `deadline_s`; a line that has not gone quiet by
+        then is not asked at all (every servo missing, none asked)."""
         self.require_open()
         self.collect_pending()
         ids = tuple(ids)
         if not ids:
             self.pending = PendingRead(ids, start, size, None, {}, ())
             return self.pending
-        self.settle()
+        if self._late_reply_possible:
+            self.deadline_s = deadline_s
+            try:
+                self.settle()
+            finally:
+                self.deadline_s = math.inf
         self.late.clear()
+        if self._late_reply_possible:  # still not quiet at the deadline
+            self.pending = PendingRead(ids, start, size, None, {}, ids, deadline_s=deadline_s,
+                                       cut=True, unasked=ids)
+            return self.pending
         self.pending = PendingRead(ids, start, size,
                                    self.guard(self.wire._sync_read_tx, start, size, ids),
-                                   reply_bytes=self.wire._sync_reply_bytes(size, len(ids)))
+                                   reply_bytes=self.wire._sync_reply_bytes(size, len(ids)),
+                                   deadline_s=deadline_s)
         return self.pending
 
     @property
@@ -293,24 +347,37 @@ class Transport:
         return pending
 
     def _collect(self, pending: PendingRead) -> tuple[Replies, tuple[int, ...]]:
+        """(replies, missing) of `pending`, its missed servos retried as far as its
+        deadline allows (`cut`, `unasked` set on it when that was not all the way)."""
         for _ in _whole([(self, pending)]):  # asleep until they are all in (or time is up)
             pass
+        self.deadline_s = pending.deadline_s
+        try:
+            return self._collect_by(pending)
+        finally:
+            self.deadline_s = math.inf
+
+    def _collect_by(self, pending: PendingRead) -> tuple[Replies, tuple[int, ...]]:
         start, size, ids = pending.start, pending.size, pending.ids
         got, timeouts, corrupt = self.guard(self.wire._sync_read_rx, start, size, ids,
                                             pending.sent)
-        if timeouts:  # who is late is not known from a broadcast's replies
-            self._late_reply_possible, self._late_from = True, None
+        if timeouts:
+            self._late_reply_possible = self._timed_out = True
         self.counts["sync_reads"] += 1
         if not timeouts and not corrupt and len(got) == len(ids):
             return got, ()  # every servo answered: the tick's usual case
         self.counts["timeouts"] += timeouts
         self.counts["corrupt"] += corrupt
-        missing = []
+        missing, unasked = [], []
         # The first servo the sync read missed held up the chain: if it answers now, it
         # was late (the others after it only waited for it).
         first_missed = next((i for i in ids if i not in got), None)
         for servo_id in ids:
             if servo_id in got:
+                continue
+            if pending.cut:  # out of time: the rest are not asked again
+                missing.append(servo_id)
+                unasked.append(servo_id)
                 continue
             address = start if isinstance(start, int) else start[servo_id]
             try:
@@ -319,12 +386,19 @@ class Transport:
                                             attempts=self.retries, retrying=True)
             except PortError:
                 raise
+            except OutOfTimeError as exc:
+                pending.cut = True
+                missing.append(servo_id)
+                if not exc.tries:
+                    unasked.append(servo_id)
+                continue
             except BusError:  # silent, or only corrupt replies: reported with the others
                 missing.append(servo_id)
                 continue
             got[servo_id] = (data, error)
         if first_missed is not None and first_missed in got:
             self.late.add(first_missed)
+        pending.unasked = tuple(unasked)
         return got, tuple(missing)
 
     def collect_replies(self, size: int, ids: Sequence[int], sent: int

@@ -72,9 +72,10 @@ SLACK_MS = 250.0
 STALL_MS = 400
 
 
-def rig_bus(profile, sim: SimulatedBus) -> RigBus:
-    """A RigBus for the profile on the simulator `sim` (not yet connected)."""
-    return RigBus(profile.with_ports({"body": sim.port}), timeout_slack_ms=SLACK_MS)
+def rig_bus(profile, sim: SimulatedBus, slack_ms: float | None = SLACK_MS) -> RigBus:
+    """A RigBus for the profile on the simulator `sim` (not yet connected); `slack_ms`
+    None: the product's own reply timeouts."""
+    return RigBus(profile.with_ports({"body": sim.port}), timeout_slack_ms=slack_ms)
 
 
 def start_sim(profile) -> SimulatedBus:

@@ -127,17 +127,44 @@ def test_a_servo_forced_outside_its_limits_is_an_out_of_limits_fault(tmp_path):
 
 
 def test_a_servo_answering_late_is_named_and_the_host_is_not_blamed(tmp_path):
-    # Its replies come 0.4 s late, past the reply timeout: each read waits for it, and
-    # for the retries that find it, so the ticks come later than the stall timeout.
-    profile = figure_profile(tmp_path, on_fault="torque_off", stall_timeout_ms=500)
+    # Servo 1's replies come 0.1 s late, past the product's reply timeout (on a pty, 25 ms),
+    # and the replies of the servos read after it (its sync read chain, their retries) come
+    # later still, behind its own: the read names the servo that held them up.
+    profile = figure_profile(tmp_path, on_fault="torque_off")
     with start_sim(profile) as sim:
-        result, perf = _run(profile, sim, tmp_path,
-                            during=lambda s: s.inject("delay_reply", servo_id=3, delay_s=0.4))
+        result, perf = _run(profile, sim, tmp_path, slack_ms=None,
+                            during=lambda s: s.inject("delay_reply", servo_id=1, delay_s=0.1))
         assert result.event == "servo_late", result.message
-        assert "waiting on the bus for bus 'body' servo 3 (jaw), whose replies came late; " \
-               "the host was on time" in result.message
+        assert result.message.startswith("bus 'body' servo 1: servo(s) 1 (neck_pan) answered "
+                                         "late: their replies came after the reply timeout")
+        assert "(neck_tilt) answered late" not in result.message
         assert "machine load" not in result.message
         assert perf.stop["stop"] == "servo_late"
+
+
+# Replies 0.4 s late: past the tests' reply timeout (0.25 s: `SLACK_MS`), so not just slow.
+@pytest.mark.parametrize("fault, params", [("absent", {}), ("delay_reply", {"delay_s": 0.4})])
+def test_a_servo_that_stops_answering_is_stopped_within_the_stall_timeout(tmp_path, fault,
+                                                                          params):
+    # Whatever the reads' retries and the misses in a row add up to, the figure is stopped
+    # (held: nothing to send) within stall_timeout_ms of its first missed read, which comes
+    # within one read interval (feedback_every 10 at 100 Hz: 0.1 s) of the fault.
+    profile = figure_profile(tmp_path, stall_timeout_ms=STALL_MS)
+    faulted_s = []
+
+    def fault_it(s):
+        faulted_s.append(time.monotonic())
+        s.inject(fault, servo_id=1, **params)
+
+    with start_sim(profile) as sim:
+        result, perf = _run(profile, sim, tmp_path, during=fault_it, after_s=1.0)
+        stopped_s = time.monotonic()
+        assert result.event in ("fault", "servo_late"), result.message
+        assert faulted_s and perf.stop["stop"] == result.event and result.action == "hold"
+        # Before, each read's retries took up to 1.5 s here, and three were allowed.
+        assert stopped_s - faulted_s[0] < (STALL_MS + 100 + 300) / 1000, result.message
+        assert f"over the profile's stall_timeout_ms {STALL_MS}" in result.message
+        assert set(_torque(sim, profile).values()) == {1}
 
 
 def test_a_late_host_is_still_a_stall_that_says_check_machine_load(tmp_path):

@@ -23,6 +23,7 @@ from spatialkey.performance import (
 )
 from tests.e2e.conftest import (
     ROOT,
+    SLACK_MS,
     STALL_MS,
     BusyHost,
     figure_profile,
@@ -33,14 +34,14 @@ from tests.e2e.conftest import (
 
 
 def _run(profile, sim, tmp_path, *, during=None, after_s=0.3, clock=time.monotonic,
-         duration_s=10.0, source=None):
+         duration_s=10.0, source=None, slack_ms=SLACK_MS):
     """Perform (figure8 unless another `source` is given) with a recording; `during(sim)`
-    runs `after_s` into the run."""
+    runs `after_s` into the run; `slack_ms` as `rig_bus`'s."""
     keys_path = tmp_path / "keys.json"
     keys = keyset(profile)
     keys.save(keys_path)
     record = tmp_path / "run.jsonl"
-    with rig_bus(profile, sim) as bus, \
+    with rig_bus(profile, sim, slack_ms) as bus, \
             (source or open_source("figure8", input_config(profile), clock)) as src:
         layers = [Layer("keys", keys, str(keys_path), src, src.kind)]
         loop = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=duration_s,
@@ -213,9 +214,10 @@ def test_a_servo_unplugged_mid_run_ends_the_run_naming_it(tmp_path, on_fault):
         assert "bus 'body' servo 3: servo(s) 3 (jaw) gave no valid reply" in result.message
         assert perf.stop["stop"] == "fault" and perf.stop["message"] == result.message
         # Read ticks (every 10th, the profile's feedback_every): the first ones had
-        # feedback; the two missed ones before the stop had none, but their goals went out.
+        # feedback; the missed one before the stop had none, but its goals went out (the
+        # stop came at the next read: over the stall timeout after the first missed one).
         reads = [tk.present for tk in perf.ticks[::10]]
-        assert reads[0] is not None and reads[-2:] == [None, None]
+        assert reads[0] is not None and reads[-1] is None
         torque = {s.id: sim.peek(s.id, "torque_enable") for s in profile.servos}
         if on_fault == "hold":
             assert result.torque_off_failed == () and set(torque.values()) == {1}

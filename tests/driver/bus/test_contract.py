@@ -248,6 +248,22 @@ class BusContract:
         bus.write_goals({i: goal for i in others})
         assert wait_for(lambda: bus.read_positions(others) == {i: goal for i in others})
 
+    def test_a_read_given_a_deadline_retries_only_while_a_try_can_end_by_it(self, sim):
+        # Each try of a silent servo takes 0.1 s of reply timeout, and as long again for the
+        # line to go quiet before the next: the whole retry budget would be 0.5 s and more.
+        with self.open(sim, timeout_slack_ms=100) as bus:
+            sim.inject("absent", servo_id=1)
+            start_s = time.monotonic()
+            bus.begin_feedback(deadline_s=start_s + 0.25)
+            with pytest.raises(FeedbackTimeout) as info:
+                bus.finish_feedback()
+            elapsed_s = time.monotonic() - start_s
+            assert 1 in info.value.missing_ids
+            assert "time" in str(info.value)  # it ran out of time, not of tries
+            assert elapsed_s < 0.25 + 0.15  # no try started that could not end by then
+            sim.clear_faults()
+            assert set(bus.read_feedback()) == set(self.MODELS)  # no deadline: all answer
+
     def test_a_late_reply_to_an_earlier_request_is_skipped_not_taken(self, sim):
         with self.open(sim, timeout_slack_ms=1000) as bus:
             sim.inject("delay_reply", servo_id=1, delay_s=0.05)
