@@ -105,5 +105,5 @@ def headline(f: dict):
                     baseline=f["promised_ms"],
                     baseline_name="stall_timeout_ms + a read interval + a tick",
                     ratio=f["ratio"], ratio_name="of it",
-                    goal=at_most(1.0, on="ratio", source="README, Safety: Watchdog"),
+                    goal=at_most(1.0, on="ratio", source="the stall timeout holds, retries or not"),
                     details=rows)
