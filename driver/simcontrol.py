@@ -73,6 +73,13 @@ class SimControl:
     def clear(self, servo_id: int | None = None, *, bus: str | None = None) -> None:
         self.request("clear", id=servo_id, bus=bus)
 
+    def plug(self, slot: int | None = None, *, bus: str | None = None) -> None:
+        """Plug in the servo in bus order `slot` (1-based; None: all): it powers up."""
+        self.request("plug", slot=slot, bus=bus)
+
+    def unplug(self, slot: int | None = None, *, bus: str | None = None) -> None:
+        self.request("unplug", slot=slot, bus=bus)
+
     def peek(self, servo_id: int, field: str, *, bus: str | None = None) -> int:
         return self.request("peek", id=servo_id, field=field, bus=bus)
 

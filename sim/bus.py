@@ -220,6 +220,16 @@ class SimulatedBus:
                              f"{', '.join(FAULTS + FAULT_ALIASES)}")
         self._call("inject", fault=fault, servo_id=servo_id, **params)
 
+    def plug(self, slot: int | None = None) -> None:
+        """Plug in the servo in bus order `slot` (1-based, as `state` lists them; None:
+        every one): it powers up and answers again. By slot, so that servos sharing an id
+        (a bag of factory-fresh servos) can be connected one at a time."""
+        self._call("plug", plugged=True, slot=slot)
+
+    def unplug(self, slot: int | None = None) -> None:
+        """Unplug the servo in bus order `slot` (None: every one): it hears and says nothing."""
+        self._call("plug", plugged=False, slot=slot)
+
     def clear_faults(self, servo_id: int | None = None) -> None:
         """Clear absent/corrupt/delay/blocked faults and let go of a horn held by `move`. A
         latched hardware error stays: REBOOT (Dynamixel) or a brownout (power cycle) clears it."""

@@ -47,6 +47,8 @@ _ARGS = {  # op: (required, optional) arguments besides "op" and "bus"
     "move": ({"id"}, {"ticks", "deg"}),
     "inject": ({"fault"}, {"id"}),  # and the fault's own parameters
     "clear": (set(), {"id"}),
+    "plug": (set(), {"slot"}),
+    "unplug": (set(), {"slot"}),
     "peek": ({"id", "field"}, set()),
     "poke": ({"id", "field", "value"}, set()),
     "state": (set(), set()),
@@ -84,6 +86,19 @@ def handle(buses: Mapping[str, SimulatedBus], request) -> object:
         return {"buses": {name: _bus_state(bus) for name, bus in _pick(buses, bus_name).items()}}
     if op == "stats":
         return {"buses": {name: bus.stats() for name, bus in _pick(buses, bus_name).items()}}
+    if op in ("plug", "unplug"):
+        slot = req.get("slot")
+        if slot is not None and (not isinstance(slot, int) or isinstance(slot, bool)):
+            raise ControlError(f"slot must be an integer, got {slot!r}")
+        chosen = _pick(buses, bus_name)
+        if slot is not None and len(chosen) > 1:
+            raise ControlError(f"slot {slot} of which bus? name it ({', '.join(chosen)})")
+        try:
+            for bus in chosen.values():
+                (bus.plug if op == "plug" else bus.unplug)(slot)
+        except ValueError as exc:
+            raise ControlError(str(exc)) from None
+        return None
     if servo_id is None and op in ("inject", "clear"):
         targets = list(_pick(buses, bus_name).values())
     else:

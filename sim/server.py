@@ -396,7 +396,7 @@ class BusServer:
             row = {"id": s.servo_id, "model": s.model.name, "baudrate": s.baudrate,
                    "hardware_error": s.hardware_error_bits}
             row.update((name, s.get(name)) for name in _STATE_FIELDS if name in s.table.by_name)
-            row.update(absent=s.absent, corrupt_reply=s.corrupt_reply,
+            row.update(absent=s.absent, unplugged=s.unplugged, corrupt_reply=s.corrupt_reply,
                        corrupt_request=s.corrupt_request, delay_reply_s=s.delay_reply_s,
                        blocked=s.blocked, supply_sag=s.sag is not None)
             out.append(row)
@@ -460,6 +460,20 @@ class BusServer:
             else:
                 s.brownout(now)
         return None
+
+    def _op_plug(self, now, plugged: bool, slot=None):
+        """Plug in (a power-up: it boots with its RAM at the defaults) or unplug the servo in
+        bus order `slot` (1 is the first, as `state` lists them; None: every one). By slot,
+        not id: servos fresh from the factory all share id 1, and are plugged in one at a
+        time to be told apart."""
+        if slot is not None and not 1 <= slot <= len(self._servos):
+            raise ValueError(f"no servo in slot {slot}: this bus has slots 1.."
+                             f"{len(self._servos)}, in the order `sim state` lists them")
+        for s in self._servos if slot is None else [self._servos[slot - 1]]:
+            if plugged and s.unplugged:
+                s.brownout(now)  # powered up as it is plugged in
+            s.advance(now)
+            s.unplugged = not plugged
 
     def _op_clear_faults(self, now, servo_id=None):
         for s in self._chosen(servo_id):

@@ -81,6 +81,7 @@ class Servo:
         self.backup: bytes | None = None  # CONTROL_TABLE_BACKUP's copy, kept through power cycles
         self.booting_until_s = float("-inf")  # silent until then (REBOOT)
         self.absent = False
+        self.unplugged = False  # no cable: it hears nothing and says nothing (sim unplug)
         self.corrupt_reply = False
         self.corrupt_request = False  # fault: requests arrive with a bad checksum
         # Fault "supply_sag": (since s, volts per s, down to V) the supply ramps down.
@@ -317,7 +318,7 @@ class Servo:
         self.booting_until_s = now_s + REBOOT_S
 
     def silent(self, now_s: float) -> bool:
-        return self.absent or now_s < self.booting_until_s
+        return self.absent or self.unplugged or now_s < self.booting_until_s
 
     def factory_reset(self, keep: tuple[str, ...], now_s: float) -> None:
         self.advance(now_s)

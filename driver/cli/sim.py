@@ -113,6 +113,21 @@ def register(sub) -> None:
     clear.add_argument("target", nargs="?", default="all", metavar="[BUS:]ID|all")
     clear.set_defaults(func=_clear)
 
+    for verb, does in (("plug", "plug a simulated servo in (it powers up) by its place on "
+                                "the bus"),
+                       ("unplug", "unplug a simulated servo by its place on the bus")):
+        plug = sim_sub.add_parser(
+            verb, help=does,
+            description=f"{does[0].upper()}{does[1:]}: @N is the Nth servo in the order "
+                        "`sim state` lists them, so servos that share an id (a bag fresh "
+                        "from the factory, all id 1) can be connected one at a time, as "
+                        "`spatialkey setup PROFILE` asks. An unplugged servo hears nothing "
+                        "and answers nothing; plugged in, it boots with its RAM at the "
+                        "defaults.")
+        plug.add_argument("socket", metavar="SOCKET", help=socket_help)
+        plug.add_argument("target", metavar="[BUS:]@N|all")
+        plug.set_defaults(func=_plug, plugged=verb == "plug")
+
     peek = sim_sub.add_parser(
         "peek", help="read a control-table field of a simulated servo",
         description="Print one control-table field of one simulated servo, as the servo holds "
@@ -334,6 +349,26 @@ def _clear(args) -> int:
     return 0
 
 
+def parse_slot(text: str) -> tuple[str | None, int | None]:
+    """``[BUS:]@N`` (or ``[BUS:]all``) → (bus or None, slot N or None for all)."""
+    bus, _, place = text.rpartition(":")
+    if place == "all":
+        return bus or None, None
+    if not re.fullmatch(r"@[1-9]\d*", place):
+        raise ValueError(f"{text!r}: expected [BUS:]@N (the Nth servo, as `sim state` lists "
+                         "them) or all, e.g. @2 or body:@2")
+    return bus or None, int(place[1:])
+
+
+def _plug(args) -> int:
+    from driver.simcontrol import SimControl
+
+    bus, slot = parse_slot(args.target)
+    with SimControl(args.socket) as sim:
+        (sim.plug if args.plugged else sim.unplug)(slot, bus=bus)
+    return 0
+
+
 def _peek(args) -> int:
     from driver.simcontrol import SimControl
 
@@ -370,7 +405,8 @@ def _state(args) -> int:
         print(f"bus {name}: {bus['protocol']} at {bus['baudrate']} bps on {bus['port']}")
         rows = [[head for head, _ in _COLUMNS]]
         for s in bus["servos"]:
-            faults = [f for f in ("absent", "corrupt_reply", "blocked") if s.get(f)]
+            faults = [f for f in ("unplugged", "absent", "corrupt_reply", "blocked")
+                      if s.get(f)]
             if s.get("delay_reply_s"):
                 faults.append(f"delay_reply {s['delay_reply_s']:g} s")
             load = s.get("present_load", s.get("present_current", ""))

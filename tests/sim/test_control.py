@@ -138,6 +138,23 @@ def test_factory_bag_through_the_cli_garbles_a_real_ping():
 
 
 @pytest.mark.slow
+def test_unplug_and_plug_through_the_cli_connect_one_servo_of_a_bag_at_a_time():
+    with served("--protocol", "dynamixel2", "--factory", "--servo", "1:XL430-W250",
+                "--servo", "1:XM430-W350") as (ports, sock):
+        port, ph = _sdk(ports["bus"], 57_600)
+        assert ph.ping(port, 1)[1] == COMM_RX_CORRUPT  # both answer: garbled
+        _cli("unplug", sock, "all")
+        _cli("plug", sock, "bus:@2")
+        model, comm, _ = ph.ping(port, 1)
+        assert (comm, model) == (0, 1020)  # the XM430-W350 alone answers
+        shown = _cli("state", sock).stdout
+        assert shown.count("unplugged") == 1, shown
+        bad = _cli("plug", sock, "@3", check=False)
+        assert bad.returncode == 1 and "no servo in slot 3" in bad.stderr
+        port.closePort()
+
+
+@pytest.mark.slow
 def test_a_factory_profile_is_a_bag_of_servos_on_id_1():
     with served(str(ROOT / "hw_profiles" / "dxl_figure.toml"), "--factory") as (ports, sock):
         bus = json.loads(_cli("state", sock, "--json").stdout)["buses"]["body"]
