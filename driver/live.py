@@ -43,7 +43,14 @@ from driver.errors import (
     ServoTimeoutError,
 )
 from driver.rig import Rig, Ticker
-from driver.status import LayerStatus, ServoStatus, Snapshot, StatusView, nearest_weights
+from driver.status import (
+    LayerStatus,
+    ServoStatus,
+    Snapshot,
+    StatusView,
+    nearest_weights,
+    outside_keys,
+)
 from spatialkey.performance import servo_key
 
 if TYPE_CHECKING:
@@ -850,7 +857,8 @@ class LiveLoop:
         timing = self.stats.summary()
         layers = tuple(
             LayerStatus(la.name, self.cursors[i].copy(),
-                        nearest_weights(la.keys, self.cursors[i]))
+                        nearest_weights(la.keys, self.cursors[i]),
+                        outside_keys(la.keys, self.cursors[i]))
             for i, la in enumerate(self.layers))
         servos = []
         for i, spec in enumerate(self.profile.servos):

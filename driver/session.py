@@ -55,12 +55,34 @@ class CursorBoxWarning(UserWarning):
     """Keys lie outside the profile's cursor box: the cursor can never reach them."""
 
 
-def cursor_box(profile: Profile, key_sets: Sequence = ()) -> tuple[np.ndarray, np.ndarray] | None:
-    """The box the cursor is kept in: the profile's [cursor] box, else the bounding box of
-    the keys of `key_sets` (KeyframeSets), padded by KEYS_BOX_PAD of its largest side on
-    every side, else None (the input's default -1..1). Warns (CursorBoxWarning) naming
-    the keys the profile's box leaves out."""
+#: Which box an input keeps the cursor in: the profile's (or, without one, around the keys
+#: with room to spare), or the keys' own, where the pose is never extrapolated. The
+#: built-in figure-eight, which sweeps its whole box, takes the keys' own by default.
+BOXES = ("profile", "keys")
+
+
+def default_box(spec: str | None) -> str:
+    return "keys" if spec == "figure8" else "profile"
+
+
+def cursor_box(profile: Profile, key_sets: Sequence = (), box: str = "profile"
+               ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The box the cursor is kept in. ``box="profile"``: the profile's [cursor] box, else
+    the bounding box of the keys of `key_sets` (KeyframeSets), padded by KEYS_BOX_PAD of
+    its largest side on every side, else None (the input's default -1..1). Warns
+    (CursorBoxWarning) naming the keys the profile's box leaves out. ``box="keys"``: the
+    keys' own bounding box, unpadded (inside the profile's box, where it has one), so the
+    blend never extrapolates past what was taught."""
+    if box not in BOXES:
+        raise ValueError(f"unknown cursor box {box!r}; use one of {', '.join(BOXES)}")
     keys = [(k.name, k.cursor) for ks in key_sets for k in ks.keys]
+    if box == "keys" and keys:
+        cursors = np.array([c for _, c in keys])
+        lo, hi = cursors.min(axis=0), cursors.max(axis=0)
+        if profile.cursor_box is not None:
+            plo, phi = (np.asarray(b, dtype=float) for b in profile.cursor_box)
+            lo, hi = np.clip(lo, plo, phi), np.clip(hi, plo, phi)
+        return lo, hi
     if profile.cursor_box is not None:
         lo, hi = (np.asarray(b, dtype=float) for b in profile.cursor_box)
         outside = [name for name, c in keys if np.any(c < lo) or np.any(c > hi)]
@@ -78,20 +100,22 @@ def cursor_box(profile: Profile, key_sets: Sequence = ()) -> tuple[np.ndarray, n
     return lo - pad, hi + pad
 
 
-def input_config(profile: Profile, key_sets: Sequence = ()):
+def input_config(profile: Profile, key_sets: Sequence = (), box: str = "profile"):
     """The profile's [input] settings, with the cursor box of `cursor_box`."""
     from driver.input.config import parse_input_config
 
     return parse_input_config(profile.input, profile.path).with_box(
-        cursor_box(profile, key_sets))
+        cursor_box(profile, key_sets, box))
 
 
-def open_input(spec: str | None, profile: Profile, clock=time.monotonic, key_sets: Sequence = ()):
+def open_input(spec: str | None, profile: Profile, clock=time.monotonic, key_sets: Sequence = (),
+               box: str | None = None):
     """An input source (a `driver.input.sources` spec, a recording's included) whose
-    cursor box is `cursor_box(profile, key_sets)`."""
+    cursor box is `cursor_box(profile, key_sets, box)` (default: `default_box(spec)`)."""
     from driver.input.sources import open_source
 
-    return open_source(spec, input_config(profile, key_sets), clock)
+    chosen = default_box(spec) if box is None else box
+    return open_source(spec, input_config(profile, key_sets, chosen), clock)
 
 
 def playback_box(profile: Profile, keyframe_sets, recorded) -> tuple[np.ndarray, np.ndarray] | None:

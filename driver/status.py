@@ -61,6 +61,8 @@ class LayerStatus:
     cursor: np.ndarray  # (3,)
     # (key name, share of the pose, distance from the cursor), nearest key first
     nearest: tuple[tuple[str, float, float], ...]
+    # The cursor is outside the keys' own box: the pose is extrapolated past what was taught.
+    outside_keys: bool = False
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,19 @@ def nearest_weights(keys, cursor: np.ndarray,
     order = np.argsort(distance)[:count]
     return tuple((keys.keys[i].name, abs(float(weights[i])) / total, float(distance[i]))
                  for i in order)
+
+
+def outside_keys(keys, cursor: np.ndarray, tolerance: float = 1e-9) -> bool:
+    """Whether `cursor` lies outside the bounding box of the keys' cursors, where the blend
+    extrapolates (its polynomial part carries the pose on past the keys)."""
+    if not keys.keys:
+        return False
+    cursors = np.stack([k.cursor for k in keys.keys])
+    return bool(np.any(cursor < cursors.min(axis=0) - tolerance)
+                or np.any(cursor > cursors.max(axis=0) + tolerance))
+
+
+EXTRAPOLATING = "outside the keys: extrapolating"
 
 
 def nearest_text(nearest, distances: bool = True) -> str:
@@ -138,6 +153,7 @@ def plain_line(s: Snapshot) -> str:
     layers = "; ".join(
         f"{la.name} {_cursor_text(la.cursor)} "
         + nearest_text(la.nearest[:1], distances=False)
+        + (f" ({EXTRAPOLATING})" if la.outside_keys else "")
         for la in s.layers)
     errors = [f"{sv.key} {sv.error}" for sv in s.servos if sv.error]
     limp = [sv.key for sv in s.servos if sv.torque_on is False]
@@ -178,7 +194,8 @@ def render(s: Snapshot):
     out.append(f"t {s.t_s:.2f} s  ticks {s.ticks}  {_rate_text(s)}\n{_timing_text(s)}\n",
                style="bold")
     layers = _columns([("layer", "cursor", "nearest keys: share of the pose (distance)")]
-                      + [(la.name, _cursor_text(la.cursor), nearest_text(la.nearest))
+                      + [(la.name, _cursor_text(la.cursor), nearest_text(la.nearest)
+                          + (f"  {EXTRAPOLATING}" if la.outside_keys else ""))
                          for la in s.layers], frozenset())
     out.append(layers[0] + "\n", style="dim")
     out.append("".join(line + "\n" for line in layers[1:]))

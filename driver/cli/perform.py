@@ -24,6 +24,11 @@ def register(sub) -> None:
     p.add_argument("--input", action="append", metavar="SPEC",
                    help=f"{' | '.join(kinds.specs())} (repeat: one per KEYS); default: the "
                         f"profile's [input] source, else {kinds.DEFAULT}")
+    p.add_argument("--box", choices=("profile", "keys"), default=None,
+                   help="where the cursor may go: profile (the profile's [cursor] box, or "
+                        "around the keys with room to spare) or keys (the keys' own box: the "
+                        "pose never goes past what was taught); default profile, keys for "
+                        "figure8")
     p.add_argument("--record", metavar="OUT.jsonl", help="record the performance (JSON Lines)")
     p.add_argument("--force", action="store_true",
                    help="let --record/--takes replace an existing recording")
@@ -83,7 +88,7 @@ def _run(args) -> int:
         # Inputs first: a missing device fails before a bus or simulator is started. Each
         # keeps its cursor in the box of the keys it drives (or the profile's [cursor] box).
         sources = [stack.enter_context(open_input(s, profile, key_sets=sets if len(specs) == 1
-                                                  else [sets[i]]))
+                                                  else [sets[i]], box=args.box))
                    for i, s in enumerate(specs)]
         sources = with_quit_key(stack, sources)
         profile, bus = stack.enter_context(connected_rig(profile, sim=args.sim, say=say))

@@ -39,3 +39,38 @@ def test_cursor_box_of_the_profile_warns_about_keys_it_leaves_out(tmp_path):
         box = cursor_box(profile, [keys])
     np.testing.assert_array_equal(box[0], lo)
     np.testing.assert_array_equal(box[1], hi)
+
+
+def test_the_keys_box_keeps_figure8_inside_what_was_taught(tmp_path):
+    # The shipped figure's keys span less than its [cursor] box; the figure-eight swept the
+    # whole box, so the pose was extrapolated past the keys (neck_pan -46.7 deg where -30
+    # was taught). By default it now keeps to the keys' own box; a live input keeps the
+    # profile's unless told (--box keys).
+    from driver.session import open_input
+    from spatialkey import KeyframeSet
+
+    profile = load_profile(FIGURE)
+    keys = KeyframeSet.load(FIGURE.parents[1] / "spatialkey" / "examples" / "figure_keys.json")
+    cursors = np.stack([k.cursor for k in keys.keys])
+    lo, hi = cursor_box(profile, [keys], "keys")
+    np.testing.assert_array_equal(lo, cursors.min(axis=0))
+    np.testing.assert_array_equal(hi, cursors.max(axis=0))
+    assert np.any(lo > profile.cursor_box[0]) or np.any(hi < profile.cursor_box[1])
+    now = [0.0]
+    with open_input("figure8", profile, clock=lambda: now[0], key_sets=[keys]) as path:
+        seen = []
+        for step in range(800):  # one 8 s period at 100 Hz
+            now[0] = step / 100
+            seen.append(path.poll(now[0]).cursor)
+    seen = np.array(seen)
+    assert np.all(seen >= lo - 1e-12) and np.all(seen <= hi + 1e-12)
+    span = (seen.max(axis=0) - seen.min(axis=0))[:2]
+    assert np.all(span >= 0.7 * (hi - lo)[:2])  # it still sweeps most of the keys' box
+    with pytest.raises(ValueError, match="unknown cursor box 'hull'"):
+        cursor_box(profile, [keys], "hull")
+
+
+def load_profile(path):
+    from driver.profile import load_profile as load
+
+    return load(path)

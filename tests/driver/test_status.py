@@ -1,3 +1,4 @@
+import dataclasses
 import io
 
 import numpy as np
@@ -207,3 +208,17 @@ def test_a_100_hz_panel_keeps_redrawing_after_a_costly_first_frame(later_frame_s
     view.close()
     assert len(frames.ticks) >= at_least and frames.ticks[-1] >= 240
     assert f"ticks {frames.ticks[-1]} " in out.getvalue()
+
+
+def test_the_status_says_when_the_pose_is_extrapolated_past_the_keys():
+    from driver.status import outside_keys, plain_line
+
+    keys = _keys()  # a corner of the unit cube: 0..1 on each axis
+    assert not outside_keys(keys, np.array([0.2, 0.2, 0.2]))
+    assert outside_keys(keys, np.array([1.5, 0.2, 0.2]))
+    inside = _snapshot()
+    out = dataclasses.replace(inside, layers=(dataclasses.replace(
+        inside.layers[0], outside_keys=True),))
+    assert "extrapolating" not in plain_line(inside)
+    assert "head (+0.100, -0.200, +0.300)" in plain_line(out)
+    assert "(outside the keys: extrapolating)" in plain_line(out)
