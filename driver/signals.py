@@ -4,10 +4,10 @@ SIGTERM is what a show-control system, ``kill`` or ``systemctl stop`` sends;
 SIGHUP what a terminal sends when its window closes. Left to Python's
 defaults both kill the process on the spot, torque on, recording without its
 stop line; SIGINT alone would raise KeyboardInterrupt. Here all three take
-the path Ctrl-C takes, in one of three ways, chosen by the code it lands in:
+the path Ctrl-C takes, in one of four ways, chosen by the code it lands in:
 
-- raised (`stop_signals`, the whole command; `spatialkey` wraps every
-  subcommand in it): the first stop signal raises `Interrupted`, a
+- raised (`stop_signals`, the whole command; `spatialkey` runs in it from its first
+  line, the imports of its commands included): the first stop signal raises `Interrupted`, a
   KeyboardInterrupt that names the signal, so each ``except
   KeyboardInterrupt`` and ``finally`` that ends a command after Ctrl-C ends
   it after SIGTERM and SIGHUP too. It breaks out of blocking waits (a
@@ -18,6 +18,10 @@ the path Ctrl-C takes, in one of three ways, chosen by the code it lands in:
 - held (`holding`, an ending or any sequence that must not be cut short: the
   torque policy, EEPROM writes, a summary): the signal is kept and acts when
   the region ends.
+- at once (`at_once`, a command with no figure to leave in a state: `bench`, which
+  runs the live loop and children only to measure them): the signal raises
+  `Stopped` wherever it lands, flag and held regions inside included, and it is
+  not a KeyboardInterrupt, so nothing on the way out turns it into an orderly ending.
 
 Once one stop signal has raised or set a flag, the command is ending: later
 stop signals are counted and absorbed, so a second Ctrl-C cannot cut the
@@ -76,11 +80,20 @@ class Interrupted(KeyboardInterrupt):
         super().__init__(describe(signum))
 
 
+class Stopped(BaseException):
+    """A stop signal inside `at_once`: it goes all the way out of the region (code that
+    ends a run on KeyboardInterrupt, the live loop, lets it through). `signum` says which."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(describe(signum))
+
+
 @dataclass
 class Stop:
     """What a region saw: `signum`, the first stop signal that reached it (None: none)."""
 
-    kind: str  # "raise" | "flag" | "hold"
+    kind: str  # "raise" | "flag" | "hold" | "at_once"
     flag: threading.Event | None = None
     signum: int | None = None
     absorbed: list[int] = field(default_factory=list)  # signals after the first
@@ -102,6 +115,12 @@ def received() -> int | None:
     return _state.first
 
 
+def ending() -> bool:
+    """True inside a region once a stop signal has ended it (raised, set a flag): what
+    runs now is the command's ending."""
+    return bool(_state.frames) and _state.ending
+
+
 def _on_signal(signum, _frame) -> None:
     st = _state
     if not st.frames:  # a handler left behind by a region that did not unwind: be Ctrl-C
@@ -114,6 +133,10 @@ def _on_signal(signum, _frame) -> None:
         if top.kind == "flag" and top.flag is not None:
             top.flag.set()  # harmless, and a loop that has not seen it yet still stops
         return
+    for frame in st.frames:
+        if frame.kind == "at_once":  # whatever region is innermost
+            st.ending, frame.signum = True, signum
+            raise Stopped(signum)
     if top.signum is None:
         top.signum = signum
     else:
@@ -194,6 +217,15 @@ def as_flag(flag: threading.Event) -> Iterator[Stop]:
     """Within: a stop signal sets `flag` instead of raising. The `Stop` yielded says which
     signal did (`signum`). Installs the handlers itself when no region is active."""
     with _region(Stop("flag", flag)) as frame:
+        yield frame
+
+
+@contextlib.contextmanager
+def at_once() -> Iterator[Stop]:
+    """Within: the first stop signal raises `Stopped` at once, wherever it lands (in a flag
+    or held region too); later ones are absorbed. The `Stop` yielded says which signal
+    (`signum`). For a command that has no figure to end in order (`bench`)."""
+    with _region(Stop("at_once")) as frame:
         yield frame
 
 

@@ -17,6 +17,7 @@ import importlib
 import pkgutil
 from collections.abc import Callable
 
+from driver import signals
 from driver.bench._headline import (
     Goal,
     Headline,
@@ -49,7 +50,8 @@ def run(only: list[str] | None = None, quick: bool = False,
     JSON form, `Headline.to_json`) and ``verdict``; a section that raises gives only
     ``error`` and the verdict "failed", and the rest still run. `on_section(name,
     module, figures)` is called as each one ends, so a long run shows its results as
-    they come."""
+    they come. A stop signal ends the run (`driver.signals`: raised, in the section it
+    lands in)."""
     chosen = sections()
     if only:
         unknown = sorted(set(only) - set(chosen))
@@ -64,6 +66,8 @@ def run(only: list[str] | None = None, quick: bool = False,
         try:
             figures = module.run(quick=quick)
         except Exception as e:  # one broken section must not lose the others' figures
+            if signals.ending():  # a stop signal is ending the run: this failed on the way out
+                raise
             figures = {"error": f"{type(e).__name__}: {e}", "headlines": [],
                        "verdict": "failed"}
         else:

@@ -38,6 +38,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from driver.bench._children import descendants, running
+
 NAME = "endings"
 TITLE = "Stop signals: perform on SIGINT/SIGTERM/SIGHUP to torque off and to exit; --sim orphans"
 
@@ -117,30 +119,6 @@ def _stop_once(folder: Path, signum: int) -> tuple[float, float, float]:
     return (float("nan") if off_s is None else off_s * 1e3), exit_s * 1e3, wire_s * 1e3
 
 
-def _descendants(pid: int) -> set[int]:
-    table = {}
-    for entry in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            table[int(entry)] = int(Path(f"/proc/{entry}/stat").read_text()
-                                    .rsplit(")", 1)[1].split()[1])
-        except (OSError, IndexError, ValueError):
-            continue
-    out, todo = set(), [pid]
-    while todo:
-        parent = todo.pop()
-        kids = [p for p, pp in table.items() if pp == parent]
-        out.update(kids)
-        todo.extend(kids)
-    return out
-
-
-def _running(pid: int) -> bool:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def _until_running(proc: subprocess.Popen) -> None:
     """Read `proc`'s output until its first status line (a rate in Hz): the progress lines
     before it (loading, connecting) are passed over."""
@@ -174,16 +152,16 @@ def _orphan_check(folder: Path) -> float:
     sims: set[int] = set()
     try:
         _until_running(proc)
-        sims = _descendants(proc.pid)
+        sims = descendants(proc.pid)
         proc.kill()
         killed = time.monotonic()
         proc.wait()
-        while any(map(_running, sims)) and time.monotonic() - killed < EXIT_S:
+        while any(map(running, sims)) and time.monotonic() - killed < EXIT_S:
             time.sleep(0.005)
         return (time.monotonic() - killed) * 1e3
     finally:
         proc.stdout.close()
-        for pid in filter(_running, sims):
+        for pid in filter(running, sims):
             os.kill(pid, signal.SIGKILL)
 
 

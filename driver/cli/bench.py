@@ -4,13 +4,22 @@ As text, each section as it ends: its headline (the figure, its baseline, the ra
 the goal and a verdict: met, missed, or info where no goal is set), then a few
 details indented below; a section that declares no headline shows all its figures.
 ``--json`` prints every figure of every section, with the headlines, at the end.
+
+Ctrl-C, SIGTERM and SIGHUP stop it at once, wherever a section is (`signals.at_once`:
+there is no figure to end in order), and every process it started (simulators,
+``perform`` runs, CPU burners) is ended before it exits, 128 + the signal, with one line
+naming the sections finished. Run in a terminal, ``q`` stops it the same way and exits 0.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 
 _HIDDEN = ("headlines", "verdict")
 
@@ -74,11 +83,14 @@ def section_lines(name: str, module, figures: dict) -> list[str]:
 
 
 def _run(args) -> int:
-    from driver import bench
+    from driver import bench, signals
+    from driver.bench._children import descendants, end_descendants
 
     counts: dict[str, int] = {}
+    done: dict[str, dict] = {}
 
     def show(name, module, figures):
+        done[name] = figures
         counts[figures["verdict"]] = counts.get(figures["verdict"], 0) + 1
         if not args.json:
             print("\n".join(section_lines(name, module, figures)) + "\n", flush=True)
@@ -87,7 +99,23 @@ def _run(args) -> int:
         print(f"spatialkey bench{' --quick' if args.quick else ''}: load average "
               f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; every ratio is against a "
               "baseline measured in the same run\n", flush=True)
-    results = bench.run(only=args.only, quick=args.quick, on_section=show)
+    before = descendants(os.getpid())  # not ours to end (bench run inside another program)
+    with _QuitOnQ() as q:
+        try:
+            with signals.at_once() as stop, q.watching():
+                results = bench.run(only=args.only, quick=args.quick, on_section=show)
+        except BaseException:
+            if stop.signum is None:
+                raise
+            # What a section's own cleanup did not end (it was cut short) ends here; later
+            # stop signals are absorbed (the command is ending).
+            end_descendants(spare=before)
+            if args.json:
+                print(json.dumps(done, indent=2, sort_keys=True, ensure_ascii=False))
+            how = "q" if q.pressed else signals.describe(stop.signum)
+            signals.printed(f"spatialkey bench: stopped ({how}) after {len(done)} "
+                            f"section(s): {', '.join(done) or 'none finished'}", file=sys.stderr)
+            return 0 if q.pressed else signals.exit_status(stop.signum)
     if args.json:
         print(json.dumps(results, indent=2, sort_keys=True, ensure_ascii=False))
         return 1 if any(f["verdict"] == "failed" for f in results.values()) else 0
@@ -100,3 +128,47 @@ def _run(args) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+class _QuitOnQ:
+    """The terminal's q (`driver.input.QuitKey`) while the sections run: a thread watches
+    for it and stops the run as Ctrl-C does (a SIGINT to the main thread, which a section
+    blocked in a wait answers at once); `pressed` tells the two apart. Off a terminal,
+    nothing."""
+
+    POLL_S = 0.1
+
+    def __init__(self):
+        from driver.input import QuitKey
+
+        self.keys = QuitKey()
+        self.pressed = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.keys.close()
+
+    @contextlib.contextmanager
+    def watching(self) -> Iterator[None]:
+        if not self.keys.active:
+            yield
+            return
+        done = threading.Event()
+        main = threading.main_thread().ident
+
+        def watch():
+            while not done.wait(self.POLL_S):
+                if self.keys.pressed():
+                    self.pressed = True
+                    signal.pthread_kill(main, signal.SIGINT)
+                    return
+
+        thread = threading.Thread(target=watch, name="bench q", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            done.set()
+            thread.join()

@@ -176,3 +176,33 @@ def test_stage_headlines_judge_the_loop_within_5_percent_and_the_page_at_30_fps(
     assert [h.verdict for h in heads] == ["met"] * (3 if browser else 2)
     assert heads[0].ratio == 0.98 and heads[0].goal.limit == 0.95
     assert ("a browser" in heads[0].name) == browser
+
+
+def test_a_stop_signal_in_a_sections_live_loop_ends_the_bench_in_that_section(
+        fake_sections, capsys):
+    import signal
+    import threading
+
+    from driver import signals
+
+    ran = []
+
+    def looping(quick=False):
+        with signals.as_flag(threading.Event()):  # as the live loop runs: a flag region
+            signal.raise_signal(signal.SIGTERM)
+        ran.append("the rest of the section")  # the loop ended; the section would go on
+        return {"ratio": 1.0}
+
+    fake_sections["looping"] = _section("looping", {})
+    fake_sections["looping"].run = looping
+    saved = {s: signal.getsignal(s) for s in signals.STOP_SIGNALS}
+    try:
+        code = main(["bench", "--only", "fast", "--only", "looping", "--only", "slow"])
+    finally:  # `main` leaves stop signals ignored after one ended it: this is no process end
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+    out, err = capsys.readouterr()
+    assert code == 143 and ran == []
+    assert "fast: fast title" in out and "slow title" not in out
+    assert err.strip().splitlines()[-1] == ("spatialkey bench: stopped (SIGTERM) after 1 "
+                                            "section(s): fast")

@@ -110,6 +110,35 @@ def test_a_flag_set_after_a_raise_is_absorbed_too():
             assert stop.absorbed == [signal.SIGTERM]
 
 
+@pytest.mark.parametrize("inner", ["flag", "hold"])
+def test_at_once_stops_inside_flag_and_held_regions_past_keyboardinterrupt_handlers(inner):
+    # bench runs the live loop (a flag region, which turns Ctrl-C into an orderly ending)
+    # only to measure it: there a stop signal must end the whole command, not the loop.
+    steps = []
+    with pytest.raises(signals.Stopped) as caught, signals.stop_signals(), \
+            signals.at_once() as scope:
+        try:
+            with (signals.as_flag(threading.Event()) if inner == "flag"
+                  else signals.holding()):
+                signal.raise_signal(signal.SIGTERM)
+                steps.append("never")
+        except KeyboardInterrupt:  # the live loop's ending of a run
+            steps.append("caught as Ctrl-C")
+        finally:
+            assert signals.ending()
+            signal.raise_signal(signal.SIGINT)  # on the way out: absorbed
+            steps.append("cleaned up")
+    assert steps == ["cleaned up"]
+    assert caught.value.signum == scope.signum == signal.SIGTERM
+    assert not signals.ending()  # no region: nothing is ending
+
+
+def test_without_a_stop_nothing_is_ending():
+    with signals.stop_signals(), signals.at_once() as scope:
+        assert not signals.ending()
+    assert scope.signum is None
+
+
 def test_outside_the_main_thread_regions_do_nothing():
     seen = []
 
