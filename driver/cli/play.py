@@ -117,10 +117,12 @@ def _run(args) -> int:
         result = loop.run()
     with signals.holding():
         signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
-    if stage is not None and result.signal is None and result.event != "interrupt":
-        # The take is over and the bus closed (the figure as the torque policy left it):
-        # the page stays up to scrub the take through the keys, until the user quits.
-        stay_up(stage, "play: the take is over")
+    # The take is over and the bus closed (the figure as the torque policy left it): the
+    # page stays up to scrub the take through the keys, until the user quits (a stop signal
+    # there is the exit status's).
+    if (stage is not None and result.signal is None and result.event != "interrupt"
+            and stay_up(stage, "play: the take is over") == "interrupt"):
+        return signals.exit_status(signals.received())
     return exit_code(result)
 
 

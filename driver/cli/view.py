@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from driver import realtime
+from driver import realtime, signals
 from driver.stage import view_port
 
 
@@ -17,7 +17,7 @@ def register(sub) -> None:
         description="Drive the figure from the stage, a live 3D page: drag the handle in a "
                     "layer's cursor space to move its cursor (or give --input). With --sim the "
                     "figure is the simulator's. Prints `view: http://HOST:PORT` when the page "
-                    "is up; Ctrl-C stops.")
+                    "is up; q or Ctrl-C stops.")
     p.add_argument("profile", metavar="PROFILE", help="rig profile (TOML)")
     p.add_argument("keys", metavar="KEYS", nargs="+", help="keyframe file(s) (JSON), one per layer")
     p.add_argument("--input", metavar="SPEC",
@@ -64,7 +64,7 @@ class PageCursor:
 
 
 def _run(args) -> int:
-    from driver.cli.perform import parse_rate, phases, summary
+    from driver.cli.perform import exit_code, parse_rate, phases, summary, with_quit_key
     from driver.live import Layer, LiveLoop, check_timing, make_rig
     from driver.profile import load_profile
     from driver.session import connected_rig, layer_name, open_input
@@ -93,14 +93,18 @@ def _run(args) -> int:
         stage = open_stage(profile, list(zip(names, args.keys, strict=True)), args, mode="view",
                            rate_hz=rate_hz)
         stack.callback(stage.close)
-        # Each layer its own handle on the page, unless one --input drives them all.
-        layers = [Layer(n, s, p, source or PageCursor(stage.slot, stage.config["boxes"][i], i),
-                        args.input or "page")
-                  for i, (n, s, p) in enumerate(zip(names, sets, args.keys, strict=True))]
+        # Each layer its own handle on the page, unless one --input drives them all; the
+        # terminal's q quits beside any of them.
+        sources = with_quit_key(stack, [
+            source or PageCursor(stage.slot, stage.config["boxes"][i], i)
+            for i in range(len(names))])
+        layers = [Layer(n, s, p, src, args.input or "page")
+                  for n, s, p, src in zip(names, sets, args.keys, sources, strict=True)]
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=args.duration,
                         status=StatusView(args.status), priority=args.priority,
                         announce=lambda text: say(f"loop at {text}"))
         loop.stage = LoopPublisher(stage.slot, profile)
         result = loop.run()
-    print(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
-    return 0 if result.event in ("exit", "interrupt") else 1
+    with signals.holding():
+        signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
+    return exit_code(result)  # as perform's: 0 for q, 128 + a stop signal

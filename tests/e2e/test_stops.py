@@ -110,3 +110,58 @@ def test_q_on_its_terminal_stops_bench_with_exit_0_and_ends_every_child():
     assert not left, f"bench left {sorted(left)} running"
     assert "spatialkey bench: stopped (q) after 0 section(s): none finished" in cmd.stderr
     assert "Traceback" not in cmd.stderr
+
+
+@pytest.mark.parametrize("how", [*SIGNALS, "q"],
+                         ids=lambda s: s if s == "q" else signal.Signals(s).name)
+def test_view_stops_on_q_and_each_signal_with_its_exit_status(how):
+    cmd, master = _on_a_terminal(VIEW) if how == "q" else (Command(*VIEW), None)
+    children: set[int] = set()
+    try:
+        # Said as its loop starts: from here the stop is the live loop's.
+        cmd.wait_for(lambda: "loop at" in cmd.stdout, "view's loop line")
+        children = descendants(cmd.proc.pid)
+        assert children  # the simulator and the stage
+        if master is not None:
+            os.write(master, b"q")
+        else:
+            cmd.proc.send_signal(how)
+        code = cmd.finish(EXIT_S)
+        left = _gone(children | descendants(cmd.proc.pid))
+    finally:
+        _cleanup(cmd, children)
+        if master is not None:
+            os.close(master)
+    assert code == (0 if how == "q" else 128 + how), cmd.stdout + cmd.stderr
+    assert not left, f"view left {sorted(left)} running"
+    assert "Traceback" not in cmd.stderr
+    said = "q pressed" if how == "q" else f"interrupted ({NAMES[how]})"
+    assert f"interrupt: {said}; torque hold." in cmd.stderr, cmd.stderr
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM],
+                         ids=lambda s: signal.Signals(s).name)
+def test_a_stop_signal_while_plays_stage_stays_up_is_its_exit_status(tmp_path, signum):
+    import subprocess
+
+    from tests.e2e.conftest import figure_profile, keyset
+    from tests.e2e.test_record_play import _perform
+
+    profile = figure_profile(tmp_path, stall_timeout_ms=5000)
+    take = tmp_path / "take.jsonl"
+    _perform(profile, tmp_path, [("keys", keyset(profile), "figure8")], take, duration_s=0.5)
+    # Standard input an open pipe: after the take, the stage stays up until told to quit.
+    cmd = Command("play", profile.path, tmp_path / "keys.json", take, "--sim", "--status",
+                  "off", "--view", "0", stdin=subprocess.PIPE)
+    children: set[int] = set()
+    try:
+        cmd.wait_for(lambda: "the stage stays up" in cmd.stdout, "the stays-up line")
+        children = descendants(cmd.proc.pid)
+        cmd.proc.send_signal(signum)
+        code = cmd.finish(EXIT_S)
+        left = _gone(children | descendants(cmd.proc.pid))
+    finally:
+        _cleanup(cmd, children)
+        cmd.proc.stdin.close()
+    assert code == 128 + signum, cmd.stdout + cmd.stderr
+    assert not left and "Traceback" not in cmd.stderr
