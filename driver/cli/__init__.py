@@ -9,13 +9,24 @@ and returns an exit code. Handlers import heavy modules lazily, keeping
 
 from __future__ import annotations
 
-import argparse
-import importlib
 import os
-import pkgutil
-import select
 import signal
 import sys
+
+# Run as the program (``spatialkey``, ``python -m driver.cli``: argv[0] says so while this
+# package is imported), a stop signal before `main` enters its stop region is noted here
+# and raised there, so a Ctrl-C in the imports ends in one line, not a traceback.
+_EARLY_STOPS: list[int] = []
+if sys.argv[:1] == ["-m"] or os.path.basename(sys.argv[0] if sys.argv else "").startswith(
+        "spatialkey"):
+    for _signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(_signum, lambda signum, _frame: _EARLY_STOPS.append(signum))
+
+# The rest after it (E402 is off for this file): they are most of the time before `main`.
+import argparse
+import importlib
+import pkgutil
+import select
 import warnings
 
 from driver import signals
@@ -64,16 +75,21 @@ def _version() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    func = getattr(args, "func", None)
-    if func is None:
-        parser.print_help()
-        return 2
+    who = "spatialkey"  # and the command, once it is known
     try:
         # Ctrl-C, SIGTERM and SIGHUP (a closed terminal) all end every command as Ctrl-C
-        # does: `driver.signals`.
+        # does (`driver.signals`), from here on: the commands' imports take most of a
+        # second, and a stop in them is a stop like any other, not a traceback.
         with warnings.catch_warnings(), signals.stop_signals(exiting=True):
+            if _EARLY_STOPS:
+                raise signals.Interrupted(_EARLY_STOPS[0])
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            func = getattr(args, "func", None)
+            if func is None:
+                parser.print_help()
+                return 2
+            who = f"spatialkey {args.command}"
             warnings.showwarning = _warning_printer(args.command)
             code = int(func(args) or 0)
             with signals.unless_terminal_gone():
@@ -85,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         return signals.exit_status(exc)
     except BrokenPipeError as exc:
         if not _stdout_closed():
-            print(f"spatialkey {args.command}: error: {exc}", file=sys.stderr)
+            print(f"{who}: error: {exc}", file=sys.stderr)
             return 1
         # The reader left (``| head``): stop quietly, like a shell tool killed by SIGPIPE.
         # The Python docs' recipe: point stdout at devnull so the exit flush cannot fail again.
@@ -95,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         # Every project error says what went wrong and what to do; no traceback. Its notes
         # say what else failed, or what a stopped run left the figure as.
         said = "; ".join([str(exc), *getattr(exc, "__notes__", ())])
-        signals.printed(f"spatialkey {args.command}: error: {said}", file=sys.stderr)
+        signals.printed(f"{who}: error: {said}", file=sys.stderr)
         return 1
 
 

@@ -19,7 +19,7 @@ import pytest
 from driver.bench._children import descendants, running
 from tests.driver.test_realtime import _can_realtime
 from tests.e2e.conftest import ROOT
-from tests.e2e.test_endings import EXIT_S, GONE_S, NAMES, SIGNALS, Command
+from tests.e2e.test_endings import EXIT_S, GONE_S, NAMES, READY_S, SIGNALS, Command
 
 pytestmark = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
 
@@ -165,3 +165,36 @@ def test_a_stop_signal_while_plays_stage_stays_up_is_its_exit_status(tmp_path, s
         cmd.proc.stdin.close()
     assert code == 128 + signum, cmd.stdout + cmd.stderr
     assert not left and "Traceback" not in cmd.stderr
+
+
+def _importing(pid: int) -> bool:
+    """`pid` has numpy loaded: past the interpreter's own start (before any code of ours
+    runs, which no program can guard), in the commands' imports or just after them."""
+    try:
+        return "numpy" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("after_s", [0.0, 0.1, 0.2])
+@pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_a_stop_while_a_command_starts_is_one_line_and_its_exit_status(signum, after_s):
+    # `sim serve` runs until stopped, and starts bus servers of its own once it has
+    # imported: the signal lands in its imports (about half a second here) or just after.
+    cmd = Command("sim", "serve", FIGURE[0])
+    try:
+        deadline = time.monotonic() + READY_S
+        while not _importing(cmd.proc.pid) and time.monotonic() < deadline:
+            assert cmd.proc.poll() is None, cmd.stderr
+            time.sleep(0.002)
+        time.sleep(after_s)
+        children = descendants(cmd.proc.pid)
+        cmd.proc.send_signal(signum)
+        code = cmd.finish(READY_S)
+        left = _gone(children | descendants(cmd.proc.pid))
+    finally:
+        _cleanup(cmd, set())
+    assert "Traceback" not in cmd.stderr and "KeyboardInterrupt" not in cmd.stderr, cmd.stderr
+    assert code == 128 + signum, cmd.stderr
+    assert cmd.stderr.strip().splitlines()[-1] == f"spatialkey: interrupted ({NAMES[signum]})"
+    assert not left
