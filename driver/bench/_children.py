@@ -13,6 +13,7 @@ import contextlib
 import os
 import signal
 import time
+from collections.abc import Collection
 from pathlib import Path
 
 END_S = 5.0  # for a child to end on SIGTERM (a perform applies its torque policy) under load
@@ -50,7 +51,7 @@ def running(pid: int) -> bool:
         return False
 
 
-def end_descendants(spare: set[int] = frozenset(), end_s: float = END_S) -> set[int]:
+def end_descendants(spare: Collection[int] = (), end_s: float = END_S) -> set[int]:
     """End every process below this one but those in `spare` (there before, not ours to
     end): SIGTERM, then SIGKILL for any still running after `end_s`; our own children are
     reaped. Returns the pids that were still running."""
