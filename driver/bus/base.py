@@ -139,7 +139,6 @@ class ServoBus:
     COMM_RX_CORRUPT: ClassVar[int]
     # What clears a latched hardware error, as an instruction to the user; ``{profile}``
     # is the profile's path (`clear_fault`).
-    CLEAR_FAULT: ClassVar[str] = "clear it with `spatialkey reboot {profile}` (reboots the servo)"
     # The register that must be 0 for an EEPROM write to take (see `_write_eeprom`).
     EEPROM_GUARD: ClassVar[str]
     # Whether `write_settings` sets the guard back to 1 after (Feetech's Lock: yes;
@@ -274,8 +273,13 @@ class ServoBus:
 
     @property
     def clear_fault(self) -> str:
-        """`CLEAR_FAULT` with this bus's profile named, as a command the user can paste."""
-        return self.CLEAR_FAULT.format(profile=shlex.quote(self.profile_path))
+        """How to clear a latched hardware error: a REBOOT with this bus's profile named (a
+        command the user can paste), or, where the protocol has no REBOOT, a power cycle."""
+        protocol = get_protocol(self.protocol)
+        if protocol.reboot:
+            return (f"clear it with `spatialkey reboot {shlex.quote(self.profile_path)}` "
+                    "(reboots the servo)")
+        return f"clear it by cycling the servo's power ({protocol.label} has no reboot)"
 
     def servo_name(self, servo_id: int) -> str:
         return self._servos[servo_id].name

@@ -52,7 +52,6 @@ class Dynamixel1Bus(InTurnReads, PacketHandlerIO, Protocol1Status, ServoBus):
     COMM_SUCCESS = sdk.COMM_SUCCESS
     COMM_RX_TIMEOUT = sdk.COMM_RX_TIMEOUT
     COMM_RX_CORRUPT = sdk.COMM_RX_CORRUPT
-    CLEAR_FAULT = ("clear it by cycling the servo's power (Protocol 1.0 has no reboot)")
     EEPROM_GUARD = "torque_enable"
     STATUS_HEAD = b"\xff\xff"
     STATUS_BYTES = 6  # header 2, id, length, error, checksum

@@ -39,7 +39,6 @@ class FeetechBus(PacketHandlerIO, Protocol1Status, ServoBus):
     COMM_SUCCESS = sdk.COMM_SUCCESS
     COMM_RX_TIMEOUT = sdk.COMM_RX_TIMEOUT
     COMM_RX_CORRUPT = sdk.COMM_RX_CORRUPT
-    CLEAR_FAULT = "clear it by cycling the servo's power (Feetech STS has no reboot)"
     EEPROM_GUARD = "lock"  # EEPROM writes are not kept while Lock is 1
     EEPROM_RELOCK = True  # the vendor's procedure: Lock 0, write, Lock 1
     STATUS_HEAD = b"\xff\xff"

@@ -30,7 +30,6 @@ log = logging.getLogger(__name__)
 class FeetechScsBus(InTurnReads, FeetechBus):
     protocol = "feetech-scs"
     table = FEETECH_SCS
-    CLEAR_FAULT = "clear it by cycling the servo's power (Feetech SCS has no reboot)"
 
     def _after_connect(self) -> None:
         start, size = self._fb_at, self._fb_layout.size
