@@ -4,12 +4,13 @@ driver) and `ServoModel` (one row per servo model). Data only, no I/O, no SDK.""
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from driver.protocols.review import Finding, Review
     from driver.protocols.table import ControlTable
 
 
@@ -82,6 +83,8 @@ class Protocol:
     # SYNC_WRITE of goals: bytes besides the per-servo blocks, and bytes of one goal.
     sync_write_overhead: int
     goal_bytes: int
+    # Its servos' own settings judged against the profile (`driver.protocols.review`).
+    review: Callable[[Review], list[Finding]]
     # Where `mode_names` is empty, the mode an angle-limit pair means (both 0 is wheel
     # mode), and the one any other pair means.
     limit_modes: Mapping[tuple[int, int], str] = field(default_factory=lambda: _EMPTY)

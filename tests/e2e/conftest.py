@@ -79,12 +79,14 @@ def rig_bus(profile, sim: SimulatedBus, slack_ms: float | None = SLACK_MS) -> Ri
     return RigBus(profile.with_ports({"body": sim.port}), timeout_slack_ms=slack_ms)
 
 
-def start_sim(profile) -> SimulatedBus:
-    """The profile's one bus, simulated and set up as `configure` leaves it (as --sim's)."""
+def start_sim(profile, configured: bool = True) -> SimulatedBus:
+    """The profile's one bus, simulated and set up as `configure` leaves it (as --sim's), or
+    (`configured` False) with its servos' own limits as they come, for configure to set."""
     (bus,) = profile.buses
     sim = SimulatedBus(bus.protocol, {s.id: s.model for s in profile.servos},
                        baudrate=bus.baudrate, name=bus.name).start()
-    for servo_id, values in configured_registers(profile, bus.name).items():
+    for servo_id, values in (configured_registers(profile, bus.name) if configured
+                             else {}).items():
         for field, value in values.items():
             sim.poke(servo_id, field, value)
     return sim

@@ -86,7 +86,7 @@ def test_perform_refuses_with_torque_never_on_then_configure_fixes_it(
 
 def test_configure_with_no_terminal_and_no_yes_writes_nothing(tmp_path):
     base = rig_profile(tmp_path, "dxl_figure.toml")
-    with start_sim(base) as sim:
+    with start_sim(base, configured=False) as sim:
         profile = rig_profile(tmp_path, "dxl_figure.toml", port=sim.port)
         sim.poke(4, "operating_mode", 1)
         run = subprocess.run([sys.executable, "-m", "driver.cli", "configure", str(profile.path)],
@@ -103,7 +103,7 @@ def test_configure_with_no_terminal_and_no_yes_writes_nothing(tmp_path):
 
 def test_configure_asks_on_the_terminal_and_writes_only_on_yes(tmp_path):
     base = rig_profile(tmp_path, "so101_follower.toml")
-    with start_sim(base) as sim:
+    with start_sim(base, configured=False) as sim:
         profile = rig_profile(tmp_path, "so101_follower.toml", port=sim.port)
         sim.poke(5, "homing_offset", -40)
         sim.poke(5, "lock", 1)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from types import MappingProxyType
 
+from driver.protocols.dynamixel1 import settings
 from driver.protocols.dynamixel1.table import DYNAMIXEL_1
 from driver.protocols.spec import Protocol, ServoModel
 
@@ -58,6 +59,7 @@ PROTOCOL = Protocol(
                         "return_delay_time", "torque_enable"),
     sync_write_overhead=8,
     goal_bytes=2,
+    review=settings.review,
     limit_modes=MappingProxyType({(0, 0): "wheel", (4095, 4095): "multi-turn"}),
     limit_mode_default="joint",
     ping_answers_silent_level=True,

@@ -3,9 +3,8 @@ table, bus backend and bring-up facts. Figures are from the ROBOTIS X-series e-m
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
-from driver.protocols.dynamixel2.table import DYNAMIXEL_X
+from driver.protocols.dynamixel2 import settings
+from driver.protocols.dynamixel2.table import DYNAMIXEL_X, OPERATING_MODES
 from driver.protocols.spec import Protocol, ServoModel
 
 _BAUDS = (9600, 57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000, 4_500_000)
@@ -42,9 +41,7 @@ PROTOCOL = Protocol(
     factory_bauds=(57_600,),
     broadcast_ping=True,
     reboot=True,
-    mode_names=MappingProxyType({0: "current control", 1: "velocity control",
-                                 3: "position control", 4: "extended position control",
-                                 5: "current-based position control", 16: "PWM control"}),
+    mode_names=OPERATING_MODES,
     limit_registers=("min_position_limit", "max_position_limit"),
     firmware_registers=("firmware_version",),
     status_level=("status_return_level", 2),
@@ -55,6 +52,7 @@ PROTOCOL = Protocol(
     # 14 + N(1 + 4): header 4, id, length 2, instruction, address 2, data length 2, CRC 2.
     sync_write_overhead=14,
     goal_bytes=4,
+    review=settings.review,
     drive_reverse=True,
     homing_offset_sign=1,
 )

@@ -56,3 +56,8 @@ DYNAMIXEL_X = ControlTable(
                        "present_position", "present_temperature"),
     indirect_address=168,  # Indirect Address 1, on every X-series model
 )
+
+#: Operating Mode (11) values in words.
+OPERATING_MODES = MappingProxyType({0: "current control", 1: "velocity control",
+                                    3: "position control", 4: "extended position control",
+                                    5: "current-based position control", 16: "PWM control"})

@@ -6,6 +6,7 @@ from __future__ import annotations
 from types import MappingProxyType
 
 from driver.protocols.dynamixel1 import TICKS_300
+from driver.protocols.feetech_scs import settings
 from driver.protocols.feetech_scs.table import FEETECH_SCS
 from driver.protocols.feetech_sts import BAUDS
 from driver.protocols.spec import Protocol, ServoModel
@@ -40,6 +41,7 @@ PROTOCOL = Protocol(
                         "return_delay_time", "torque_enable", "lock"),
     sync_write_overhead=8,
     goal_bytes=2,
+    review=settings.review,
     limit_modes=MappingProxyType({(0, 0): "PWM"}),
     limit_mode_default="position",
 )

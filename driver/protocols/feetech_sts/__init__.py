@@ -4,9 +4,8 @@ STS3215 datasheet and memory table)."""
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
-from driver.protocols.feetech_sts.table import FEETECH_STS
+from driver.protocols.feetech_sts import settings
+from driver.protocols.feetech_sts.table import FEETECH_STS, OPERATING_MODES
 from driver.protocols.spec import Protocol, ServoModel
 
 BAUDS = (38_400, 57_600, 76_800, 115_200, 128_000, 250_000, 500_000, 1_000_000)
@@ -29,8 +28,7 @@ PROTOCOL = Protocol(
     factory_bauds=(1_000_000,),
     broadcast_ping=False,  # a Feetech servo does not answer a broadcast PING
     reboot=False,  # RESET would wipe the calibration
-    mode_names=MappingProxyType({0: "position mode", 1: "wheel mode", 2: "open-loop PWM mode",
-                                 3: "step mode"}),
+    mode_names=OPERATING_MODES,
     limit_registers=("min_angle_limit", "max_angle_limit"),
     firmware_registers=("firmware_major_version", "firmware_minor_version"),
     status_level=("response_status_level", 1),
@@ -41,5 +39,6 @@ PROTOCOL = Protocol(
     # 8 + N(1 + 2): header 2, id, length, instruction, address, data length, checksum.
     sync_write_overhead=8,
     goal_bytes=2,
+    review=settings.review,
     homing_offset_sign=-1,
 )

@@ -49,3 +49,7 @@ FEETECH_STS = ControlTable(
     baud_codes=MappingProxyType({0: 1_000_000, 1: 500_000, 2: 250_000, 3: 128_000, 4: 115_200,
                                  5: 76_800, 6: 57_600, 7: 38_400}),
 )
+
+#: Operating Mode (33) values in words.
+OPERATING_MODES = MappingProxyType({0: "position mode", 1: "wheel mode",
+                                    2: "open-loop PWM mode", 3: "step mode"})
