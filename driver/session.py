@@ -72,7 +72,8 @@ def cursor_box(profile: Profile, key_sets: Sequence = (), box: str = "profile"
     its largest side on every side, else None (the input's default -1..1). Warns
     (CursorBoxWarning) naming the keys the profile's box leaves out. ``box="keys"``: the
     keys' own bounding box, unpadded (inside the profile's box, where it has one), so the
-    blend never extrapolates past what was taught."""
+    blend never extrapolates past what was taught; a side the keys do not span gets
+    KEYS_BOX_PAD of the largest side either way (a box must have room on every side)."""
     if box not in BOXES:
         raise ValueError(f"unknown cursor box {box!r}; use one of {', '.join(BOXES)}")
     keys = [(k.name, k.cursor) for ks in key_sets for k in ks.keys]
@@ -82,6 +83,10 @@ def cursor_box(profile: Profile, key_sets: Sequence = (), box: str = "profile"
         if profile.cursor_box is not None:
             plo, phi = (np.asarray(b, dtype=float) for b in profile.cursor_box)
             lo, hi = np.clip(lo, plo, phi), np.clip(hi, plo, phi)
+        flat = hi <= lo  # a side the keys do not span (a jaw's two keys on x): some room
+        if flat.any():
+            pad = KEYS_BOX_PAD * (float(np.max(hi - lo)) or 1.0)
+            lo, hi = np.where(flat, lo - pad, lo), np.where(flat, hi + pad, hi)
         return lo, hi
     if profile.cursor_box is not None:
         lo, hi = (np.asarray(b, dtype=float) for b in profile.cursor_box)

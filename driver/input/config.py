@@ -28,6 +28,9 @@ Example::
     button1 = "set_key"            # set_key delete_key record estop teach recenter set_home
     "button1+button2" = "estop"    # a chord: both pressed together
 
+A table named after a source kind (``[input.midi]``) is kept as written in
+`InputConfig.tables`, for that source to check.
+
 Every HID device gets an e-stop unless the table binds one itself: Start
 (button 10 on DirectInput gamepads) where the device has it, else buttons 1
 and 2 pressed together, else its only button; SpaceMouse Pro-style models use
@@ -138,6 +141,8 @@ class InputConfig:
     buttons: Mapping[tuple[int, ...], str] | None = None
     box_min: tuple[float, float, float] = (-1.0, -1.0, -1.0)
     box_max: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    # [input.KIND] tables, as written: each source kind checks its own (`[input.midi]`).
+    tables: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
     def with_box(self, box: tuple[Iterable[float], Iterable[float]] | None) -> InputConfig:
         """A copy clamping the cursor to `box` = (min, max), e.g. `Profile.cursor_box`."""
@@ -226,8 +231,10 @@ def parse_input_config(table: Mapping[str, Any] | None, path: str | Path | None)
     def fail(key: str, message: str):
         raise ProfileError(message, path=where, key=key)
 
+    # A table named after a source kind is that kind's to check (`[input.midi]`).
+    tables = {k: table.pop(k) for k in list(table) if k in kinds.kinds()}
     _check_keys(table, _TOP_KEYS, "input", fail)
-    out: dict[str, Any] = {"path": where}
+    out: dict[str, Any] = {"path": where, "tables": MappingProxyType(tables)}
     if "source" in table:
         source = _typed(table, "source", str, "input", fail)
         name, _, arg = source.partition(":")

@@ -2,7 +2,8 @@
 read without importing them.
 
 Each module's ``SPEC`` and ``LIVE`` (see `driver.input.sources`) are plain literals,
-read from its text, so that the [input] table of a profile (`driver.input.config`) and the
+read from its text (a kind's name is its module's, ``_`` written ``-``: `midi_file` is
+``midi-file``), so that the [input] table of a profile (`driver.input.config`) and the
 commands' help name every kind without loading the sources, and so numpy
 (`spatialkey --help` stays fast). Modules whose names start with ``_`` are helpers.
 """
@@ -47,7 +48,7 @@ def kinds() -> dict[str, Kind]:
     found = {}
     for info in pkgutil.iter_modules([str(SOURCES_DIR)]):
         if not info.name.startswith("_"):
-            found[info.name] = _declared(info.name)
+            found[info.name.replace("_", "-")] = _declared(info.name)
     rank = {name: i for i, name in enumerate(ORDER)}
     return dict(sorted(found.items(), key=lambda kv: (rank.get(kv[0], len(rank)), kv[0])))
 
@@ -62,7 +63,7 @@ def _declared(name: str) -> Kind:
             values[node.targets[0].id] = ast.literal_eval(node.value)
     if not isinstance(values.get("SPEC"), str):
         raise TypeError(f"input source module {path} must define SPEC as a plain string")
-    return Kind(name, str(values["SPEC"]), bool(values.get("LIVE", True)))
+    return Kind(name.replace("_", "-"), str(values["SPEC"]), bool(values.get("LIVE", True)))
 
 
 def specs(live_only: bool = False) -> list[str]:

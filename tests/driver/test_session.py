@@ -74,3 +74,19 @@ def load_profile(path):
     from driver.profile import load_profile as load
 
     return load(path)
+
+
+def test_the_keys_box_of_keys_on_a_line_has_room_on_every_side():
+    # A jaw of two keys, closed at x = 0 and open at x = 1: its keys' box was flat on y and
+    # z, and a flat box was refused (min below max), so --box keys could not drive it.
+    from driver.input.config import InputConfig
+    from spatialkey import KeyframeSet
+
+    profile = load_profile(FIGURE)
+    eye = np.eye(3)
+    keys = (KeyframeSet(("jaw",)).add("closed", [0.0, 0.0, 0.0], {"jaw": eye})
+            .add("open", [1.0, 0.0, 0.0], {"jaw": eye}))
+    lo, hi = cursor_box(profile, [keys], "keys")
+    np.testing.assert_allclose(lo, [0.0, -0.1, -0.1])
+    np.testing.assert_allclose(hi, [1.0, 0.1, 0.1])
+    InputConfig().with_box((lo, hi))  # a box an input takes

@@ -1,7 +1,7 @@
 """The input sources' registry: one module here per kind of source, found by name.
 
 A spec is ``KIND[:ARG]``; `open_source` opens it with the module ``KIND`` of this
-package. A source module defines
+package (``-`` in a kind is ``_`` in its module's name: ``midi-file``, `midi_file`). A source module defines
 
 - ``SPEC``: how its spec is written, e.g. ``"script:FILE"`` (an ARG it must have) or
   ``"spacemouse[:SELECTOR]"`` (one it may have); a plain ``"keyboard"`` takes none;
@@ -45,5 +45,5 @@ def open_source(spec: str | None, config: InputConfig | None = None,
                          f"{spoken(specs(live_only))}")
     if kind is None or not kind.accepts(arg):
         raise InputError(f"unknown input {spec!r}; use {spoken(specs(live_only))}")
-    module = importlib.import_module(f"{__name__}.{name}")
+    module = importlib.import_module(f"{__name__}.{name.replace('-', '_')}")
     return module.make(arg, config, clock, backend)

@@ -21,11 +21,11 @@ from spatialkey.performance import PerformanceWriter, RecordedLayer, new_header
 def test_every_module_of_the_package_is_a_kind_with_its_spec_and_opener():
     modules = [m.name for m in pkgutil.iter_modules(sources.__path__) if m.name[0] != "_"]
     kinds = registry.kinds()
-    assert sorted(kinds) == sorted(modules)
+    assert sorted(kinds) == sorted(m.replace("_", "-") for m in modules)  # midi_file: midi-file
     assert list(kinds)[:6] == ["spacemouse", "joystick", "keyboard", "figure8", "script",
                                "recording"]
     for name, kind in kinds.items():
-        module = importlib.import_module(f"driver.input.sources.{name}")
+        module = importlib.import_module(f"driver.input.sources.{name.replace('-', '_')}")
         assert kind.spec == module.SPEC and kind.spec.startswith(name)  # read as written
         assert kind.live == getattr(module, "LIVE", True)
         assert callable(module.make)
@@ -63,8 +63,10 @@ def test_open_source_opens_a_recording_layer_as_any_other_kind(tmp_path):
 def test_devices_watch_opens_live_kinds_only(tmp_path):
     take = _recording(tmp_path / "take.jsonl")
     with pytest.raises(InputError, match=r"^recording: replays a take, it is no live input; "
-                                         r"use spacemouse.* or script:FILE$"):
+                                         r"use spacemouse[^;]*script:FILE[^;]*$") as info:
         open_source(f"recording:{take}", InputConfig(), FakeClock(0.0), live_only=True)
+    assert "use" in str(info.value) and "FILE#" not in str(info.value)
+    assert "midi-file" not in str(info.value)
 
 
 @pytest.mark.parametrize("spec", ["script", "keyboard:left", "figure8:fast", "mouse"])
