@@ -1,6 +1,7 @@
-"""``spatialkey devices``: list HID devices and what each was recognised as;
-``--watch SPEC`` shows the mapped cursor live, to check a device and its
-`[input]` settings before a performance."""
+"""``spatialkey devices``: list HID devices and what each was recognised as, and the
+MIDI input ports; ``--watch SPEC`` shows the mapped cursor live (and, for MIDI, each
+message and what it did), to check a device and its `[input]` settings before a
+performance."""
 
 from __future__ import annotations
 
@@ -27,7 +28,8 @@ then run `sudo udevadm control --reload-rules && sudo udevadm trigger` and replu
 def register(sub) -> None:
     from driver.input import kinds
 
-    p = sub.add_parser("devices", help="list HID input devices (3D mice, joysticks, gamepads)")
+    p = sub.add_parser("devices", help="list input devices (3D mice, joysticks, gamepads, "
+                                       "MIDI ports)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--watch", metavar="SPEC",
                    help=f"show the cursor from this input ({', '.join(kinds.specs(True))}) "
@@ -113,8 +115,14 @@ def watch(spec: str, config, seconds: float | None, rate_hz: float, backend=None
         print(f"watching {source.description} ({estop}); {'q or ' if quits else ''}Ctrl-C "
               "stops", flush=True)
         start = clock()
+        # A MIDI input says what each message did: how to find a controller's numbers.
+        heard = getattr(source, "take_heard", None)
+        if heard is not None:
+            source.listening = True
         while seconds is None or clock() - start < seconds:
             state = source.poll(clock())
+            for line in heard() if heard is not None else ():
+                print(f"midi {line}", flush=True)
             if "quit" in state.actions or (keys is not None and keys.pressed()):
                 break
             x, y, z = state.cursor
@@ -122,6 +130,8 @@ def watch(spec: str, config, seconds: float | None, rate_hz: float, backend=None
             print(f"cursor {x:+.3f} {y:+.3f} {z:+.3f}  buttons {state.buttons:#06x}  {acts}"
                   .rstrip(), flush=True)
             sleep(1.0 / rate_hz)
+        if getattr(source, "report", None) and source.report():
+            print(f"not used: {source.report()}")
         if source.stats["skipped"]:
             print(f"skipped {source.stats['skipped']} bad report(s); last: "
                   f"{source.stats['last_error']}")
@@ -139,14 +149,29 @@ def _config(profile_path: str | None):
     return parse_input_config(profile.input, profile.path).with_box(profile.cursor_box)
 
 
-def _run(args, backend=None) -> int:
+def render_midi(names: list[str], problem: str) -> str:
+    """The MIDI input ports, one line each, or why there are none."""
+    if problem:
+        return f"MIDI: {problem}\n"
+    if not names:
+        return "MIDI: no input ports.\n"
+    return "MIDI input ports:\n" + "".join(f"{i}  {n}  (use --input midi:{i})\n"
+                                           for i, n in enumerate(names))
+
+
+def _run(args, backend=None, midi: tuple[list[str], str] | None = None) -> int:
     from driver.input.devices import HidapiBackend
 
     if getattr(args, "watch", None):
         return watch(args.watch, _config(args.profile), args.seconds, args.rate_hz, backend)
     devices = survey(backend if backend is not None else HidapiBackend())
+    if midi is None:
+        from driver.input.sources.midi import midi_ports
+
+        midi = midi_ports()
     if args.json:
-        print(json.dumps({"devices": devices}, indent=2))
+        print(json.dumps({"devices": devices, "midi": {"ports": midi[0], "problem": midi[1]}},
+                         indent=2))
     else:
-        print(render(devices), end="")
+        print(render(devices) + "\n" + render_midi(*midi), end="")
     return 0

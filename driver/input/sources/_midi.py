@@ -12,13 +12,15 @@ box widths per second. A note is held from note-on to note-off (or velocity 0), 
 while its value is 64 or more; buttons fire the mapping's actions, chords included.
 
 Bad input never raises: each kind of thing not used is counted in ``stats["midi"]`` and
-the first of each kind kept, in words, in `MidiSource.problems`.
+the first of each kind kept, in words, in `MidiSource.problems`, and said once, on
+standard error, when the source closes.
 """
 
 from __future__ import annotations
 
 import difflib
 import math
+import sys
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -360,6 +362,15 @@ class MidiSource(InputSource):
                 self.stats["last_error"] = self.problems[kind]
             if self.listening:
                 self.heard.append(f"{what}  →  nothing: {PROBLEMS[kind]}")
+
+    def close(self) -> None:
+        """Says once, on standard error, what arrived and was not used (``devices --watch``
+        shows it as it comes)."""
+        if self.problems and not self.listening:
+            from driver import signals
+
+            signals.printed(f"{self.description}: not used: {self.report()}", file=sys.stderr)
+        self.problems = {}
 
     def take_heard(self) -> list[str]:
         """What arrived since the last call, one line each (for ``devices --watch``)."""

@@ -58,6 +58,7 @@ class _LiveMidi(MidiSource):
     port = None
 
     def close(self) -> None:
+        super().close()
         if self.port is not None:
             port, self.port = self.port, None
             port.close_port()
@@ -70,10 +71,10 @@ def midi_ports() -> tuple[list[str], str]:
         import rtmidi
     except ImportError:
         return [], ("the midi input needs python-rtmidi; install it with `pip install "
-                    "python-rtmidi` (or play a take with --input midi-file:FILE.mid)")
+                    "python-rtmidi` (or play a take through the midi-file:FILE.mid input)")
     if sys.platform.startswith("linux") and not os.path.exists(ALSA_SEQ):
         return [], (f"no ALSA sequencer ({ALSA_SEQ} is missing); load it with `sudo modprobe "
-                    "snd-seq`, or play a take with --input midi-file:FILE.mid")
+                    "snd-seq`, or play a take through the midi-file:FILE.mid input")
     try:
         midi_in = rtmidi.MidiIn()
     except rtmidi.RtMidiError as exc:
@@ -99,5 +100,5 @@ def pick_port(names: list[str], wanted: str) -> str:
     real = [n for n in names if not n.lower().startswith(_THROUGH)]
     if not real:
         raise InputError(f"no MIDI controller found (ports: {listed}); plug one in and check "
-                         "`spatialkey devices`, or use --input midi-file:FILE.mid")
+                         "`spatialkey devices`, or play a take through the midi-file:FILE.mid input")
     return real[0]

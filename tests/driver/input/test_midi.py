@@ -193,3 +193,13 @@ def test_ten_thousand_malformed_byte_streams_never_leave_the_box_or_outrun_the_s
         cursor = state.cursor
     counts = src.stats["midi"]
     assert src.stats["reports"] > 1000 and all(counts[k] > 100 for k in counts)
+
+
+def test_what_was_not_used_is_said_once_when_the_source_closes(capsys):
+    src, feed = source({"x": "cc:1:7"})
+    feed(bytes([0xF0, 1, 0xF7, 0xF0, 2, 0xF7]))
+    src.poll(0.0)
+    src.close()
+    src.close()
+    err = capsys.readouterr().err
+    assert err == "test: not used: 2 × a SysEx message (ignored): SysEx, 3 bytes\n"
