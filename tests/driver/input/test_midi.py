@@ -203,3 +203,13 @@ def test_what_was_not_used_is_said_once_when_the_source_closes(capsys):
     src.close()
     err = capsys.readouterr().err
     assert err == "test: not used: 2 × a SysEx message (ignored): SysEx, 3 bytes\n"
+
+
+def test_the_bench_section_runs_and_reports_its_ratio():
+    from driver.bench import midi as bench_midi
+    from tests.bench_headlines import assert_headlines
+
+    out = bench_midi.run(quick=True)
+    assert_headlines(bench_midi, out)
+    assert out["ratio"] == out["one_per_poll_us"] / out["tick_budget_us"]
+    assert out["burst_per_message_us"] > 0 and out["mido_parse_us"] > 0
