@@ -102,7 +102,7 @@ class DuplicatePosition(CaptureRefused):
                          "pose, or move the cursor")
 
 
-def taught_keys(profile, keys_path: str | Path, joints: Sequence[str] | None = None
+def taught_keys(profile: Profile, keys_path: str | Path, joints: Sequence[str] | None = None
                 ) -> tuple[KeyframeSet, tuple[str, ...], bool]:
     """(the key set, the joints taught, whether the `[root]` servos are) for teaching the
     file `keys_path` on `profile`: its keys (a new set if there is no file), checked to fit
