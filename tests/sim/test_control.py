@@ -219,7 +219,7 @@ def test_bad_requests_get_clear_errors(tmp_path):
             {"op": "state"},
         )
         errors = [r.get("error") for r in replies]
-        assert errors[0] == "unknown op 'spin'; use one of clear, inject, move, peek, poke, state, stats"
+        assert errors[0] == "unknown op 'spin'; use one of clear, inject, move, peek, plug, poke, state, stats, unplug"
         assert errors[1] == ("bus 'left': no simulated servo with id 9 on this bus; "
                              "its ids: 1, 2")
         assert errors[2].startswith("servo id 1 is on buses 'left', 'right'; say which")
