@@ -109,13 +109,14 @@ def input_config(profile: Profile, key_sets: Sequence = (), box: str = "profile"
 
 
 def open_input(spec: str | None, profile: Profile, clock=time.monotonic, key_sets: Sequence = (),
-               box: str | None = None):
+               box: str | None = None, layers: Sequence[str] = ()):
     """An input source (a `driver.input.sources` spec, a recording's included) whose
-    cursor box is `cursor_box(profile, key_sets, box)` (default: `default_box(spec)`)."""
+    cursor box is `cursor_box(profile, key_sets, box)` (default: `default_box(spec)`),
+    for the layers named `layers` (`layer_name`s, the run's first first)."""
     from driver.input.sources import open_source
 
     chosen = default_box(spec) if box is None else box
-    return open_source(spec, input_config(profile, key_sets, chosen), clock)
+    return open_source(spec, input_config(profile, key_sets, chosen).with_layers(layers), clock)
 
 
 def playback_box(profile: Profile, keyframe_sets, recorded) -> tuple[np.ndarray, np.ndarray] | None:

@@ -84,20 +84,23 @@ def _run(args) -> int:
     check_timing(profile, rate_hz, args.feedback_every, args.feedback_group)
     sets = [KeyframeSet.load(k) for k in args.keys]
     make_rig(profile, sets, args.keys)  # a set that does not fit fails before the bus opens
+    names: list[str] = []
+    for path in args.keys:
+        names.append(layer_name(path, names))
     with contextlib.ExitStack() as stack:
         # Inputs first: a missing device fails before a bus or simulator is started. Each
         # keeps its cursor in the box of the keys it drives (or the profile's [cursor] box).
-        sources = [stack.enter_context(open_input(s, profile, key_sets=sets if len(specs) == 1
-                                                  else [sets[i]], box=args.box))
+        one = len(specs) == 1
+        sources = [stack.enter_context(open_input(s, profile, key_sets=sets if one
+                                                  else [sets[i]], box=args.box,
+                                                  layers=names if one else [names[i]]))
                    for i, s in enumerate(specs)]
         sources = with_quit_key(stack, sources)
         profile, bus = stack.enter_context(connected_rig(profile, sim=args.sim, say=say))
-        names: list[str] = []
         layers = []
         for i, (path, kset) in enumerate(zip(args.keys, sets, strict=True)):
             source = sources[i if len(sources) > 1 else 0]
-            names.append(layer_name(path, names))
-            layers.append(Layer(names[-1], kset, path, source,
+            layers.append(Layer(names[i], kset, path, source,
                                 specs[i if len(specs) > 1 else 0] or source.kind))
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=args.duration,
                         feedback_every=args.feedback_every, feedback_group=args.feedback_group,

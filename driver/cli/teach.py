@@ -44,7 +44,7 @@ def _run(args) -> int:
     from driver.errors import BusError
     from driver.live import torque_text
     from driver.profile import load_profile
-    from driver.session import connected_rig, open_input
+    from driver.session import connected_rig, layer_name, open_input
     from driver.stage import teach_view
     from driver.teach import ROOT, TeachSession, run_teach, taught_keys
 
@@ -62,7 +62,8 @@ def _run(args) -> int:
         check_writable(args.control, "listen on")  # the simulator's socket goes there
     # The input first: a missing device fails before a bus or simulator is started.
     with contextlib.ExitStack() as stack:
-        source = stack.enter_context(open_input(args.input, profile))
+        source = stack.enter_context(open_input(args.input, profile,
+                                                layers=[layer_name(args.keys, [])]))
         control = args.control
         if args.sim and control is None and (source.kind == "keyboard"
                                               or getattr(args, "view", None) is not None):

@@ -87,7 +87,8 @@ def _run(args) -> int:
     for path in args.keys:
         names.append(layer_name(path, names))
     with contextlib.ExitStack() as stack:
-        source = stack.enter_context(open_input(args.input, profile, key_sets=sets)) \
+        source = stack.enter_context(open_input(args.input, profile, key_sets=sets,
+                                                       layers=names)) \
             if args.input else None
         profile, bus = stack.enter_context(connected_rig(profile, sim=args.sim))
         stage = open_stage(profile, list(zip(names, args.keys, strict=True)), args, mode="view",

@@ -77,6 +77,20 @@ class InputSource:
         self.state, actions = mapping.step(self.settings, self.state, defl, buttons, dt_s, extra)
         return InputState(self.state.cursor, buttons, actions)
 
+    def _slew(self, now_s: float, target: np.ndarray, actions: tuple[str, ...]) -> InputState:
+        """The cursor moved toward `target` (in the box), at most at full speed: a source
+        that says where the cursor goes (keys, a remote control) never makes it jump.
+        After recenter or set_home the target is where the cursor is (`self.target`)."""
+        self.target = target
+        # Deflection that reaches the target this tick without overshoot, capped at full speed.
+        dt_s = min(max(now_s - self._last_s, 1e-6), mapping.MAX_STEP_S)
+        defl = np.clip((target - self.state.cursor) / (self.settings.full_speed * dt_s),
+                       -1.0, 1.0)
+        out = self._advance(now_s, defl, 0, actions)
+        if "recenter" in actions or "set_home" in actions:
+            self.target = self.state.cursor
+        return out
+
 
 class PathSource(InputSource):
     """A cursor that is a function of time; buttons still fire actions.

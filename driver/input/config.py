@@ -27,6 +27,8 @@ Example::
     [input.buttons]
     button1 = "set_key"            # set_key delete_key record estop teach recenter set_home
     "button1+button2" = "estop"    # a chord: both pressed together
+    [input.osc]                    # a table named after a source kind is that kind's own:
+    allow = ["127.0.0.1"]          # kept as written here, checked by its module when opened
 
 Every HID device gets an e-stop unless the table binds one itself: Start
 (button 10 on DirectInput gamepads) where the device has it, else buttons 1
@@ -108,6 +110,9 @@ DEFAULTS: Mapping[str, DeviceDefaults] = MappingProxyType({
         {a: ((a,), False) for a in CURSOR_AXES}), MappingProxyType({})),
     "script": DeviceDefaults("position", 0.0, 0.0, 0.5, 1.0, MappingProxyType(
         {a: ((a,), False) for a in CURSOR_AXES}), _GAMEPAD_BUTTONS, _PAD_ESTOP),
+    # a remote control sends where the cursor goes; it slews there at most this fast
+    "osc": DeviceDefaults("rate", 0.0, 0.0, 2.0, 1.0, MappingProxyType(
+        {a: ((a,), False) for a in CURSOR_AXES}), MappingProxyType({})),
 })
 
 
@@ -138,6 +143,15 @@ class InputConfig:
     buttons: Mapping[tuple[int, ...], str] | None = None
     box_min: tuple[float, float, float] = (-1.0, -1.0, -1.0)
     box_max: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    # [input.KIND] tables, as written: a source kind's own settings, checked by its module
+    tables: Mapping[str, Mapping[str, Any]] = field(default_factory=lambda: MappingProxyType({}))
+    # The layers (KEYS files' stems) the input drives, the run's first of them first; a
+    # source that is addressed by layer (osc) needs them. Empty: not told.
+    layers: tuple[str, ...] = ()
+
+    def with_layers(self, names: Iterable[str]) -> InputConfig:
+        """A copy for an input that drives the layers `names`."""
+        return replace(self, layers=tuple(names))
 
     def with_box(self, box: tuple[Iterable[float], Iterable[float]] | None) -> InputConfig:
         """A copy clamping the cursor to `box` = (min, max), e.g. `Profile.cursor_box`."""
@@ -226,8 +240,17 @@ def parse_input_config(table: Mapping[str, Any] | None, path: str | Path | None)
     def fail(key: str, message: str):
         raise ProfileError(message, path=where, key=key)
 
-    _check_keys(table, _TOP_KEYS, "input", fail)
+    _check_keys(table, _TOP_KEYS + tuple(kinds.kinds()), "input", fail)
     out: dict[str, Any] = {"path": where}
+    tables = {}
+    for name in kinds.kinds():
+        if name in table:
+            if not isinstance(table[name], dict):
+                fail(f"input.{name}", f"expected a table [input.{name}] of the {name} "
+                                      f"input's settings, got {table[name]!r}")
+            tables[name] = MappingProxyType(dict(table[name]))
+    if tables:
+        out["tables"] = MappingProxyType(tables)
     if "source" in table:
         source = _typed(table, "source", str, "input", fail)
         name, _, arg = source.partition(":")

@@ -130,16 +130,8 @@ class KeyboardSource(InputSource):
                 target[axis] += sign * step[axis] * KEYBOARD_STEP_SCALE[size]
         if keys:
             target = self._on_grid(target, step * KEYBOARD_STEP_SCALE["fine"])
-        self.target = mapping.clamp(target, self.settings)
         actions = tuple(KEY_ACTIONS[k] for k in keys if k in KEY_ACTIONS)
-        # Deflection that reaches the target this tick without overshoot, capped at full speed.
-        dt_s = min(max(now_s - self._last_s, 1e-6), mapping.MAX_STEP_S)
-        defl = np.clip((self.target - self.state.cursor) / (self.settings.full_speed * dt_s),
-                       -1.0, 1.0)
-        out = self._advance(now_s, defl, 0, actions)
-        if "recenter" in actions or "set_home" in actions:
-            self.target = self.state.cursor
-        return out
+        return self._slew(now_s, mapping.clamp(target, self.settings), actions)
 
     def _on_grid(self, target: np.ndarray, fine: np.ndarray) -> np.ndarray:
         """`target` on the fine step's grid about the box's centre, and without float

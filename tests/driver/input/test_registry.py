@@ -63,8 +63,9 @@ def test_open_source_opens_a_recording_layer_as_any_other_kind(tmp_path):
 def test_devices_watch_opens_live_kinds_only(tmp_path):
     take = _recording(tmp_path / "take.jsonl")
     with pytest.raises(InputError, match=r"^recording: replays a take, it is no live input; "
-                                         r"use spacemouse.* or script:FILE$"):
+                                         r"use spacemouse.*script:FILE") as err:
         open_source(f"recording:{take}", InputConfig(), FakeClock(0.0), live_only=True)
+    assert "recording:FILE" not in str(err.value)  # only the live kinds are offered
 
 
 @pytest.mark.parametrize("spec", ["script", "keyboard:left", "figure8:fast", "mouse"])
