@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 from pythonosc.udp_client import SimpleUDPClient
 
+from driver.cli import main
 from spatialkey.performance import read_performance, servo_key
 from tests.driver.input.test_osc import free_port, fuzz_datagrams
-from tests.e2e.conftest import FIGURE, ROOT, keyset
+from tests.e2e.conftest import FIGURE, POSES, ROOT, keyset
 
 pytestmark = pytest.mark.slow
 
@@ -102,6 +103,62 @@ def test_an_outside_client_moves_the_figure_a_layer_and_stops_it(tmp_path):
     assert perf.stop["stop"] == "estop"
     assert f"e-stop pressed on OSC on udp 127.0.0.1:{port}" in perf.stop["message"]
     assert "Traceback" not in err
+    assert [la.input for la in perf.header.layers] == [f"osc:{port}"] * 2
+    # What OSC did is a take like any other: play re-renders it through edited keys.
+    poses = dict(POSES)
+    poses["right"] = (poses["right"][0], {**poses["right"][1], "jaw": 0.0})
+    edited = tmp_path / "jaw_edited.json"
+    keyset(profile, ["jaw"], poses=poses).save(edited)
+    tracks = {}
+    for name, jaw_keys in (("same", keys[1]), ("edited", str(edited))):
+        csv_path = tmp_path / f"{name}.csv"
+        assert main(["play", str(FIGURE), keys[0], jaw_keys, str(record),
+                     "--export", str(csv_path)]) == 0
+        tracks[name] = np.loadtxt(csv_path, delimiter=",", skiprows=1)
+    assert len(tracks["same"]) == len(perf.ticks)
+    jaw_col = 1 + [s.name for s in profile.servos].index("jaw")
+    others = [c for c in range(tracks["same"].shape[1]) if c != jaw_col]
+    np.testing.assert_allclose(tracks["same"][:, others], tracks["edited"][:, others])
+    assert np.max(np.abs(tracks["same"][:, jaw_col] - tracks["edited"][:, jaw_col])) > 1.0
+
+
+def test_teach_captures_a_key_from_an_osc_pad(tmp_path):
+    import threading
+
+    from spatialkey import KeyframeSet
+
+    keys = tmp_path / "taught.json"
+    port = free_port()
+    run = subprocess.Popen(
+        [sys.executable, "-m", "driver.cli", "teach", str(FIGURE), str(keys), "--sim",
+         "--joints", "neck,jaw", "--input", f"osc:{port}"],
+        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(run.stdout), daemon=True)
+    reader.start()
+    try:
+        client = SimpleUDPClient("127.0.0.1", port)
+        until(lambda: any("(+0.250, -0.500, +0.750)" in line for line in lines),
+              lambda: client.send_message("/spatialkey/cursor", [0.25, -0.5, 0.75]),
+              process=run)
+        client.send_message("/spatialkey/action/set_key", 1.0)  # the pad's press
+        until(lambda: any(line.startswith("captured") for line in lines), lambda: None,
+              process=run)
+        run.stdin.write("q\n")
+        run.stdin.flush()
+        err = run.communicate(timeout=60)[1]
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.communicate()
+    reader.join(timeout=5)
+    assert run.returncode == 0, err
+    captured = next(line for line in lines if line.startswith("captured"))
+    assert captured.strip().endswith("at (+0.250, -0.500, +0.750)")
+    taught = KeyframeSet.load(keys)
+    assert len(taught.keys) == 1
+    assert taught.keys[0].cursor.tolist() == [0.25, -0.5, 0.75]
 
 
 def test_ten_thousand_malformed_datagrams_move_no_servo_past_its_limits(tmp_path):
