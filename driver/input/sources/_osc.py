@@ -4,7 +4,9 @@ own thread, whatever the number of layers it drives.
 The thread parses each datagram (python-osc's types and messages; bundles walked here,
 for their timetags) and keeps, per source (`Inbox`), the newest target cursor per axis,
 the actions that came since the source last collected them and whether an e-stop came.
-The loop's poll only takes those under a lock: it never waits on the socket.
+The loop's poll takes those under a lock, after handling what the socket holds itself
+if the thread is not reading (a loaded machine may not have woken it yet): it never
+waits on the socket or on the thread.
 
 Addresses (``<layer>`` is a KEYS file's stem, `driver.session.layer_name`):
 
@@ -49,9 +51,12 @@ MAX_DEPTH = 8
 MAX_AHEAD_S = 60.0
 #: Timed messages waiting at most; more are dropped.
 MAX_WAITING = 4096
+#: Datagrams a poll handles itself at most (the thread takes the rest).
+POLL_DRAINS = 16
 #: Actions kept between two polls at most (a flood of presses is not a performer).
 MAX_ACTIONS = 64
 _NUMBER_TAGS = frozenset("ifdh")
+_GET: dict = {}  # tag → python-osc's reader of it, filled at the first receiver
 
 #: Each kind of bad input, counted in `stats`, and what its report says.
 PROBLEMS = {
@@ -81,6 +86,10 @@ class OscReceiver:
     """A UDP socket bound to (host, port), read by a daemon thread until `close`."""
 
     def __init__(self, host: str, port: int, allow: Iterable[str] | None = None):
+        from pythonosc.parsing import osc_types
+
+        _GET.update(i=osc_types.get_int, f=osc_types.get_float, d=osc_types.get_double,
+                    h=osc_types.get_int64)
         self.host = host
         self.allow = None if allow is None else frozenset(_normal(a) for a in allow)
         self.stats: dict = {"reports": 0, "datagrams": 0, "skipped": 0, "ignored": 0,
@@ -88,7 +97,8 @@ class OscReceiver:
                             **dict.fromkeys(PROBLEMS, 0)}
         self.first: dict[str, str] = {}
         self.reported: set[str] = set()  # the kinds of `first` a source has reported
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the inboxes and the timed messages
+        self._reading = threading.Lock()  # the socket: the thread's, or a poll's if free
         self._routes: dict[str, tuple[Inbox, str, int | str]] = {}
         self._inboxes: list[Inbox] = []
         self._waiting: list[tuple[float, int, str, tuple]] = []  # (due, seq, address, args)
@@ -137,6 +147,13 @@ class OscReceiver:
     def collect(self, inbox: Inbox) -> tuple[list[float | None] | None, tuple[str, ...], int]:
         """(the newest target per axis, or None if none came; the actions since the last
         collect; e-stops in all), running the timed messages now due first."""
+        # What came since the thread last read, if it is not reading now: a loaded
+        # machine may not have woken it yet, and the poll must not wait for it.
+        if self._reading.acquire(blocking=False):
+            try:
+                self._drain(POLL_DRAINS)
+            finally:
+                self._reading.release()
         with self._lock:
             if self._waiting and self._waiting[0][0] <= time.monotonic():
                 self._run_due(time.monotonic())
@@ -171,17 +188,24 @@ class OscReceiver:
                 return
             if self._wake_r in ready:
                 return
-            while True:
-                try:
-                    data, sender = self._sock.recvfrom(MAX_DATAGRAM + 1)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:  # an ICMP error left on the socket, say: not the show's end
-                    break
-                try:
-                    self.handle(data, sender[0])
-                except Exception as exc:
-                    self._problem("malformed", f"{type(exc).__name__}: {exc}")
+            with self._reading:
+                self._drain(None)
+
+    def _drain(self, most: int | None) -> None:
+        """Handle the datagrams waiting on the socket (at most `most`); `_reading` held."""
+        n = 0
+        while most is None or n < most:
+            try:
+                data, sender = self._sock.recvfrom(MAX_DATAGRAM + 1)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # an ICMP error left on the socket, say: not the show's end
+                return
+            n += 1
+            try:
+                self.handle(data, sender[0])
+            except Exception as exc:
+                self._problem("malformed", f"{type(exc).__name__}: {exc}")
 
     def handle(self, data: bytes, sender: str) -> None:
         """One datagram from `sender` (an IP address)."""
@@ -218,12 +242,12 @@ class OscReceiver:
 
     def _parse(self, dgram: bytes) -> tuple[str | None, tuple]:
         """(address, numeric arguments) of a routed message, or (None, ()) counted."""
-        from pythonosc.osc_message import OscMessage
         from pythonosc.parsing import osc_types
 
         try:
             address, index = osc_types.get_string(dgram, 0)
-            tags = osc_types.get_string(dgram, index)[0] if dgram[index:] else ","
+            tags, index = (osc_types.get_string(dgram, index) if index < len(dgram)
+                           else (",", index))
         except Exception as exc:
             self._problem("malformed", f"a message: {exc}")
             return None, ()
@@ -235,12 +259,22 @@ class OscReceiver:
         if not tags.startswith(",") or not set(tags[1:]) <= _NUMBER_TAGS | {"T", "F"}:
             self._problem("type", f"{address} {tags[:16]!r}: numbers only")
             return None, ()
-        try:
-            params = tuple(OscMessage(dgram).params)
+        try:  # python-osc's readers, one per numeric tag
+            params: list = []
+            for tag in tags[1:]:
+                if tag in "TF":
+                    params.append(tag == "T")
+                else:
+                    value, index = _GET[tag](dgram, index)
+                    params.append(value)
         except Exception as exc:
             self._problem("malformed", f"{address}: {exc}")
             return None, ()
-        return address, params
+        if index != len(dgram):
+            self._problem("malformed", f"{address}: {len(dgram) - index} bytes past its "
+                                       "arguments")
+            return None, ()
+        return address, tuple(params)
 
     def _apply(self, address: str, args: tuple) -> None:
         """Run one parsed message now (the lock held)."""
