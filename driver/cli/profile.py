@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -97,7 +98,7 @@ def _run(args) -> int:
 
 
 def _new(args) -> int:
-    from driver.bringup.scan import scan
+    from driver.bringup.scan import estimate_s, scan
     from driver.bringup.skeleton import skeleton, write_skeleton
     from spatialkey.files import check_output
 
@@ -106,6 +107,9 @@ def _new(args) -> int:
                          "profile to write)")
     port, out = args.new_args
     check_output(out, force=args.force)  # before the scan's seconds, not after
+    print(f"spatialkey profile new: searching {port} takes about "
+          f"{estimate_s([port], args.protocol, args.baud):.0f} s (more for each servo found; "
+          "--protocol and --baud narrow it)", file=sys.stderr, flush=True)
     report = scan([port], args.protocol, args.baud)
     name = args.name or Path(out).stem
     text = skeleton(report.found, port, name)
