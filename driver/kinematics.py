@@ -172,6 +172,15 @@ def _pick(angle, ref, lo, hi):
 
 
 @kernel
+def twist_angle(sin_part, cos_part, ref, lo, hi):
+    """A one-axis chain's angle (rad) for the rotation m in its canonical frame, from
+    sin_part = m₂₁ − m₁₂ and cos_part = m₁₁ + m₂₂ (the twist about e1), `_pick`ed: inside
+    [lo, hi], else nearest ref. `solve`'s one-axis case; the rig's tick calls it on those
+    two sums blended directly."""
+    return _pick(math.atan2(sin_part, cos_part), ref, lo, hi)
+
+
+@kernel
 def _outside(angle, lo, hi):
     return max(0.0, lo - angle, angle - hi)
 
@@ -272,7 +281,7 @@ def solve(kind, index, sign, third_sign, r, prev, band, lo, hi, out, work):
     m = work[0]
     _canon(r, index, sign, m)
     if kind == TWIST:
-        out[0] = _pick(math.atan2(m[2, 1] - m[1, 2], m[1, 1] + m[2, 2]), prev[0], lo[0], hi[0])
+        out[0] = twist_angle(m[2, 1] - m[1, 2], m[1, 1] + m[2, 2], prev[0], lo[0], hi[0])
     elif kind == TWO_AXIS:
         out[0], out[1] = _xy(m, prev[0], prev[1], lo[0], hi[0], lo[1], hi[1], band)
     else:

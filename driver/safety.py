@@ -46,7 +46,8 @@ from driver.profile import Profile, SafetyPolicy
 from spatialkey.jit import kernel
 
 __all__ = ["MAX_STEP_DT_S", "START_TOLERANCE_DEG", "Limits", "RunningChecks",
-           "SafetyPolicy", "SafetyState", "Watchdog", "start", "step"]
+           "SafetyPolicy", "SafetyState", "Watchdog", "credited_dt_s", "ramp", "ramp_bounds",
+           "start", "step", "stepped"]
 
 #: The longest tick the speed clamp credits: 5 ticks at 100 Hz. A loop running
 #: slower than 20 Hz moves slower than max_speed_dps rather than in big steps.
@@ -121,13 +122,34 @@ def step(state: SafetyState, goal_ticks, dt_s: float) -> SafetyState:
         raise ValueError(f"Expected goal ticks for {len(lim.names)} servos, got shape {goal.shape}")
     position = np.empty_like(state.position_ticks)
     command = np.empty_like(state.command_ticks)
-    _ramp(state.position_ticks, goal, lim.low_ticks, lim.high_ticks, lim.max_speed_ticks_per_s,
-          min(max(dt_s, 0.0), MAX_STEP_DT_S), position, command)
-    return SafetyState(lim, _frozen(position), _frozen(command))
+    ramp(state.position_ticks, goal, lim.low_ticks, lim.high_ticks, lim.max_speed_ticks_per_s,
+         credited_dt_s(dt_s), position, command)
+    return stepped(lim, position, command)
+
+
+def credited_dt_s(dt_s: float) -> float:
+    """The time a step's speed clamp allows for: `dt_s`, at least 0, at most `MAX_STEP_DT_S`."""
+    return min(max(dt_s, 0.0), MAX_STEP_DT_S)
+
+
+def stepped(limits: Limits, position_ticks: np.ndarray, command_ticks: np.ndarray) -> SafetyState:
+    """The state `step` returns, from what `ramp` wrote (new arrays, frozen here): for a
+    compiled caller that runs `ramp` itself (`driver.rig.Ticker`, in the tick's kernel)."""
+    return SafetyState(limits, _frozen(position_ticks), _frozen(command_ticks))
+
+
+def ramp_bounds(limits: Limits) -> np.ndarray:
+    """(3, N) floats: `ramp`'s low, high and speed arguments (ticks, ticks/s) in one array,
+    for a compiled caller that passes them on every tick."""
+    return np.stack([limits.low_ticks, limits.high_ticks,
+                     limits.max_speed_ticks_per_s]).astype(float)
 
 
 @kernel
-def _ramp(position, goal, low, high, speed, dt_s, new_position, command):
+def ramp(position, goal, low, high, speed, dt_s, new_position, command):
+    """new_position, command (N,) ← one step from `position` towards `goal`: inside
+    [low, high], at most `speed · dt_s` (dt_s already `credited_dt_s`), a non-finite goal
+    holding. `step`'s work; `driver.rig`'s tick kernel calls it too."""
     # One compiled pass: a dozen numpy calls on arrays this small cost more than the tick.
     for i in range(len(position)):
         p = position[i]
@@ -254,5 +276,7 @@ class RunningChecks:
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
-    a.flags.writeable = False
+    # write=False, passed positionally (numpy takes it so; its stubs say keyword-only):
+    # a third of the cost of the keyword, and this runs twice a tick.
+    a.setflags(False)  # type: ignore[call-arg]
     return a

@@ -201,11 +201,19 @@ def _polar_rotation_jacobi(b, o, out, n):
 @kernel(inline="always")
 def rbf_blend(cursor, centers, mean, coefficients):
     """[|x − c_k| ..., 1, x − mean] @ coefficients (m,) for one cursor (3,): a fitted φ(r) = r
-    RBF (`spatialkey.rbf.Fitted`'s arrays) at x, written out to avoid temporaries. Compiled
-    callers share it: the set's evaluator here, the rig's tick in `driver.rig`."""
+    RBF (`spatialkey.rbf.Fitted`'s arrays) at x, in a new array (`rbf_blend_into`)."""
+    blend = np.empty(coefficients.shape[1])
+    rbf_blend_into(cursor, centers, mean, coefficients, blend)
+    return blend
+
+
+@kernel(inline="always")
+def rbf_blend_into(cursor, centers, mean, coefficients, blend):
+    """blend (m,) ← `rbf_blend`'s values, written out to avoid temporaries. Compiled
+    callers share it: the set's evaluator here, the rig's tick in `driver.rig` (which
+    blends into its own buffer, so a tick allocates nothing)."""
     n = centers.shape[0]
     m = coefficients.shape[1]
-    blend = np.empty(m)
     for c in range(m):
         blend[c] = coefficients[n, c]
     for k in range(n + 3):
@@ -218,7 +226,6 @@ def rbf_blend(cursor, centers, mean, coefficients):
             row = k + 1
         for c in range(m):
             blend[c] += f * coefficients[row, c]
-    return blend
 
 
 @kernel

@@ -274,7 +274,7 @@ def test_a_one_axis_joint_with_off_axis_keys_still_takes_the_polar_factor():
 
 
 def test_any_cursor_array_runs_the_one_compiled_kernel():
-    from driver.rig import _layer_tick
+    from driver.rig import _tick
 
     rig = Rig(FIGURE, [head_set(), arm_set()])
     cursors = np.array([[0.3, 0.1, 0.2], [-0.4, 0.5, 0.0]])
@@ -287,7 +287,7 @@ def test_any_cursor_array_runs_the_one_compiled_kernel():
                     cursors.tolist()):
         got = rig.goal_ticks(variant, previous)
         np.testing.assert_allclose(got, expected, atol=1e-5 if variant is not cursors else 0)
-    assert len(_layer_tick.signatures) == 1
+    assert len(_tick.signatures) == 1
     # Fresh arrays every tick: the caller may keep them while the next tick runs.
     first = rig.goal_ticks(cursors[0], previous)
     rig.goal_ticks(cursors[1], previous)
@@ -408,3 +408,144 @@ def test_first_refused_finds_on_a_path_what_the_tick_refuses():
                               "from the keys")
     assert rig.first_refused(0, path[[r for r in range(len(path)) if r not in refused]]) is None
     assert rig.first_refused(1, np.zeros((5, 3))) is None
+
+
+def test_ticker_step_is_goal_ticks_then_safety_step_in_one_call():
+    # The Ticker runs the rig's angles, ticks and safety's ramp in one compiled call, on
+    # tables packed from every layer: tick for tick, it is the two-step path exactly.
+    from driver import safety
+    from driver.rig import Ticker
+
+    sets = [head_set(), arm_set()]
+    rig = Rig(FIGURE, sets)
+    limits = safety.Limits.from_profile(FIGURE)
+    start = safety.start(limits, rig.zero_ticks)
+    ticker = Ticker(rig, start)
+    state, previous = start, rig.ticks_to_angles(start.position_ticks)
+    rng = np.random.default_rng(5)
+    for k in range(60):
+        cursors = rng.uniform(-1.5, 1.5, (2, 3)) if k % 7 else rng.uniform(-1, 1, 3)
+        dt_s = [0.01, 0.0, 0.2, -0.01][k % 4]  # late ticks and a clock that went back too
+        goal, previous = rig.goal_ticks(cursors, previous)
+        state = safety.step(state, goal, dt_s)
+        got = ticker.step(cursors, dt_s)
+        np.testing.assert_array_equal(got.position_ticks, state.position_ticks)
+        np.testing.assert_array_equal(got.command_ticks, state.command_ticks)
+        np.testing.assert_array_equal(ticker.previous_deg, previous)
+        assert got.command_ticks.dtype == np.int64 and not got.command_ticks.flags.writeable
+        assert not got.position_ticks.flags.writeable and got.limits is limits
+    # A refused cursor changes nothing: the next tick goes on from the same state.
+    before, angles = ticker.state, ticker.previous_deg
+    with pytest.raises(KeyframeError, match=r"^keyframe set 1 of 2 .*cursor \[0.0, nan, 0.0\] "
+                                            "is not finite"):
+        ticker.step([[0.1, 0.2, 0.3], [0.0, np.nan, 0.0]], 0.01)
+    assert ticker.state is before
+    np.testing.assert_array_equal(ticker.previous_deg, angles)
+    ticker.touch([0.9, 0.9, 0.9])  # thrown away
+    assert ticker.state is before
+    np.testing.assert_array_equal(ticker.previous_deg, angles)
+
+
+def test_the_ticks_kernel_allocates_nothing():
+    # Its blend, rotations and kinematics work in the ticker's (or the call's) own buffer:
+    # the compiled code allocates nothing a tick (numba counts its allocations only when
+    # started so, hence the child process). Before, each layer's call allocated six arrays.
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(f"""
+        import numba
+        import numpy as np
+        from numba.core.runtime import rtsys
+        from driver import safety
+        from driver.profile import load_profile
+        from driver.rig import Rig, Ticker
+        from tests.driver.test_rig import arm_set, head_set
+        figure = load_profile({str(SHIPPED / "dxl_figure.toml")!r})
+        rig = Rig(figure, [head_set(), arm_set()])
+        ticker = Ticker(rig, safety.start(safety.Limits.from_profile(figure), rig.zero_ticks))
+        cursors = np.array([[0.3, 0.1, 0.2], [-0.4, 0.5, 0.0]])
+        @numba.njit
+        def nothing(a, b, c, d, e, f, g, h):  # the tick kernel's eight array arguments
+            pass
+
+        def allocations(call):
+            call()
+            before = rtsys.get_allocation_stats().alloc
+            for _ in range(20):
+                call()
+            return rtsys.get_allocation_stats().alloc - before
+
+        a = np.zeros(3)
+        # Passing an array in costs numba one allocation (its wrapper); nothing else may.
+        print(allocations(lambda: nothing(a, a, a, a, a, a, a, a)),
+              allocations(lambda: ticker.step(cursors, 0.01)),
+              allocations(lambda: rig.goal_ticks(cursors, ticker.previous_deg)))
+    """)
+    root = Path(__file__).resolve().parents[2]
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=root, timeout=600,
+                          env=dict(os.environ, NUMBA_NRT_STATS="1", PYTHONPATH=str(root)))
+    assert done.returncode == 0, done.stderr[-3000:]
+    passing, step, goal_ticks = map(int, done.stdout.split())
+    assert step == goal_ticks == passing, done.stdout
+
+
+@pytest.mark.parametrize("axis", ["x", "y", "z"])
+def test_one_axis_joints_blend_their_twist_and_match_the_reference(axis, tmp_path):
+    # A one-axis joint whose keys all turn about its axis blends only the two sums its
+    # twist is read from; keys far apart (up to ±165°, across ±180 between them) and
+    # cursors beyond the keys give the reference's angles, and each key exactly.
+    from driver.bench._synthetic import profile_text
+
+    path = tmp_path / "twist.toml"
+    path.write_text(profile_text([axis, "zy" if axis != "z" else "xy"]))
+    profile = load_profile(path)
+    rng = np.random.default_rng(ord(axis))
+    keys = KeyframeSet(("j0", "j1"))
+    twists = [0.0, 165.0, -165.0, 90.0, -120.0, 30.0]
+    for k, twist in enumerate(twists):
+        keys = keys.add(f"k{k}", rng.uniform(-1, 1, 3), {
+            "j0": joint_rotation(axis, [twist]),
+            "j1": joint_rotation(profile.joint("j1").axes, rng.uniform(-60, 60, 2))})
+    rig = Rig(profile, [keys])
+    limits = rig.limits_deg(profile.joint("j0").servos)
+    for k, twist in zip(keys.keys, twists, strict=True):
+        assert rig.angles_deg(k.cursor, np.zeros(3))[0] == pytest.approx(twist, abs=1e-9)
+    for cursor in rng.uniform(-2, 2, (30, 3)):
+        pose = keys.pose_at(cursor, compiled=False)
+        expected = servo_angles_deg(axis, pose.rotations[0], [0.0], limits)
+        np.testing.assert_allclose(rig.angles_deg(cursor, np.zeros(3))[:1], expected,
+                                   atol=1e-9)
+
+
+def test_the_ticks_polar_factor_on_identity_half_turns_and_reflected_blends():
+    # Keys at I, a half turn about x and one about y: blends between them are reflections
+    # (det < 0) over much of the triangle, near-degenerate on its edges, and I at a key.
+    # Every tick solves the reference's nearest rotation (SVD, pose_at(compiled=False)).
+    half_x, half_y = joint_rotation("x", [180.0]), joint_rotation("y", [180.0])
+    keys = (KeyframeSet(("neck",)).add("rest", [0, 0, 0], {"neck": np.eye(3)})
+            .add("x", [1, 0, 0], {"neck": half_x}).add("y", [0, 1, 0], {"neck": half_y}))
+    rig = Rig(FIGURE, [keys])
+    neck = [rig.index[s] for s in FIGURE.joint("neck").servos]
+    previous = np.zeros(9)
+    np.testing.assert_allclose(rig.angles_deg([0, 0, 0], previous), np.zeros(9), atol=1e-12)
+    rng = np.random.default_rng(9)
+    reflected = 0
+    for cursor in [*rng.uniform(-0.2, 1.2, (40, 2)), [0.3, 0.45], [0.5, 0.0]]:
+        cursor = [*cursor, 0.0]
+        w = keys.key_weights(cursor)
+        blend = w[0] * np.eye(3) + w[1] * half_x + w[2] * half_y
+        s = np.linalg.svd(blend, compute_uv=False)
+        if s[1] + np.sign(np.linalg.det(blend)) * s[2] < 1e-6 * s[0]:
+            continue  # the nearest rotation is not unique there: nothing to compare
+        reflected += np.linalg.det(blend) < 0
+        pose = keys.pose_at(cursor, compiled=False)
+        expected = servo_angles_deg("zy", pose.rotations[0], previous[neck],
+                                    rig.limits_deg(FIGURE.joint("neck").servos))
+        got = rig.angles_deg(cursor, previous)[neck]
+        np.testing.assert_allclose(joint_rotation("zy", got), joint_rotation("zy", expected),
+                                   atol=1e-9)
+    assert reflected >= 5

@@ -93,12 +93,12 @@ def test_the_cache_key_covers_the_modules_a_kernel_reaches():
     from driver import rig
     from spatialkey import jit
 
-    reached = jit._reached_modules(rig._layer_tick.py_func, set())
-    assert {"driver.rig", "driver.kinematics", "spatialkey.fast"} <= reached
+    reached = jit._reached_modules(rig._tick.py_func, set())
+    assert {"driver.rig", "driver.kinematics", "driver.safety", "spatialkey.fast"} <= reached
     # safety's ramp reaches nothing else of the project: its key is its own module's.
     from driver import safety
 
-    assert jit._reached_modules(safety._ramp.py_func, set()) == {"driver.safety"}
+    assert jit._reached_modules(safety.ramp.py_func, set()) == {"driver.safety"}
 
 
 @pytest.mark.slow
@@ -125,7 +125,7 @@ def test_with_no_writable_cache_location_the_rig_still_compiles_and_runs(tmp_pat
         r = rig.Rig(load_profile({str(FIGURE)!r}), [KeyframeSet.load({str(FIGURE_KEYS)!r})])
         ticks, _ = r.goal_ticks([0.3, 0.2, 0.1], np.zeros(len(r.servo_names)))
         assert np.all(np.isfinite(ticks))
-        assert jit.cache_location(rig._layer_tick) is None and jit.UNCACHED
+        assert jit.cache_location(rig._tick) is None and jit.UNCACHED
         print("ok")
     """, env, cwd=tmp_path, path=[tmp_path])
     assert done.stdout.strip() == "ok"
@@ -149,7 +149,7 @@ def test_no_cursor_type_compiles_another_signature(make):
     keys = KeyframeSet.load(FIGURE_KEYS)
     evaluator = keys.compile()
     the_rig = rig.Rig(load_profile(FIGURE), [keys])
-    kernels = (fast._evaluate, rig._layer_tick, kinematics.solve, safety._ramp)
+    kernels = (fast._evaluate, rig._tick, kinematics.solve, safety.ramp)
     before = [jit.signatures(k) for k in kernels]
     cursor = make([0.5, -0.25, 0.0])
     evaluator(cursor)
@@ -311,7 +311,7 @@ def test_a_rig_command_runs_uncached_on_a_full_disk_and_mends_a_damaged_cache(tm
                      ], done.stderr
     # With room, the run saves the cache; a data file cut off afterwards is compiled again.
     _perform(env)
-    (tick,) = cache.rglob("rig._layer_tick-*.nbc")
+    (tick,) = cache.rglob("rig._tick-*.nbc")
     tick.write_bytes(tick.read_bytes()[:100])
     done = _perform(env)
     lines = [line for line in done.stderr.splitlines() if "cache" in line]
