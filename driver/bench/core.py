@@ -14,6 +14,10 @@ Three ways, measured in the same run on the same key set and cursors:
 
 The key rotations are random in SO(3), which is harder on the fast path than
 a real figure (its blends are far from orthogonal and sometimes reflected).
+The second headline is the whole tick, cursor → servo ticks (`whole_tick_us`,
+the rig section's headline from `driver.bench.rig.tick_figures`: `Ticker.step`
+on a 20-joint, 35-servo synthetic rig of 32 keys, against the pose alone on the
+same keys), with the same 10 µs goal.
 Each figure is the median over rounds of the mean over a batch of calls,
 after a warm-up (`driver.bench._timing`). Also reported: how far the "paper" and "gram-schmidt"
 orthonormalisations land from the nearest rotation on this key set.
@@ -84,7 +88,14 @@ def run(quick: bool = False) -> dict:
         return float(np.median(np.linalg.norm(orthonormalize(blends, method) - nearest,
                                               axis=(1, 2))))
 
+    from driver.bench.rig import tick_figures
+
+    whole = tick_figures(quick)
     return {
+        "whole_tick_us": whole["full_tick_us"],
+        "whole_tick_pose_us": whole["pose_only_us"],
+        "whole_tick_ratio": whole["ratio"],
+        "whole_tick_servos": whole["servos"],
         "tick_us": tick_us,
         "baseline_us": baseline_us,
         "ratio": baseline_us / tick_us,
@@ -101,12 +112,13 @@ def run(quick: bool = False) -> dict:
 
 def headline(f: dict):
     from driver.bench import Headline, at_most, detail
+    from driver.bench.rig import GOAL_SOURCE, GOAL_US, tick_headline
 
-    return Headline(
+    pose = Headline(
         f"pose compute, compiled ({f['keys']} keys, {f['joints']} joints)", f["tick_us"], "µs",
         baseline=f["baseline_us"], baseline_name="scipy RBFInterpolator + SVD per joint",
         ratio=f["ratio"], ratio_name="× faster than the baseline",
-        goal=at_most(10.0, source="a small share of a 20-servo SYNC_WRITE's 285 µs at 4 Mbps"),
+        goal=at_most(GOAL_US, source=GOAL_SOURCE),
         details=[
             detail("KeyframeSet.pose_at, the public API", f["pose_at_us"], "µs"),
             detail("  pose_at(compiled=False), the numpy reference", f["reference_us"], "µs"),
@@ -114,3 +126,8 @@ def headline(f: dict):
             detail("'paper' / 'gram-schmidt' median distance to nearest rotation",
                    f"{f['paper_median_dist']:.2g} / {f['gram_schmidt_median_dist']:.2g}"),
         ])
+    whole = tick_headline({"servos": f["whole_tick_servos"], "keys": f["keys"],
+                           "joints": f["joints"], "full_tick_us": f["whole_tick_us"],
+                           "pose_only_us": f["whole_tick_pose_us"],
+                           "ratio": f["whole_tick_ratio"]})
+    return [pose, whole]
