@@ -1,9 +1,10 @@
 """The live loop: input → cursor → pose → servo goals → safety → one sync write per bus.
 
-Owns the loop's timing (a fixed rate, or as fast as the bus allows), its tick
-statistics, the stop conditions (duration, end of a scripted input, Ctrl-C,
-e-stop, a stall, a servo hardware error, a vanished port or device) and the
-torque policy applied at the stop (`SafetyPolicy.action_for`). The tick math
+Owns the loop's run: a fixed rate or as fast as the bus allows (paced by
+`driver.pacing`, counted by `driver.tickstats`), the stop conditions (duration,
+end of a scripted input, Ctrl-C, e-stop, a stall, a servo hardware error, a
+vanished port or device) and the torque policy applied at the stop
+(`SafetyPolicy.action_for`). The tick math
 is `driver.rig.Rig` and `driver.safety`; the I/O is a `driver.bus.RigBus`, the
 input sources and an optional `spatialkey.performance.PerformanceWriter`.
 
@@ -30,6 +31,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -42,6 +44,7 @@ from driver.errors import (
     ServoFaultError,
     ServoTimeoutError,
 )
+from driver.pacing import LEAD_MIN_S, MAX_OVERSLEEP_S, Pacer, wait_until
 from driver.rig import Rig, Ticker
 from driver.status import (
     LayerStatus,
@@ -51,6 +54,7 @@ from driver.status import (
     nearest_weights,
     outside_keys,
 )
+from driver.tickstats import STATS_WINDOW, TickStats, Timing, write_jitter_ms
 from spatialkey.performance import servo_key
 
 if TYPE_CHECKING:
@@ -58,18 +62,17 @@ if TYPE_CHECKING:
     from driver.profile import Profile
     from spatialkey import KeyframeSet
 
-#: Tick statistics cover the last this many ticks (11 minutes at 100 Hz).
-STATS_WINDOW = 1 << 16
-#: Smallest head start a tick gets on the wire becoming free (see `Pacer`).
-LEAD_MIN_S = 50e-6
 #: Feedback reads a servo may miss in a row (its retries spent) before the run stops.
 FEEDBACK_MISSES_ALLOWED = 2
-#: A wake-up later than this is a scheduling hiccup, not the sleep's usual overshoot.
-MAX_OVERSLEEP_S = 0.5e-3
 #: How long a one-off message (a key that does nothing here) stays on the status line.
 FLASH_S = 4.0
 #: The message of a run ended by the input's quit key (q): an interrupt, as Ctrl-C is.
 QUIT_MESSAGE = "q pressed"
+
+__all__ = [  # with the tick statistics and pacing, where the loop's users find them
+    "LEAD_MIN_S", "MAX_OVERSLEEP_S", "STATS_WINDOW", "Layer", "LiveLoop", "Pacer",
+    "RunResult", "TickStats", "Timing", "check_timing", "make_rig", "result_torque_text",
+    "torque_text", "unreached", "where", "write_jitter_ms"]
 #: What keys of teach's, or a record key with no takes, say when pressed in a performance.
 IDLE_ACTIONS = {
     "set_key": "space/Enter capture keys in spatialkey teach, not here",
@@ -94,19 +97,6 @@ class Layer:
     keys_path: str
     source: CursorSource  # poll(now_s) -> InputState
     input_spec: str
-
-
-@dataclass(frozen=True)
-class Timing:
-    rate_hz: float  # ticks per second achieved
-    tick_p50_ms: float  # time from a tick's start to the end of its bus traffic
-    tick_p99_ms: float
-    jitter_p99_ms: float  # |tick interval − nominal interval|, 99th percentile
-    # At a fixed rate: each tick's goal write handed to the port, against the tick's slot
-    # on the rate's grid, less the median of that (the steady compute before a write);
-    # |…| at the 99th percentile. 0 at ``max`` (no schedule). See `TickStats`.
-    write_jitter_p99_ms: float = 0.0
-    fixed_rate: bool = False  # a rate's grid to be late against: write jitter means something
 
 
 @dataclass(frozen=True)
@@ -157,82 +147,6 @@ class TorqueOutcome:
                 + tuple(self.hold_failed))
 
 
-class TickStats:
-    """Tick start times and busy times in a ring buffer; summaries on demand.
-
-    Jitter is the deviation of each tick interval from its nominal length: the
-    period at a fixed rate; at ``max`` rate the median interval of the same kind
-    (ending in a tick that collects a feedback read, or not), since the interval
-    that holds a read's wire time is meant to be longer by it.
-
-    Write jitter (fixed rate only) is what the servos' timing sees: ``due_s`` is the
-    tick's slot on the rate's grid (t0 + k·period, moved on only when the loop falls a
-    whole period behind and drops a tick), ``write_s`` when its goal write was handed
-    to the port; the jitter is |(write − due) − median(write − due)|. An interval
-    figure would count one late tick twice (the interval before it and the one after).
-    """
-
-    def __init__(self, period_s: float | None, window: int = STATS_WINDOW):
-        self.period_s = period_s
-        self._start = np.zeros(window)
-        self._busy = np.zeros(window)
-        self._read = np.zeros(window, dtype=bool)
-        self._due = np.full(window, np.nan)
-        self._write = np.full(window, np.nan)
-        self.count = 0
-
-    def add(self, start_s: float, busy_s: float, read: bool, due_s: float = np.nan,
-            write_s: float = np.nan) -> None:
-        i = self.count % len(self._start)
-        self._start[i], self._busy[i], self._read[i] = start_s, busy_s, read
-        self._due[i], self._write[i] = due_s, write_s
-        self.count += 1
-
-    def schedule(self) -> tuple[np.ndarray, np.ndarray]:
-        """(due, write) times of the ticks in the window, oldest first (NaN where unknown)."""
-        return self._ordered(self._due), self._ordered(self._write)
-
-    def _ordered(self, a: np.ndarray) -> np.ndarray:
-        n = len(a)
-        if self.count <= n:
-            return a[: self.count]
-        i = self.count % n
-        return np.concatenate([a[i:], a[:i]])
-
-    def summary(self) -> Timing:
-        if self.count < 2:
-            busy = self._busy[: self.count] * 1e3
-            p = float(busy[0]) if self.count else 0.0
-            return Timing(0.0, p, p, 0.0, fixed_rate=self.period_s is not None)
-        start, busy = self._ordered(self._start), self._ordered(self._busy) * 1e3
-        read = self._ordered(self._read)
-        interval = np.diff(start)
-        rate = len(interval) / (start[-1] - start[0]) if start[-1] > start[0] else 0.0
-        if self.period_s is not None:
-            deviation = interval - self.period_s
-        else:
-            before_read = read[1:]  # interval k ends at tick k + 1, which may collect a read
-            deviation = np.empty_like(interval)
-            for kind in (True, False):
-                sel = before_read == kind
-                if sel.any():
-                    deviation[sel] = interval[sel] - np.median(interval[sel])
-        p50, p99 = np.percentile(busy, [50, 99])
-        return Timing(float(rate), float(p50), float(p99),
-                      float(np.percentile(np.abs(deviation), 99) * 1e3),
-                      write_jitter_ms(*self.schedule()), self.period_s is not None)
-
-
-def write_jitter_ms(due_s: np.ndarray, write_s: np.ndarray, q: float = 99.0) -> float:
-    """The `q`th percentile of |(write − due) − median(write − due)| in ms, over the ticks
-    that have both (0.0 if none): `TickStats`'s write jitter, for any clock's writes."""
-    late = np.asarray(write_s) - np.asarray(due_s)
-    late = late[np.isfinite(late)]
-    if not len(late):
-        return 0.0
-    return float(np.percentile(np.abs(late - np.median(late)), q) * 1e3)
-
-
 def make_rig(profile: Profile, keyframe_sets, keys_paths) -> Rig:
     """The tick math for these layers, each set named by its file: in a set that does not
     fit the profile, and in the refusal of a cursor out of a set's reach."""
@@ -255,62 +169,6 @@ def make_rig(profile: Profile, keyframe_sets, keys_paths) -> Rig:
                                 "reaches further than these keys allow; spread the keys' "
                                 "cursors over more of it, or shrink the box", path=str(path))
     return Rig(profile, keyframe_sets, sources=keys_paths)
-
-
-class Pacer:
-    """When the next tick may start: on schedule at a fixed rate, and never before the
-    wire can take its write, less a head start; and when a feedback read's request
-    goes out, so that its replies end as the tick that collects them starts.
-
-    The OS takes a write's bytes at once, but the wire carries them for `write_wire_s`;
-    a loop that wrote faster would only build a queue in the adapter (latency, and
-    stale goals). The head start is the time a tick takes to get to its write plus
-    how late sleeps wake, both running means, so the write meets the wire as it
-    frees: at ``max`` the wire stays full with no backlog. Pure: times go in.
-    """
-
-    def __init__(self, period_s: float | None, write_wire_s: float, t0_s: float):
-        self.period_s, self.write_wire_s = period_s, write_wire_s
-        self.next_s = self.wire_free_s = t0_s
-        self.compute_s = self.oversleep_s = 0.0
-
-    def wrote(self, ready_s: float, write_s: float, learn: bool = True) -> None:
-        """A tick that could start computing at `ready_s` handed its write over at `write_s`
-        (`learn`: its compute time is typical; not so for one that waited for a read)."""
-        self.wire_free_s = max(self.wire_free_s, write_s) + self.write_wire_s
-        if learn:
-            self.compute_s += 0.1 * (write_s - ready_s - self.compute_s)
-
-    def reading(self, now_s: float, read_wire_s: float) -> None:
-        """A read's request went out at `now_s`: the wire is the servos' for `read_wire_s`."""
-        self.wire_free_s = max(self.wire_free_s, now_s) + read_wire_s
-
-    def idle(self, now_s: float) -> None:
-        """Every reply of a read is in: nothing is on the wire."""
-        self.wire_free_s = now_s
-
-    def _lead_s(self) -> float:
-        return max(LEAD_MIN_S, 1.5 * self.compute_s) + self.oversleep_s
-
-    def read_start(self, now_s: float, read_wire_s: float) -> float:
-        """When to send a read of `read_wire_s` for the next tick: at once at ``max``; at a
-        fixed rate so that its replies end just before that tick's write."""
-        if self.period_s is None:
-            return now_s
-        due_s = max(self.next_s + self.period_s, self.wire_free_s - self._lead_s())
-        return due_s - read_wire_s
-
-    def next_start(self, now_s: float) -> float:
-        start_s = self.wire_free_s - self._lead_s()
-        if self.period_s is None:
-            return start_s
-        self.next_s += self.period_s
-        if self.next_s < now_s - self.period_s:
-            self.next_s = now_s  # too far behind: drop ticks, never burst
-        return max(self.next_s, start_s)
-
-    def woke(self, late_s: float) -> None:
-        self.oversleep_s += 0.1 * (min(late_s, MAX_OVERSLEEP_S) - self.oversleep_s)
 
 
 @contextlib.contextmanager
@@ -412,6 +270,7 @@ class LiveLoop:
         self._take_saved = ""
         self.takes, self.take, self.take_count, self.take_t0_s = takes, None, 0, 0.0
         self.clock, self.sleep = clock, sleep
+        self._wait_until = partial(wait_until, clock, sleep)
         self.names = self.rig.servo_names
         self.keys = tuple(servo_key(s.bus, s.id) for s in profile.servos)
         self.limits = safety.Limits.from_profile(profile)
@@ -687,21 +546,6 @@ class LiveLoop:
             self._take_saved = (f"take {self.take_count} saved to {self.take.path} "
                                 f"({length_s:.1f} s, {self.take_ticks} ticks)")
             self.take, self.take_ticks = None, 0
-
-    def _wait_until(self, deadline_s: float) -> float:
-        """Sleep until `deadline_s`; returns how late it woke (0 if it did not sleep).
-
-        No spinning: on a machine shared with the simulator (or other work), a spin
-        takes the CPU the far end needs to answer, which costs more than it saves; and
-        at real-time priority (`driver.realtime`) the loop must block to be safe. It
-        is not needed either: at SCHED_FIFO a sleep wakes late by 0.1 ms at p99 (load 8,
-        200 Hz; a spin for the last 50 µs made that 0.03 ms), well inside the 0.5 ms the
-        loop's write jitter is held to."""
-        left_s = deadline_s - self.clock()
-        if left_s <= 0:
-            return 0.0
-        self.sleep(left_s)
-        return max(0.0, self.clock() - deadline_s)
 
     def _finish_feedback(self) -> dict | None:
         """The feedback `_begin_feedback` asked for, by servo name, or None for a read some

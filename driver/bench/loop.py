@@ -6,7 +6,7 @@ Each figure is the best of 3 interleaved runs (the machine is shared and noisy).
   the loop rate achieved against the wire-limited rate, which is the ticks run
   divided by the simulator's own wire time for them (every byte at 10 bits,
   replies, return delays), so ``ratio`` is the share of the run the wire was
-  busy. Also the p99 tick jitter (`driver.live.TickStats`).
+  busy. Also the p99 tick jitter (`driver.tickstats.TickStats`).
   The wire-limited rate is what a host that left the line idle for no time at
   all would reach with this traffic: every goal write, every feedback read
   (request, Return Delay Time, replies) back to back, as the simulator's wire
@@ -31,7 +31,7 @@ Each figure is the best of 3 interleaved runs (the machine is shared and noisy).
   takes 4.3 ms, which with the 1.1 ms write does not fit a 5 ms period), each
   with the loop at its default priority (``auto``: real-time where permitted,
   `driver.realtime`) and, in the same rounds, at ``normal``. The jitter is
-  `driver.live.TickStats`'s write jitter: each tick's SYNC_WRITE handed to the
+  `driver.tickstats.TickStats`'s write jitter: each tick's SYNC_WRITE handed to the
   port, against the tick's slot on the 200 Hz grid, |(write − slot) − median|
   at p99 (the median is the steady compute before the write, not jitter). It
   holds all the loop does: its wake-up, its input poll and compute, and on a
@@ -164,8 +164,9 @@ def _run_fixed(profile: Profile, keys, duration_s: float, priority: str) -> dict
     from driver.bench._wiretap import TappedBus
     from driver.bus import RigBus
     from driver.input import open_source
-    from driver.live import Layer, LiveLoop, write_jitter_ms
+    from driver.live import Layer, LiveLoop
     from driver.session import input_config
+    from driver.tickstats import write_jitter_ms
 
     servos = {s.id: s.model for s in profile.servos}
     with TappedBus("dynamixel2", servos, baudrate=BAUDRATE, name="body") as sim, \

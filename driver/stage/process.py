@@ -120,7 +120,7 @@ class StageProcess:
                  port: int = 0,
                  boxes=None, rate_hz: float | None = None, sim_control: str | None = None,
                  tracks=None, ring: int | None = None, light: bool = True):
-        from driver.live import STATS_WINDOW
+        from driver.tickstats import STATS_WINDOW
 
         self.profile, self.mode = profile, mode
         self.layers = [(name, str(path)) for name, path in layers]

@@ -663,8 +663,8 @@ class Stage:
 
 
 def _timing_text(frame: Frame, target_rate_hz) -> str:
-    """The panel's rate and tick times (`driver.live.TickStats.summary` over the ring)."""
-    from driver.live import TickStats
+    """The panel's rate and tick times (`driver.tickstats.TickStats.summary` over the ring)."""
+    from driver.tickstats import TickStats
 
     if frame.count < 2:
         return ""

@@ -46,7 +46,7 @@ class Frame:
     note: str
     cursors: np.ndarray  # (L, 3)
     servo: dict  # field of SERVO_FIELDS -> (N,) float
-    start_s: np.ndarray  # tick stats ring, as `driver.live.TickStats` keeps it
+    start_s: np.ndarray  # tick stats ring, as `driver.tickstats.TickStats` keeps it
     busy_s: np.ndarray
     read: np.ndarray
     count: int  # ticks added to the ring
