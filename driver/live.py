@@ -4,9 +4,10 @@ Owns the loop's run: a fixed rate or as fast as the bus allows (paced by
 `driver.pacing`, counted by `driver.tickstats`), the stop conditions (duration,
 end of a scripted input, Ctrl-C, e-stop, a stall, a servo hardware error, a
 vanished port or device) and the torque policy applied at the stop
-(`SafetyPolicy.action_for`). The tick math
-is `driver.rig.Rig` and `driver.safety`; the I/O is a `driver.bus.RigBus`, the
-input sources and an optional `spatialkey.performance.PerformanceWriter`.
+(`SafetyPolicy.action_for`). The tick math is `driver.rig.Rig` and
+`driver.safety`; the I/O is a `driver.bus.RigBus` and the input sources. What
+watches the run (the recorder, the takes, the status panel, the stage) is an
+observer of each tick and of the stop (`driver.observers`), given to the loop.
 
 Layered performance: each `Layer` is a keyframe set covering some joints, with
 its own input (a device, a script, or a recording being replayed). `Rig`
@@ -44,86 +45,25 @@ from driver.errors import (
     ServoFaultError,
     ServoTimeoutError,
 )
+from driver.observers import LoopObserver, RunInfo, Stop, Tick, observer_lists
 from driver.pacing import LEAD_MIN_S, MAX_OVERSLEEP_S, Pacer, wait_until
 from driver.rig import Rig, Ticker
-from driver.status import (
-    LayerStatus,
-    ServoStatus,
-    Snapshot,
-    StatusView,
-    nearest_weights,
-    outside_keys,
-)
+from driver.run import Layer, RunResult
 from driver.tickstats import STATS_WINDOW, TickStats, Timing, write_jitter_ms
 from spatialkey.performance import servo_key
 
 if TYPE_CHECKING:
-    from driver.input.base import CursorSource
     from driver.profile import Profile
-    from spatialkey import KeyframeSet
 
 #: Feedback reads a servo may miss in a row (its retries spent) before the run stops.
 FEEDBACK_MISSES_ALLOWED = 2
-#: How long a one-off message (a key that does nothing here) stays on the status line.
-FLASH_S = 4.0
 #: The message of a run ended by the input's quit key (q): an interrupt, as Ctrl-C is.
 QUIT_MESSAGE = "q pressed"
 
-__all__ = [  # with the tick statistics and pacing, where the loop's users find them
+__all__ = [  # with the run's data, tick statistics and pacing, where its users find them
     "LEAD_MIN_S", "MAX_OVERSLEEP_S", "STATS_WINDOW", "Layer", "LiveLoop", "Pacer",
     "RunResult", "TickStats", "Timing", "check_timing", "make_rig", "result_torque_text",
     "torque_text", "unreached", "where", "write_jitter_ms"]
-#: What keys of teach's, or a record key with no takes, say when pressed in a performance.
-IDLE_ACTIONS = {
-    "set_key": "space/Enter capture keys in spatialkey teach, not here",
-    "delete_key": "Delete deletes keys in spatialkey teach, not here",
-    "undo": "u undoes edits in spatialkey teach, not here",
-    "move_key": "m moves keys in spatialkey teach, not here",
-    "list_keys": "l lists keys in spatialkey teach (or: spatialkey keys KEYFILE)",
-    "where": "w says where the cursor is in spatialkey teach; here the status line shows it",
-    "teach": "t: teaching is spatialkey teach, not here",
-    "record": "r records takes only with --takes OUT: nothing recorded",
-    **dict.fromkeys(("pose_prev", "pose_next", "pose_minus", "pose_plus", "pose_minus10",
-                     "pose_plus10"), "[ ] , . < > move simulated servos in teach --sim, not here"),
-}
-
-
-@dataclass(frozen=True)
-class Layer:
-    """One keyframe set of a performance and the input that drives its cursor."""
-
-    name: str
-    keys: KeyframeSet
-    keys_path: str
-    source: CursorSource  # poll(now_s) -> InputState
-    input_spec: str
-
-
-@dataclass(frozen=True)
-class RunResult:
-    event: str  # one of driver.events.EVENTS (each explained there)
-    message: str
-    # What the policy did at the stop: "hold" or "torque_off"; "none" when the run stopped
-    # before it switched torque on and the policy is hold (nothing held, nothing sent).
-    action: str
-    ticks: int
-    duration_s: float
-    timing: Timing
-    max_tracking_error_deg: float | None  # |command − present| over feedback ticks
-    # Servos (names) the torque policy could not confirm: torque off sent but not read back
-    # off (absent, their port gone, or read back on); or, holding after a start that failed
-    # part way, torque on not confirmed. The message names them too, with bus and id.
-    torque_off_failed: tuple[str, ...] = ()
-    # The stop signal that arrived during the run (SIGINT, SIGTERM, SIGHUP), if one did:
-    # the command's exit status is 128 + it (`driver.signals.exit_status`).
-    signal: int | None = None
-    # The loop thread's scheduling: "realtime", "nice" or "normal" (`driver.realtime`).
-    priority: str = "normal"
-    # The servos the stop was about (`driver.events.OFFENDING`: outside their limits, not
-    # tracking, a hardware error), switched off whatever `action` says of the rest.
-    offending: tuple[str, ...] = ()
-    # Servos torque off went to (the policy's, or the offending ones) read back off.
-    torque_off_read: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -228,8 +168,9 @@ class LiveLoop:
     ``feedback_group`` servos are read each time, in turn (default: all): a read
     holds the bus, so smaller groups bound how long an input waits for the wire,
     at the cost of each servo's feedback being that many reads older.
-    ``recorder`` records the whole run; ``takes(n)`` makes the writer of take n,
-    started and stopped by the input's ``record`` button (times from the take's start).
+    ``observers`` watch the run (`driver.observers.LoopObserver`: the recorder, the
+    takes, the status panel, the stage), each told of the start, of each tick and of
+    the stop, in the order given.
     ``clock`` is a monotonic clock in seconds and ``sleep`` its matching sleep;
     both are injectable so tests can stall the loop in simulated time.
     ``priority`` is the loop thread's scheduling for the run (`driver.realtime`:
@@ -239,10 +180,8 @@ class LiveLoop:
 
     def __init__(self, profile: Profile, bus, layers: Sequence[Layer], *, rate_hz: float | None = 100.0,
                  duration_s: float | None = None, feedback_every: int | None = None,
-                 feedback_group: int | None = None, recorder=None,
-                 takes: Callable[[int], object] | None = None,
-                 status: StatusView | None = None, note: str | Callable[[], str] = "",
-                 legend: str = "", clock: Callable[[], float] = time.monotonic,
+                 feedback_group: int | None = None, observers: Sequence[LoopObserver] = (),
+                 clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep, priority: str = "auto",
                  announce: Callable[[str], None] | None = None):
         if not layers:
@@ -263,12 +202,7 @@ class LiveLoop:
             raise ValueError(f"feedback group must be at least 1 servo, got {feedback_group}")
         self.feedback_groups = [profile.servos[i:i + group]
                                 for i in range(0, len(profile.servos), group)]
-        self.recorder, self.status, self.note = recorder, status or StatusView("off"), note
-        self.legend = legend  # the keys and how to stop, shown under the status
-        self.flash, self.flash_until_s = "", -1.0  # a one-off message, until then
-        self.take_ticks = 0
-        self._take_saved = ""
-        self.takes, self.take, self.take_count, self.take_t0_s = takes, None, 0, 0.0
+        self.observers = tuple(observers)
         self.clock, self.sleep = clock, sleep
         self._wait_until = partial(wait_until, clock, sleep)
         self.names = self.rig.servo_names
@@ -298,14 +232,16 @@ class LiveLoop:
         self.max_tracking_error_deg: float | None = None
         self.t_s = 0.0
         self.ticks = 0
-        self.stage = None  # a driver.stage LoopPublisher: the latest state, O(1) a tick
+        # What the observers are handed each tick: one record, its arrays the loop's own.
+        self.tick = Tick(self.keys, self.cursors, [0] * len(self.layers), self.command_ticks,
+                         self.goal_at_read_ticks, self.feedback, self.stats)
 
     # --- the run -----------------------------------------------------------------------
 
     def run(self) -> RunResult:
-        """Run until a stop, apply the torque policy, close the recordings with their stop
-        line, show the final status; the result. A bug or a failing host (a full disk)
-        ends the run the same way, then is raised."""
+        """Run until a stop, apply the torque policy, tell the observers (the recordings
+        get their stop line, the status its final frame); the result. A bug or a failing
+        host (a full disk) ends the run the same way, then is raised."""
         cause: BaseException | None = None  # the exception that ended the run, if one did
         with signals.as_flag(self.interrupted) as stop, _gc_frozen(), \
                 realtime.loop_priority(self.priority) as priority:
@@ -313,6 +249,7 @@ class LiveLoop:
                 self.announce(priority.text)
             offending: tuple[str, ...] = ()  # the servos the stop is about
             try:
+                self._tell_start()
                 event, message = self._loop()
             except SafetyStop as exc:
                 event = exc.reason  # one of EVENTS: SafetyStop checks it
@@ -342,10 +279,10 @@ class LiveLoop:
                 message = f"{message}; {torque}"
             if priority.dropped:
                 message = f"{message}; {priority.dropped}"
-            self._close_writers(event, message, error)
+            tick = self.tick
+            tick.t_s, tick.ticks, tick.torque_on = self.t_s, self.ticks, self.torque_on
             if error is not None:
-                with signals.unless_terminal_gone():
-                    self.status.close()  # give the terminal back before the traceback
+                self._tell_stop(Stop(event, message, self.t_s, None, error))
                 # What the figure was left as: the command prints an OSError's notes
                 # with it (a full disk under the recording), a bug's traceback shows them.
                 error.add_note(f"the run stopped at {self.t_s:.1f} s: {torque_text(action)}")
@@ -356,26 +293,19 @@ class LiveLoop:
                                self.stats.summary(), self.max_tracking_error_deg,
                                torque_out.unconfirmed, stop.signum, priority.kind, offending,
                                torque_out.read_off)
-            with signals.unless_terminal_gone():
-                # The stop itself is the command's one summary line, printed after this.
-                self.status.final(self.snapshot(note=self._note(final=True)))
-            if self.stage is not None:
-                self.stage.final(self, result)
+            self._tell_stop(Stop(event, message, self.t_s, result))
         return result
 
-    def _close_writers(self, event: str, message: str, error: BaseException | None) -> None:
-        """Every recording gets its stop line; one that cannot be written (the disk the
-        error is about) does not keep the others from theirs."""
-        for writer, t_s in self._writers():
-            if error is None:
-                writer.close(event, message, t_s=t_s)
-            else:
-                with contextlib.suppress(OSError):
-                    writer.close(event, message, t_s)
-        if self.take is not None:
-            self._take_saved = (f"take {self.take_count} saved to {self.take.path} "
-                                f"({self.t_s - self.take_t0_s:.1f} s, {self.take_ticks} ticks)")
-            self.take = None
+    def _tell_start(self) -> None:
+        handled = frozenset().union(*(o.actions for o in self.observers))
+        info = RunInfo(self.profile, self.layers, self.names, self.rate_hz,
+                       {name: b.table for name, b in self.bus.buses.items()}, handled, self.tick)
+        for observer in self.observers:
+            observer.on_start(info)
+
+    def _tell_stop(self, stop: Stop) -> None:
+        for observer in self.observers:
+            observer.on_stop(stop)
 
     def _start(self) -> safety.SafetyState:
         """Bumpless start: goal := present before torque on, then ramp at the speed limit.
@@ -387,7 +317,7 @@ class LiveLoop:
         present_ticks = np.array([present[n] for n in self.names], dtype=float)
         state = safety.start(self.limits, present_ticks)
         self.bus.write_goals(dict(zip(self.names, state.command_ticks.tolist(), strict=True)))
-        self.command_ticks = state.command_ticks
+        self.command_ticks = self.tick.command_ticks = state.command_ticks
         if self.interrupted.is_set():
             return state  # the loop stops before its first write: torque never goes on
         self.torque_on = ()
@@ -397,7 +327,7 @@ class LiveLoop:
             failures = getattr(exc, "failures", None) or dict.fromkeys(self.names, exc)
             self.torque_on = tuple(n for n in self.names if n not in failures)
             raise
-        self.torque_on = self.names
+        self.torque_on = self.tick.torque_on = self.names
         return state
 
     def _loop(self) -> tuple[str, str]:
@@ -428,7 +358,9 @@ class LiveLoop:
         t0_s = self.clock()
         pacer = Pacer(period_s, write_wire_s, t0_s)
         due_s = np.nan if period_s is None else t0_s  # this tick's slot on the rate's grid
-        buttons = [0] * len(self.layers)
+        tick = self.tick
+        buttons = tick.buttons
+        every_tick, in_slack = observer_lists(self.observers)
         group = self._begin_feedback(pacer, read_wire_s)
         while True:
             if self.interrupted.is_set():
@@ -448,13 +380,6 @@ class LiveLoop:
             actions = {a for inp in inputs for a in inp.actions}
             if "quit" in actions:
                 return "interrupt", QUIT_MESSAGE
-            if self.takes is not None and "record" in actions:
-                self._toggle_take()
-            idle = list(dict.fromkeys(IDLE_ACTIONS[a] for a in sorted(actions)
-                                      if a in IDLE_ACTIONS
-                                      and not (a == "record" and self.takes is not None)))
-            if idle:
-                self.flash, self.flash_until_s = "; ".join(idle), self.t_s + FLASH_S
             for i, k in enumerate(which):
                 self.cursors[i] = inputs[k].cursor
                 buttons[i] = inputs[k].buttons
@@ -475,21 +400,19 @@ class LiveLoop:
             done_s = self.clock()
             self.bus_s += done_s - write_s
             self.stats.add(now_s, done_s - now_s, read, due_s, write_s)
-            if self.take is not None:
-                self.take_ticks += 1
-            if self.recorder is not None or self.take is not None:
-                goals = dict(zip(self.keys, self.command_ticks.tolist(), strict=True))
-                for writer, t_s in self._writers():
-                    writer.write_tick(t_s, self.cursors, buttons, goals, present)
             self.ticks += 1
             group = self._begin_feedback(pacer, read_wire_s)
-            if self.stage is not None:
-                self.stage.publish(self)
+            tick.now_s, tick.t_s, tick.ticks, tick.actions = now_s, self.t_s, self.ticks, actions
+            tick.command_ticks, tick.present, tick.budget_s = self.command_ticks, present, None
+            for observer in every_tick:
+                observer.on_tick(tick)
             start_s = pacer.next_start(self.clock())
             if period_s is not None:
                 due_s = pacer.next_s
-            self.status.show(now_s, self.snapshot,
-                             None if period_s is None else start_s - self.clock())
+            if in_slack:
+                tick.budget_s = None if period_s is None else start_s - self.clock()
+                for observer in in_slack:
+                    observer.on_tick(tick)
             pacer.woke(self._wait_until(start_s))
 
     def _begin_feedback(self, pacer: Pacer, read_wire_s: list[float]):
@@ -518,34 +441,6 @@ class LiveLoop:
         for s in servos:
             on[s.bus] = on.get(s.bus, 0) + 1
         return max(self.bus.buses[b].feedback_wire_s(n) for b, n in on.items())
-
-    def _note(self, final: bool = False) -> str:
-        """The status line's note: the run's own (a recording, playback progress), the
-        take, and a one-off message for a key that does nothing here."""
-        note = self.note() if callable(self.note) else self.note
-        take = f"take {self.take_count} recording to {self.take.path}" if self.take else ""
-        if self.take is None and self.take_count:
-            take = self._take_saved
-        flash = self.flash if self.t_s < self.flash_until_s and not final else ""
-        return "; ".join(n for n in (note, take, flash) if n)
-
-    def _writers(self):
-        """(writer, this tick's time in its recording) for the run's and the take's."""
-        if self.recorder is not None:
-            yield self.recorder, self.t_s
-        if self.take is not None:
-            yield self.take, self.t_s - self.take_t0_s
-
-    def _toggle_take(self) -> None:
-        if self.take is None:
-            self.take_count += 1
-            self.take, self.take_t0_s = self.takes(self.take_count), self.t_s
-        else:
-            length_s = self.t_s - self.take_t0_s
-            self.take.close("take", "the record button ended the take", length_s)
-            self._take_saved = (f"take {self.take_count} saved to {self.take.path} "
-                                f"({length_s:.1f} s, {self.take_ticks} ticks)")
-            self.take, self.take_ticks = None, 0
 
     def _finish_feedback(self) -> dict | None:
         """The feedback `_begin_feedback` asked for, by servo name, or None for a read some
@@ -694,39 +589,6 @@ class LiveLoop:
         if out.hold_failed:
             parts.append(unreached(self.profile, out.hold_failed, "hold", ()))
         return "; ".join(parts)
-
-    # --- status --------------------------------------------------------------------------
-
-    def snapshot(self, note: str | None = None) -> Snapshot:
-        timing = self.stats.summary()
-        layers = tuple(
-            LayerStatus(la.name, self.cursors[i].copy(),
-                        nearest_weights(la.keys, self.cursors[i]),
-                        outside_keys(la.keys, self.cursors[i]))
-            for i, la in enumerate(self.layers))
-        servos = []
-        for i, spec in enumerate(self.profile.servos):
-            fb = self.feedback.get(spec.name)
-            error = ""
-            if fb is not None and fb.hardware_error:
-                table = self.bus.buses[spec.bus].table
-                error = ", ".join(table.fault_names(fb.hardware_error)) or hex(fb.hardware_error)
-            servos.append(ServoStatus(
-                key=self.keys[i], name=spec.name,
-                goal_deg=spec.ticks_to_angle(self.command_ticks[i]),
-                present_deg=None if fb is None else spec.ticks_to_angle(fb.position_ticks),
-                load=None if fb is None else 100.0 * fb.load,
-                temperature_c=None if fb is None else fb.temperature_c, error=error,
-                goal_at_read_deg=(None if np.isnan(self.goal_at_read_ticks[i])
-                                  else spec.ticks_to_angle(self.goal_at_read_ticks[i])),
-                torque_on=None if fb is None else fb.torque_on))
-        return Snapshot(t_s=self.t_s, ticks=self.ticks, target_rate_hz=self.rate_hz,
-                        rate_hz=timing.rate_hz, tick_p50_ms=timing.tick_p50_ms,
-                        tick_p99_ms=timing.tick_p99_ms, jitter_p99_ms=timing.jitter_p99_ms,
-                        write_jitter_p99_ms=timing.write_jitter_p99_ms,
-                        layers=layers, servos=tuple(servos),
-                        note=self._note() if note is None else note, legend=self.legend)
-
 
 def torque_text(action: str, others: bool = False, read_back: bool = False) -> str:
     """What a result's `action` did, as the summary says it; `others`: to the servos the

@@ -202,6 +202,7 @@ def _run_max(profile: Profile, keys, duration_s: float, with_input: bool,
     from driver.bus import RigBus
     from driver.input import open_source
     from driver.live import Layer, LiveLoop
+    from driver.recorders import Recorder
     from driver.session import input_config
     from spatialkey.performance import (
         PerformanceWriter,
@@ -226,7 +227,8 @@ def _run_max(profile: Profile, keys, duration_s: float, with_input: bool,
                             layers=[RecordedLayer("bench", "bench", "0" * 64, keys.joints, "")])
         loop = LiveLoop(profile, bus, layers, rate_hz=None, duration_s=duration_s,
                         feedback_every=4, feedback_group=feedback_group,
-                        recorder=PerformanceWriter(record, header), priority=priority)
+                        observers=[Recorder(PerformanceWriter(record, header))],
+                        priority=priority)
         sim.requests()
         before = sim.stats()
         result = loop.run()

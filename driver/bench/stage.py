@@ -65,13 +65,15 @@ def _profile(folder: Path):
 def _run(profile: Profile, bus, keys, keys_path: str, rate_hz, duration_s: float, publisher):
     """One run as ``perform PROFILE KEYS --sim --input figure8 --status off`` makes it."""
     from driver.live import Layer, LiveLoop
+    from driver.panel import StatusPanel
     from driver.session import open_input
     from driver.status import StatusView
 
     with open_input("figure8", profile, key_sets=[keys]) as source:
         loop = LiveLoop(profile, bus, [Layer("figure_keys", keys, keys_path, source, "figure8")],
-                        rate_hz=rate_hz, duration_s=duration_s, status=StatusView("off"))
-        loop.stage = publisher
+                        rate_hz=rate_hz, duration_s=duration_s,
+                        observers=[StatusPanel(StatusView("off"))]
+                        + ([] if publisher is None else [publisher]))
         result = loop.run()
     return {"rate_hz": result.timing.rate_hz, "tick_p99_ms": result.timing.tick_p99_ms,
             "event": result.event, "message": result.message,

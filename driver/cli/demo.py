@@ -58,9 +58,11 @@ def _run(args) -> int:
     from driver.cli.perform import exit_code, legend, phases, summary
     from driver.input import QuitKey
     from driver.live import Layer, LiveLoop
+    from driver.panel import StatusPanel
     from driver.play import export_csv, recorded_cursors, servo_tracks
     from driver.plots import goal_vs_present, key_layout, tracking_error
     from driver.profile import load_profile
+    from driver.recorders import Recorder
     from driver.session import connected_rig, open_input, recording_header
     from driver.stage import watch
     from driver.status import StatusView
@@ -103,12 +105,14 @@ def _run(args) -> int:
                 if quit_key.active:  # q stops the demo as Ctrl-C does
                     source = quit_key.wrap(source)
                 layers = [Layer("figure", keys, keys_path, source, spec)]
+                observers = [
+                    Recorder(PerformanceWriter(path, recording_header(rig, layers, 100.0))),
+                    StatusPanel(StatusView(args.status),
+                                legend=legend([source], args.duration, False)),
+                    *watch(args, rig, layers, 100.0)]
                 loop = LiveLoop(rig, bus, layers, rate_hz=100.0, duration_s=args.duration,
-                                feedback_every=2, status=StatusView(args.status),
-                                legend=legend([source], args.duration, False),
-                                priority=args.priority, announce=announce)
-                loop.recorder = PerformanceWriter(path, recording_header(rig, layers, 100.0))
-                watch(loop, args)
+                                feedback_every=2, observers=observers, priority=args.priority,
+                                announce=announce)
                 results[label] = loop.run()
             with signals.holding():
                 signals.printed(summary(results[label]))

@@ -67,7 +67,9 @@ def _run(args) -> int:
     say = phases("perform", args.status != "off")
     say("loading the profile and keys")
     from driver.live import Layer, LiveLoop, check_timing, make_rig
+    from driver.panel import StatusPanel
     from driver.profile import load_profile
+    from driver.recorders import Recorder, Takes
     from driver.session import connected_rig, layer_name, open_input, recording_header
     from driver.stage import watch
     from driver.status import StatusView
@@ -99,23 +101,27 @@ def _run(args) -> int:
             names.append(layer_name(path, names))
             layers.append(Layer(names[-1], kset, path, source,
                                 specs[i if len(specs) > 1 else 0] or source.kind))
+        observers: list = []
+        notes: list = []
+        if args.record:
+            writer = PerformanceWriter(args.record, recording_header(profile, layers, rate_hz),
+                                       replace=args.force)
+            stack.push(_stop_line_if_unrun(writer))
+            observers.append(Recorder(writer))
+            notes.append(f"recording to {args.record}")
+        if args.takes:
+            takes = Takes(lambda n: PerformanceWriter(  # its own header: its own start time
+                take_path(args.takes, n), recording_header(profile, layers, rate_hz),
+                replace=args.force))
+            observers.append(takes)
+            notes.append(takes.note)
+        observers.append(StatusPanel(StatusView(args.status), notes=notes,
+                                     legend=legend(sources, args.duration, bool(args.takes))))
+        observers += watch(args, profile, layers, rate_hz)
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=args.duration,
                         feedback_every=args.feedback_every, feedback_group=args.feedback_group,
-                        status=StatusView(args.status),
-                        note=f"recording to {args.record}" if args.record else "",
-                        legend=legend(sources, args.duration, bool(args.takes)),
-                        priority=args.priority, announce=lambda text: say(f"loop at {text}"))
-        if args.record:
-            loop.recorder = PerformanceWriter(args.record,
-                                              recording_header(profile, layers, rate_hz),
-                                              replace=args.force)
-        if args.takes:
-            loop.takes = lambda n: PerformanceWriter(  # its own header: its own start time
-                take_path(args.takes, n), recording_header(profile, layers, rate_hz),
-                replace=args.force)
-        for writer in (loop.recorder,) if loop.recorder else ():
-            stack.push(_stop_line_if_unrun(writer))
-        watch(loop, args)
+                        observers=observers, priority=args.priority,
+                        announce=lambda text: say(f"loop at {text}"))
         result = loop.run()
     with signals.holding():
         signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)

@@ -60,6 +60,7 @@ def _run(args) -> int:
     from driver.input import QuitKey
     from driver.input.sources.recording import check_speed, recording_source
     from driver.live import Layer, LiveLoop, check_timing, make_rig
+    from driver.panel import StatusPanel
     from driver.play import (
         check_reach,
         export_csv,
@@ -117,12 +118,13 @@ def _run(args) -> int:
                 source = quit_key.wrap(source)
             layers.append(Layer(names[-1], kset, path, source, f"recording:{perf.path}#{i}"))
         total_s = max(la.source.duration_s or 0.0 for la in layers)  # each a recording's
-        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, status=StatusView(args.status),
-                        note=lambda: progress(loop.t_s, total_s),
-                        legend=legend([la.source for la in layers], None, False),
+        panel = StatusPanel(StatusView(args.status), notes=[lambda: progress(loop.t_s, total_s)],
+                            legend=legend([la.source for la in layers], None, False))
+        watching = watch(args, profile, layers, rate_hz, tracks=lambda: servo_tracks(
+            profile, sets, recorded, args.speed, keys_paths))
+        stage = watching[0].stage if watching else None
+        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, observers=[panel, *watching],
                         priority=args.priority, announce=lambda text: say(f"loop at {text}"))
-        stage = watch(loop, args,
-                      tracks=lambda: servo_tracks(profile, sets, recorded, args.speed, keys_paths))
         result = loop.run()
     with signals.holding():
         signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)

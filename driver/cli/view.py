@@ -66,6 +66,7 @@ class PageCursor:
 def _run(args) -> int:
     from driver.cli.perform import parse_rate, phases, summary
     from driver.live import Layer, LiveLoop, check_timing, make_rig
+    from driver.panel import StatusPanel
     from driver.profile import load_profile
     from driver.session import connected_rig, layer_name, open_input
     from driver.stage import open_stage
@@ -98,9 +99,9 @@ def _run(args) -> int:
                         args.input or "page")
                   for i, (n, s, p) in enumerate(zip(names, sets, args.keys, strict=True))]
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=args.duration,
-                        status=StatusView(args.status), priority=args.priority,
-                        announce=lambda text: say(f"loop at {text}"))
-        loop.stage = LoopPublisher(stage.slot, profile)
+                        observers=[StatusPanel(StatusView(args.status)),
+                                   LoopPublisher(stage.slot, profile, stage=stage)],
+                        priority=args.priority, announce=lambda text: say(f"loop at {text}"))
         result = loop.run()
     print(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
     return 0 if result.event in ("exit", "interrupt") else 1

@@ -7,8 +7,8 @@ or blocks the loop; what the page changes in teach goes through the same
 figure's skeleton `driver.stage.geometry`.
 
 The commands' side, kept here so each command adds one argument and one call:
-`add_view_arguments(parser)`, then `watch(loop, args)` (perform, play, demo) or
-`teach_view(session, source, args)` (teach).
+`add_view_arguments(parser)`, then `watch(args, profile, layers, rate_hz)`: the
+loop's observers (perform, play, demo), or `teach_view(session, source, args)` (teach).
 """
 
 from __future__ import annotations
@@ -108,21 +108,22 @@ def moved_note(asked_port: int, url: str) -> str:
     return f" (port {asked_port} is in use, so the stage took {port})"
 
 
-def watch(loop, args, *, tracks=None):
-    """Let the stage watch `loop` when the command has ``--view`` (else nothing). Opened
-    once per command: a second loop of the same command (demo's playback) reuses it."""
+def watch(args, profile: Profile, layers, rate_hz, *, tracks=None) -> list:
+    """The stage as an observer of the run of `layers` (`driver.live.Layer`s), when the
+    command has ``--view`` (else none): ``[LoopPublisher]``, its `stage` the page's
+    process. Opened once per command: a second loop of the same command (demo's
+    playback) reuses it."""
     if getattr(args, "view", None) is None:
-        return None
+        return []
     from driver.stage.process import LoopPublisher
 
     stage = getattr(args, "_stage", None)
     if stage is None:
-        stage = open_stage(loop.profile, [(la.name, la.keys_path) for la in loop.layers], args,
-                           mode=args.command, rate_hz=loop.rate_hz,
+        stage = open_stage(profile, [(la.name, la.keys_path) for la in layers], args,
+                           mode=args.command, rate_hz=rate_hz,
                            tracks=tracks() if callable(tracks) else tracks)
         args._stage = stage
-    loop.stage = LoopPublisher(stage.slot, loop.profile)
-    return stage
+    return [LoopPublisher(stage.slot, profile, stage=stage)]
 
 
 def stay_up(stage, what: str, out=None, stdin=None) -> str:

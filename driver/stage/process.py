@@ -3,7 +3,7 @@
 `StageProcess` starts the stage (`driver.stage.scene.Stage` on a viser server) in a
 child process (``spawn``: a fresh interpreter, nothing of the loop's state or
 threads), hands it the `Slot`, and waits until the page is up. The loop's only
-contact is `LoopPublisher.publish`, a few array copies into the slot per tick.
+contact is `LoopPublisher`, its observer: a few array copies into the slot per tick.
 
 Messages on the pipe, parent → child: ``("keys", layer, path)`` a key set changed on
 disk, ``("message", text)`` to show, ``("stop",)``. Child → parent: ``("ready", url)``,
@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from driver.observers import LoopObserver, RunInfo, Stop, Tick
 from driver.stage.slot import SERVO_FIELDS, Slot
 
 if TYPE_CHECKING:
@@ -40,32 +41,35 @@ STAGE_NICE = 19  # the lowest priority: the loop and the simulator first
 READY_TIMEOUT_S = 60.0
 
 
-class LoopPublisher:
-    """Writes a `driver.live.LiveLoop`'s latest state into `slot` (one call per tick)."""
+class LoopPublisher(LoopObserver):
+    """Writes the live loop's latest state into `slot` after each tick, and its stop
+    (an observer of the loop, `driver.observers`)."""
 
-    def __init__(self, slot: Slot, profile: Profile):
+    def __init__(self, slot: Slot, profile: Profile, *, stage: StageProcess | None = None):
         self.slot, self.names = slot, tuple(s.name for s in profile.servos)
+        self.stage = stage  # the stage's process the slot is shared with, if known
         self._perm = None
         self._last = [None] * len(self.names)
         with slot.writing():  # a new run on the same stage (demo's playback): no old stop
             slot.set_note("")
 
-    def publish(self, loop) -> None:
+    def on_start(self, run: RunInfo) -> None:
+        self._perm = np.array([run.names.index(n) for n in self.names])
+
+    def on_tick(self, tick: Tick) -> None:
         slot = self.slot
-        if self._perm is None:
-            self._perm = np.array([loop.names.index(n) for n in self.names])
-        stats = loop.stats
+        stats = tick.stats
         i = (stats.count - 1) % len(stats._start)  # the tick just added
         with slot.writing():
-            slot.set_tick(loop.t_s, loop.ticks, stats.count)
+            slot.set_tick(tick.t_s, tick.ticks, stats.count)
             # TickStats keeps no public per-tick view; its ring is what the panel reads.
             slot.set_ring(i, stats._start[i], stats._busy[i], stats._read[i])
-            slot.cursors[:] = loop.cursors
+            slot.cursors[:] = tick.cursors
             servo = slot.servo
-            servo["command"][:] = loop.command_ticks[self._perm]
-            servo["goal_at_read"][:] = loop.goal_at_read_ticks[self._perm]
-            feedback, last = loop.feedback, self._last
-            switched_on = loop.torque_on or ()
+            servo["command"][:] = tick.command_ticks[self._perm]
+            servo["goal_at_read"][:] = tick.goal_at_read_ticks[self._perm]
+            feedback, last = tick.feedback, self._last
+            switched_on = tick.torque_on or ()
             for k, name in enumerate(self.names):
                 fb = feedback.get(name)
                 if fb is not None and fb is not last[k]:  # only what a read changed
@@ -81,9 +85,12 @@ class LoopPublisher:
                 elif fb is None:
                     servo["torque"][k] = 1.0 if name in switched_on else np.nan
 
-    def final(self, loop, result) -> None:
+    def on_stop(self, stop: Stop) -> None:
         """The run ended: its stop reason, and torque as the policy left it (off where it
-        was read back off)."""
+        was read back off). Nothing, when it ends in an error (raised after)."""
+        result = stop.result
+        if result is None:
+            return
         with self.slot.writing():
             for k, name in enumerate(self.names):
                 if name in result.torque_off_read:

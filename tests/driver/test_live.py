@@ -144,6 +144,8 @@ def test_a_fixed_rate_run_times_each_read_to_end_as_its_tick_starts_with_gc_froz
     from driver.bus import RigBus
     from driver.input import open_source
     from driver.live import Layer, LiveLoop
+    from driver.panel import StatusPanel
+    from driver.status import StatusView
 
     profile = _profile(tmp_path, 4)
     frozen = []
@@ -162,14 +164,15 @@ def test_a_fixed_rate_run_times_each_read_to_end_as_its_tick_starts_with_gc_froz
     with TappedBus("dynamixel2", {s.id: s.model for s in profile.servos}, name="body") as sim, \
             RigBus(profile.with_ports({"body": sim.port})) as bus:
         source = Watched(open_source("figure8", input_config(profile), time.monotonic))
+        panel = StatusPanel(StatusView("off"))
         loop = LiveLoop(profile, bus, [Layer("k", _keys(profile), "k", source, "figure8")],
-                        rate_hz=50.0, duration_s=0.5, feedback_every=2)
+                        rate_hz=50.0, duration_s=0.5, feedback_every=2, observers=[panel])
         sim.requests()
         result = loop.run()
         assert result.event == "exit"
         requests = sim.requests()
     # The status compares each present reading with the goal it was read against.
-    errors = [s.tracking_error_deg for s in loop.snapshot().servos]
+    errors = [s.tracking_error_deg for s in panel.snapshot().servos]
     assert all(e is not None for e in errors)
     assert max(map(abs, errors)) <= result.max_tracking_error_deg + 1e-9
     assert min(frozen) > 0 and gc.get_freeze_count() == 0
@@ -208,6 +211,7 @@ def test_the_panel_and_summary_show_write_jitter_at_a_fixed_rate_interval_jitter
     from driver.cli.perform import summary
     from driver.input import open_source
     from driver.live import Layer, LiveLoop
+    from driver.panel import StatusPanel
     from driver.status import StatusView
     from sim import SimulatedBus
 
@@ -218,16 +222,16 @@ def test_the_panel_and_summary_show_write_jitter_at_a_fixed_rate_interval_jitter
         for rate_hz in (100.0, None):
             out = io.StringIO()
             source = open_source("figure8", input_config(profile), time.monotonic)
+            panel = StatusPanel(StatusView("plain", stream=out))
             loop = LiveLoop(profile, bus, [Layer("k", _keys(profile), "k", source, "figure8")],
-                            rate_hz=rate_hz, duration_s=0.3, status=StatusView("plain", stream=out),
-                            priority="normal")
+                            rate_hz=rate_hz, duration_s=0.3, observers=[panel], priority="normal")
             result = loop.run()
             assert result.event == "exit"
             t = result.timing
             last = out.getvalue().splitlines()[-1]  # the final frame, over the run's ticks
             if rate_hz is not None:
                 assert t.write_jitter_p99_ms > 0.0  # measured, not the default
-                assert loop.snapshot().write_jitter_p99_ms == t.write_jitter_p99_ms
+                assert panel.snapshot().write_jitter_p99_ms == t.write_jitter_p99_ms
                 assert f"write jitter p99 {t.write_jitter_p99_ms:.3f} ms" in last, last
                 assert "interval jitter" not in last
                 # The closing summary line names the same figure.

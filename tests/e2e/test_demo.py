@@ -11,6 +11,7 @@ from driver import realtime
 from driver.cli.demo import SETTLE_S, summary_lines
 from driver.live import Layer, LiveLoop
 from driver.plots import goal_vs_present, tracking_error
+from driver.recorders import Recorder
 from driver.session import recording_header
 from spatialkey.performance import PerformanceWriter, read_performance
 from tests.e2e.conftest import (
@@ -88,8 +89,8 @@ def test_a_run_the_watchdog_stopped_before_the_settling_time_is_summarised(tmp_p
             path = tmp_path / f"{name}.jsonl"
             with rig_bus(profile, sim) as bus, BusyHost(profile, at_poll=40) as src:
                 layers = [Layer("figure", keys, str(tmp_path / "keys.json"), src, src.kind)]
-                loop = LiveLoop(profile, bus, layers, duration_s=5.0, recorder=PerformanceWriter(
-                    path, recording_header(profile, layers, 100.0)))
+                loop = LiveLoop(profile, bus, layers, duration_s=5.0, observers=[
+                    Recorder(PerformanceWriter(path, recording_header(profile, layers, 100.0)))])
                 runs.append((loop.run(), read_performance(path)))
     (result, perf), (_, play) = runs
     assert {perf.stop["stop"], play.stop["stop"]} == {"stall"}

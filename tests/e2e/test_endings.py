@@ -23,6 +23,7 @@ import pytest
 
 from driver.input import open_source
 from driver.live import Layer, LiveLoop, torque_text
+from driver.recorders import Recorder
 from driver.session import input_config, recording_header
 from spatialkey.performance import PerformanceWriter, read_performance
 from tests.e2e.conftest import ROOT, SimClock, figure_profile, keyset, rig_bus, start_sim
@@ -215,8 +216,8 @@ def _recording(tmp_path, profile, keys_path, seconds: float) -> Path:
         layers = [Layer("keys", keys, str(keys_path), src, "figure8")]
         LiveLoop(profile, bus, layers, duration_s=seconds, feedback_every=10, clock=clock,
                  sleep=clock.sleep,
-                 recorder=PerformanceWriter(record, recording_header(profile, layers,
-                                                                     100.0))).run()
+                 observers=[Recorder(PerformanceWriter(
+                     record, recording_header(profile, layers, 100.0)))]).run()
     return record
 
 
@@ -441,8 +442,8 @@ def _run_in_process(profile, sim, tmp_path, before_run):
     with rig_bus(profile, sim) as bus, open_source("figure8", input_config(profile)) as src:
         layers = [Layer("keys", keys, str(keys_path), src, "figure8")]
         loop = LiveLoop(profile, bus, layers, duration_s=5.0,
-                        recorder=PerformanceWriter(record, recording_header(profile, layers,
-                                                                            100.0)))
+                        observers=[Recorder(PerformanceWriter(
+                            record, recording_header(profile, layers, 100.0)))])
         before_run(sim)
         result = loop.run()
     return result, read_performance(record)

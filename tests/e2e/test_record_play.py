@@ -25,6 +25,7 @@ from driver.play import (
     tracking_errors_deg,
 )
 from driver.profile import load_profile
+from driver.recorders import Recorder
 from driver.session import input_config, open_input, playback_box, recording_header
 from spatialkey import KeyframeSet
 from spatialkey.performance import PerformanceError, PerformanceWriter, read_performance
@@ -62,8 +63,8 @@ def _perform(profile, tmp_path, layer_specs, record, duration_s=1.0):
             layers.append(Layer(name, kset, str(path), source, spec))
         loop = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=duration_s,
                         feedback_every=5, clock=clock, sleep=clock.sleep,
-                        recorder=PerformanceWriter(record, recording_header(profile, layers,
-                                                                            100.0)))
+                        observers=[Recorder(PerformanceWriter(
+                            record, recording_header(profile, layers, 100.0)))])
         result = loop.run()
         for la in layers:
             la.source.close()
@@ -192,8 +193,8 @@ def test_feedback_groups_take_the_servos_in_turn(tmp_path):
         layers = [Layer("keys", keys, str(tmp_path / "keys.json"), src, "figure8")]
         loop = LiveLoop(profile, bus, layers, duration_s=0.1, feedback_every=1, feedback_group=4,
                         clock=clock, sleep=clock.sleep,
-                        recorder=PerformanceWriter(tmp_path / "g.jsonl",
-                                                   recording_header(profile, layers, 100.0)))
+                        observers=[Recorder(PerformanceWriter(
+                            tmp_path / "g.jsonl", recording_header(profile, layers, 100.0)))])
         assert loop.run().event == "exit"
     perf = read_performance(tmp_path / "g.jsonl")
     read = [sorted(tk.present) for tk in perf.ticks]
@@ -355,8 +356,10 @@ def test_export_renders_what_play_sends_for_a_cursor_outside_the_box(tmp_path, c
         """The command's own loop, with its goals written down as they go out."""
 
         def __init__(self, profile, bus, layers, **kwargs):
-            super().__init__(profile, bus, layers, recorder=PerformanceWriter(
-                played, recording_header(profile, layers, kwargs.get("rate_hz"))), **kwargs)
+            recorder = Recorder(PerformanceWriter(
+                played, recording_header(profile, layers, kwargs.get("rate_hz"))))
+            observers = [recorder, *kwargs.pop("observers", ())]
+            super().__init__(profile, bus, layers, observers=observers, **kwargs)
 
     monkeypatch.setattr(driver.live, "LiveLoop", RecordedLoop)
     csv_path = tmp_path / "tracks.csv"

@@ -14,6 +14,7 @@ import pytest
 
 from driver.input import open_source
 from driver.live import Layer, LiveLoop, torque_text
+from driver.recorders import Recorder
 from driver.session import input_config, recording_header
 from spatialkey.performance import (
     PerformanceWriter,
@@ -45,8 +46,8 @@ def _run(profile, sim, tmp_path, *, during=None, after_s=0.3, clock=time.monoton
             (source or open_source("figure8", input_config(profile), clock)) as src:
         layers = [Layer("keys", keys, str(keys_path), src, src.kind)]
         loop = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=duration_s,
-                        recorder=PerformanceWriter(record, recording_header(profile, layers,
-                                                                            100.0)),
+                        observers=[Recorder(PerformanceWriter(
+                            record, recording_header(profile, layers, 100.0)))],
                         clock=clock)
         timer = threading.Timer(after_s, during, (sim,)) if during else None
         if timer:
@@ -210,7 +211,7 @@ def test_a_recording_that_fails_still_stops_the_figure_safely(tmp_path):
             open_source("figure8", input_config(profile)) as src:
         layers = [Layer("keys", keys, str(tmp_path / "keys.json"), src, "figure8")]
         writer = PerformanceWriter(fifo, recording_header(profile, layers, 100.0))
-        loop = LiveLoop(profile, bus, layers, duration_s=10.0, recorder=writer)
+        loop = LiveLoop(profile, bus, layers, duration_s=10.0, observers=[Recorder(writer)])
         with pytest.raises(RecordingWriteError) as info:
             loop.run()
         thread.join()
@@ -272,7 +273,8 @@ def test_a_recording_that_fills_the_disk_still_stops_the_figure_and_says_why(tmp
             open_source("figure8", input_config(profile)) as src:
         layers = [Layer("keys", keys, str(tmp_path / "keys.json"), src, "figure8")]
         loop = LiveLoop(profile, bus, layers, duration_s=10.0,
-                        recorder=FillsTheDisk(record, recording_header(profile, layers, 100.0)))
+                        observers=[Recorder(FillsTheDisk(
+                            record, recording_header(profile, layers, 100.0)))])
         with pytest.raises(OSError) as info:
             loop.run()
         assert _torque(sim, profile) == {0}

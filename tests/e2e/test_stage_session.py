@@ -29,8 +29,8 @@ def test_the_slot_holds_what_the_servos_reported(tmp_path):
             assert page.status == 200 and b"<html" in page.read(2000).lower()
         source = open_source("figure8", input_config(profile, [keys]), time.monotonic)
         loop = LiveLoop(profile, bus, [Layer("keys", keys, "keys.json", source, "figure8")],
-                        rate_hz=100.0, duration_s=1.5, feedback_every=2)
-        loop.stage = LoopPublisher(stage.slot, profile)
+                        rate_hz=100.0, duration_s=1.5, feedback_every=2,
+                        observers=[LoopPublisher(stage.slot, profile)])
         result = loop.run()
         assert result.event == "exit"
         frame = stage.slot.read(ring=True)

@@ -338,8 +338,9 @@ def test_the_loop_publishes_torque_as_read_back(slot):
     from types import SimpleNamespace
 
     from driver.bus.base import Feedback
-    from driver.live import TickStats
+    from driver.observers import Tick
     from driver.stage.process import LoopPublisher
+    from driver.tickstats import TickStats
 
     profile = load_profile(FIGURE)
     names = tuple(s.name for s in profile.servos)
@@ -349,11 +350,12 @@ def test_the_loop_publishes_torque_as_read_back(slot):
     assert "jaw" not in (first, second, last)
     feedback = {n: Feedback(2048, 0.1, 31, 0, torque_on=True) for n in names[2:]}
     feedback["jaw"] = Feedback(2048, 0.0, 31, 0, torque_on=False)  # read off
-    loop = SimpleNamespace(names=names, stats=stats, t_s=0.01, ticks=1,
-                           cursors=np.zeros((1, 3)), command_ticks=np.full(len(names), 2048.0),
-                           goal_at_read_ticks=np.full(len(names), 2048.0), feedback=feedback,
-                           torque_on=names[1:])
-    LoopPublisher(slot, profile).publish(loop)
+    tick = Tick(names, np.zeros((1, 3)), [0], np.full(len(names), 2048.0),
+                np.full(len(names), 2048.0), feedback, stats)
+    tick.t_s, tick.ticks, tick.torque_on = 0.01, 1, names[1:]
+    publisher = LoopPublisher(slot, profile)
+    publisher.on_start(SimpleNamespace(names=names))
+    publisher.on_tick(tick)
     torque = dict(zip(names, slot.read().servo["torque"], strict=True))
     assert torque["jaw"] == 0.0 and torque[last] == 1.0
     assert torque[second] == 1.0  # not read yet: on, as the run switched it on
