@@ -1,11 +1,13 @@
 """The live loop: input → cursor → pose → servo goals → safety → one sync write per bus.
 
-Owns the loop's timing (a fixed rate, or as fast as the bus allows), its tick
-statistics, the stop conditions (duration, end of a scripted input, Ctrl-C,
-e-stop, a stall, a servo hardware error, a vanished port or device) and the
-torque policy applied at the stop (`SafetyPolicy.action_for`). The tick math
-is `driver.rig.Rig` and `driver.safety`; the I/O is a `driver.bus.RigBus`, the
-input sources and an optional `spatialkey.performance.PerformanceWriter`.
+Owns the loop's run: a fixed rate or as fast as the bus allows (paced by
+`driver.pacing`, counted by `driver.tickstats`), the stop conditions (duration,
+end of a scripted input, Ctrl-C, e-stop, a stall, a servo hardware error, a
+vanished port or device) and the torque policy applied at the stop
+(`SafetyPolicy.action_for`). The tick math is `driver.rig.Rig` and
+`driver.safety`; the I/O is a `driver.bus.RigBus` and the input sources. What
+watches the run (the recorder, the takes, the status panel, the stage) is an
+observer of each tick and of the stop (`driver.observers`), given to the loop.
 
 Layered performance: each `Layer` is a keyframe set covering some joints, with
 its own input (a device, a script, or a recording being replayed). `Rig`
@@ -30,6 +32,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -42,98 +45,25 @@ from driver.errors import (
     ServoFaultError,
     ServoTimeoutError,
 )
+from driver.observers import LoopObserver, RunInfo, Stop, Tick, observer_lists
+from driver.pacing import LEAD_MIN_S, MAX_OVERSLEEP_S, Pacer, wait_until
 from driver.rig import Rig, Ticker
-from driver.status import (
-    LayerStatus,
-    ServoStatus,
-    Snapshot,
-    StatusView,
-    nearest_weights,
-    outside_keys,
-)
+from driver.run import Layer, RunResult
+from driver.tickstats import STATS_WINDOW, TickStats, Timing, write_jitter_ms
 from spatialkey.performance import servo_key
 
 if TYPE_CHECKING:
-    from driver.input.base import CursorSource
     from driver.profile import Profile
-    from spatialkey import KeyframeSet
 
-#: Tick statistics cover the last this many ticks (11 minutes at 100 Hz).
-STATS_WINDOW = 1 << 16
-#: Smallest head start a tick gets on the wire becoming free (see `Pacer`).
-LEAD_MIN_S = 50e-6
 #: Feedback reads a servo may miss in a row (its retries spent) before the run stops.
 FEEDBACK_MISSES_ALLOWED = 2
-#: A wake-up later than this is a scheduling hiccup, not the sleep's usual overshoot.
-MAX_OVERSLEEP_S = 0.5e-3
-#: How long a one-off message (a key that does nothing here) stays on the status line.
-FLASH_S = 4.0
 #: The message of a run ended by the input's quit key (q): an interrupt, as Ctrl-C is.
 QUIT_MESSAGE = "q pressed"
-#: What keys of teach's, or a record key with no takes, say when pressed in a performance.
-IDLE_ACTIONS = {
-    "set_key": "space/Enter capture keys in spatialkey teach, not here",
-    "delete_key": "Delete deletes keys in spatialkey teach, not here",
-    "undo": "u undoes edits in spatialkey teach, not here",
-    "move_key": "m moves keys in spatialkey teach, not here",
-    "list_keys": "l lists keys in spatialkey teach (or: spatialkey keys KEYFILE)",
-    "where": "w says where the cursor is in spatialkey teach; here the status line shows it",
-    "teach": "t: teaching is spatialkey teach, not here",
-    "record": "r records takes only with --takes OUT: nothing recorded",
-    **dict.fromkeys(("pose_prev", "pose_next", "pose_minus", "pose_plus", "pose_minus10",
-                     "pose_plus10"), "[ ] , . < > move simulated servos in teach --sim, not here"),
-}
 
-
-@dataclass(frozen=True)
-class Layer:
-    """One keyframe set of a performance and the input that drives its cursor."""
-
-    name: str
-    keys: KeyframeSet
-    keys_path: str
-    source: CursorSource  # poll(now_s) -> InputState
-    input_spec: str
-
-
-@dataclass(frozen=True)
-class Timing:
-    rate_hz: float  # ticks per second achieved
-    tick_p50_ms: float  # time from a tick's start to the end of its bus traffic
-    tick_p99_ms: float
-    jitter_p99_ms: float  # |tick interval − nominal interval|, 99th percentile
-    # At a fixed rate: each tick's goal write handed to the port, against the tick's slot
-    # on the rate's grid, less the median of that (the steady compute before a write);
-    # |…| at the 99th percentile. 0 at ``max`` (no schedule). See `TickStats`.
-    write_jitter_p99_ms: float = 0.0
-    fixed_rate: bool = False  # a rate's grid to be late against: write jitter means something
-
-
-@dataclass(frozen=True)
-class RunResult:
-    event: str  # one of driver.events.EVENTS (each explained there)
-    message: str
-    # What the policy did at the stop: "hold" or "torque_off"; "none" when the run stopped
-    # before it switched torque on and the policy is hold (nothing held, nothing sent).
-    action: str
-    ticks: int
-    duration_s: float
-    timing: Timing
-    max_tracking_error_deg: float | None  # |command − present| over feedback ticks
-    # Servos (names) the torque policy could not confirm: torque off sent but not read back
-    # off (absent, their port gone, or read back on); or, holding after a start that failed
-    # part way, torque on not confirmed. The message names them too, with bus and id.
-    torque_off_failed: tuple[str, ...] = ()
-    # The stop signal that arrived during the run (SIGINT, SIGTERM, SIGHUP), if one did:
-    # the command's exit status is 128 + it (`driver.signals.exit_status`).
-    signal: int | None = None
-    # The loop thread's scheduling: "realtime", "nice" or "normal" (`driver.realtime`).
-    priority: str = "normal"
-    # The servos the stop was about (`driver.events.OFFENDING`: outside their limits, not
-    # tracking, a hardware error), switched off whatever `action` says of the rest.
-    offending: tuple[str, ...] = ()
-    # Servos torque off went to (the policy's, or the offending ones) read back off.
-    torque_off_read: tuple[str, ...] = ()
+__all__ = [  # with the run's data, tick statistics and pacing, where its users find them
+    "LEAD_MIN_S", "MAX_OVERSLEEP_S", "STATS_WINDOW", "Layer", "LiveLoop", "Pacer",
+    "RunResult", "TickStats", "Timing", "check_timing", "make_rig", "result_torque_text",
+    "torque_text", "unreached", "where", "write_jitter_ms"]
 
 
 @dataclass(frozen=True)
@@ -155,82 +85,6 @@ class TorqueOutcome:
         """Torque off not read back off, or torque on not confirmed (RunResult's)."""
         return (tuple(n for n in self.off if self.read.get(n) is not False)
                 + tuple(self.hold_failed))
-
-
-class TickStats:
-    """Tick start times and busy times in a ring buffer; summaries on demand.
-
-    Jitter is the deviation of each tick interval from its nominal length: the
-    period at a fixed rate; at ``max`` rate the median interval of the same kind
-    (ending in a tick that collects a feedback read, or not), since the interval
-    that holds a read's wire time is meant to be longer by it.
-
-    Write jitter (fixed rate only) is what the servos' timing sees: ``due_s`` is the
-    tick's slot on the rate's grid (t0 + k·period, moved on only when the loop falls a
-    whole period behind and drops a tick), ``write_s`` when its goal write was handed
-    to the port; the jitter is |(write − due) − median(write − due)|. An interval
-    figure would count one late tick twice (the interval before it and the one after).
-    """
-
-    def __init__(self, period_s: float | None, window: int = STATS_WINDOW):
-        self.period_s = period_s
-        self._start = np.zeros(window)
-        self._busy = np.zeros(window)
-        self._read = np.zeros(window, dtype=bool)
-        self._due = np.full(window, np.nan)
-        self._write = np.full(window, np.nan)
-        self.count = 0
-
-    def add(self, start_s: float, busy_s: float, read: bool, due_s: float = np.nan,
-            write_s: float = np.nan) -> None:
-        i = self.count % len(self._start)
-        self._start[i], self._busy[i], self._read[i] = start_s, busy_s, read
-        self._due[i], self._write[i] = due_s, write_s
-        self.count += 1
-
-    def schedule(self) -> tuple[np.ndarray, np.ndarray]:
-        """(due, write) times of the ticks in the window, oldest first (NaN where unknown)."""
-        return self._ordered(self._due), self._ordered(self._write)
-
-    def _ordered(self, a: np.ndarray) -> np.ndarray:
-        n = len(a)
-        if self.count <= n:
-            return a[: self.count]
-        i = self.count % n
-        return np.concatenate([a[i:], a[:i]])
-
-    def summary(self) -> Timing:
-        if self.count < 2:
-            busy = self._busy[: self.count] * 1e3
-            p = float(busy[0]) if self.count else 0.0
-            return Timing(0.0, p, p, 0.0, fixed_rate=self.period_s is not None)
-        start, busy = self._ordered(self._start), self._ordered(self._busy) * 1e3
-        read = self._ordered(self._read)
-        interval = np.diff(start)
-        rate = len(interval) / (start[-1] - start[0]) if start[-1] > start[0] else 0.0
-        if self.period_s is not None:
-            deviation = interval - self.period_s
-        else:
-            before_read = read[1:]  # interval k ends at tick k + 1, which may collect a read
-            deviation = np.empty_like(interval)
-            for kind in (True, False):
-                sel = before_read == kind
-                if sel.any():
-                    deviation[sel] = interval[sel] - np.median(interval[sel])
-        p50, p99 = np.percentile(busy, [50, 99])
-        return Timing(float(rate), float(p50), float(p99),
-                      float(np.percentile(np.abs(deviation), 99) * 1e3),
-                      write_jitter_ms(*self.schedule()), self.period_s is not None)
-
-
-def write_jitter_ms(due_s: np.ndarray, write_s: np.ndarray, q: float = 99.0) -> float:
-    """The `q`th percentile of |(write − due) − median(write − due)| in ms, over the ticks
-    that have both (0.0 if none): `TickStats`'s write jitter, for any clock's writes."""
-    late = np.asarray(write_s) - np.asarray(due_s)
-    late = late[np.isfinite(late)]
-    if not len(late):
-        return 0.0
-    return float(np.percentile(np.abs(late - np.median(late)), q) * 1e3)
 
 
 def make_rig(profile: Profile, keyframe_sets, keys_paths) -> Rig:
@@ -255,62 +109,6 @@ def make_rig(profile: Profile, keyframe_sets, keys_paths) -> Rig:
                                 "reaches further than these keys allow; spread the keys' "
                                 "cursors over more of it, or shrink the box", path=str(path))
     return Rig(profile, keyframe_sets, sources=keys_paths)
-
-
-class Pacer:
-    """When the next tick may start: on schedule at a fixed rate, and never before the
-    wire can take its write, less a head start; and when a feedback read's request
-    goes out, so that its replies end as the tick that collects them starts.
-
-    The OS takes a write's bytes at once, but the wire carries them for `write_wire_s`;
-    a loop that wrote faster would only build a queue in the adapter (latency, and
-    stale goals). The head start is the time a tick takes to get to its write plus
-    how late sleeps wake, both running means, so the write meets the wire as it
-    frees: at ``max`` the wire stays full with no backlog. Pure: times go in.
-    """
-
-    def __init__(self, period_s: float | None, write_wire_s: float, t0_s: float):
-        self.period_s, self.write_wire_s = period_s, write_wire_s
-        self.next_s = self.wire_free_s = t0_s
-        self.compute_s = self.oversleep_s = 0.0
-
-    def wrote(self, ready_s: float, write_s: float, learn: bool = True) -> None:
-        """A tick that could start computing at `ready_s` handed its write over at `write_s`
-        (`learn`: its compute time is typical; not so for one that waited for a read)."""
-        self.wire_free_s = max(self.wire_free_s, write_s) + self.write_wire_s
-        if learn:
-            self.compute_s += 0.1 * (write_s - ready_s - self.compute_s)
-
-    def reading(self, now_s: float, read_wire_s: float) -> None:
-        """A read's request went out at `now_s`: the wire is the servos' for `read_wire_s`."""
-        self.wire_free_s = max(self.wire_free_s, now_s) + read_wire_s
-
-    def idle(self, now_s: float) -> None:
-        """Every reply of a read is in: nothing is on the wire."""
-        self.wire_free_s = now_s
-
-    def _lead_s(self) -> float:
-        return max(LEAD_MIN_S, 1.5 * self.compute_s) + self.oversleep_s
-
-    def read_start(self, now_s: float, read_wire_s: float) -> float:
-        """When to send a read of `read_wire_s` for the next tick: at once at ``max``; at a
-        fixed rate so that its replies end just before that tick's write."""
-        if self.period_s is None:
-            return now_s
-        due_s = max(self.next_s + self.period_s, self.wire_free_s - self._lead_s())
-        return due_s - read_wire_s
-
-    def next_start(self, now_s: float) -> float:
-        start_s = self.wire_free_s - self._lead_s()
-        if self.period_s is None:
-            return start_s
-        self.next_s += self.period_s
-        if self.next_s < now_s - self.period_s:
-            self.next_s = now_s  # too far behind: drop ticks, never burst
-        return max(self.next_s, start_s)
-
-    def woke(self, late_s: float) -> None:
-        self.oversleep_s += 0.1 * (min(late_s, MAX_OVERSLEEP_S) - self.oversleep_s)
 
 
 @contextlib.contextmanager
@@ -370,8 +168,9 @@ class LiveLoop:
     ``feedback_group`` servos are read each time, in turn (default: all): a read
     holds the bus, so smaller groups bound how long an input waits for the wire,
     at the cost of each servo's feedback being that many reads older.
-    ``recorder`` records the whole run; ``takes(n)`` makes the writer of take n,
-    started and stopped by the input's ``record`` button (times from the take's start).
+    ``observers`` watch the run (`driver.observers.LoopObserver`: the recorder, the
+    takes, the status panel, the stage), each told of the start, of each tick and of
+    the stop, in the order given.
     ``clock`` is a monotonic clock in seconds and ``sleep`` its matching sleep;
     both are injectable so tests can stall the loop in simulated time.
     ``priority`` is the loop thread's scheduling for the run (`driver.realtime`:
@@ -381,10 +180,8 @@ class LiveLoop:
 
     def __init__(self, profile: Profile, bus, layers: Sequence[Layer], *, rate_hz: float | None = 100.0,
                  duration_s: float | None = None, feedback_every: int | None = None,
-                 feedback_group: int | None = None, recorder=None,
-                 takes: Callable[[int], object] | None = None,
-                 status: StatusView | None = None, note: str | Callable[[], str] = "",
-                 legend: str = "", clock: Callable[[], float] = time.monotonic,
+                 feedback_group: int | None = None, observers: Sequence[LoopObserver] = (),
+                 clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep, priority: str = "auto",
                  announce: Callable[[str], None] | None = None):
         if not layers:
@@ -405,13 +202,9 @@ class LiveLoop:
             raise ValueError(f"feedback group must be at least 1 servo, got {feedback_group}")
         self.feedback_groups = [profile.servos[i:i + group]
                                 for i in range(0, len(profile.servos), group)]
-        self.recorder, self.status, self.note = recorder, status or StatusView("off"), note
-        self.legend = legend  # the keys and how to stop, shown under the status
-        self.flash, self.flash_until_s = "", -1.0  # a one-off message, until then
-        self.take_ticks = 0
-        self._take_saved = ""
-        self.takes, self.take, self.take_count, self.take_t0_s = takes, None, 0, 0.0
+        self.observers = tuple(observers)
         self.clock, self.sleep = clock, sleep
+        self._wait_until = partial(wait_until, clock, sleep)
         self.names = self.rig.servo_names
         self.keys = tuple(servo_key(s.bus, s.id) for s in profile.servos)
         self.limits = safety.Limits.from_profile(profile)
@@ -439,14 +232,16 @@ class LiveLoop:
         self.max_tracking_error_deg: float | None = None
         self.t_s = 0.0
         self.ticks = 0
-        self.stage = None  # a driver.stage LoopPublisher: the latest state, O(1) a tick
+        # What the observers are handed each tick: one record, its arrays the loop's own.
+        self.tick = Tick(self.keys, self.cursors, [0] * len(self.layers), self.command_ticks,
+                         self.goal_at_read_ticks, self.feedback, self.stats)
 
     # --- the run -----------------------------------------------------------------------
 
     def run(self) -> RunResult:
-        """Run until a stop, apply the torque policy, close the recordings with their stop
-        line, show the final status; the result. A bug or a failing host (a full disk)
-        ends the run the same way, then is raised."""
+        """Run until a stop, apply the torque policy, tell the observers (the recordings
+        get their stop line, the status its final frame); the result. A bug or a failing
+        host (a full disk) ends the run the same way, then is raised."""
         cause: BaseException | None = None  # the exception that ended the run, if one did
         with signals.as_flag(self.interrupted) as stop, _gc_frozen(), \
                 realtime.loop_priority(self.priority) as priority:
@@ -454,6 +249,7 @@ class LiveLoop:
                 self.announce(priority.text)
             offending: tuple[str, ...] = ()  # the servos the stop is about
             try:
+                self._tell_start()
                 event, message = self._loop()
             except SafetyStop as exc:
                 event = exc.reason  # one of EVENTS: SafetyStop checks it
@@ -483,10 +279,10 @@ class LiveLoop:
                 message = f"{message}; {torque}"
             if priority.dropped:
                 message = f"{message}; {priority.dropped}"
-            self._close_writers(event, message, error)
+            tick = self.tick
+            tick.t_s, tick.ticks, tick.torque_on = self.t_s, self.ticks, self.torque_on
             if error is not None:
-                with signals.unless_terminal_gone():
-                    self.status.close()  # give the terminal back before the traceback
+                self._tell_stop(Stop(event, message, self.t_s, None, error))
                 # What the figure was left as: the command prints an OSError's notes
                 # with it (a full disk under the recording), a bug's traceback shows them.
                 error.add_note(f"the run stopped at {self.t_s:.1f} s: {torque_text(action)}")
@@ -497,26 +293,19 @@ class LiveLoop:
                                self.stats.summary(), self.max_tracking_error_deg,
                                torque_out.unconfirmed, stop.signum, priority.kind, offending,
                                torque_out.read_off)
-            with signals.unless_terminal_gone():
-                # The stop itself is the command's one summary line, printed after this.
-                self.status.final(self.snapshot(note=self._note(final=True)))
-            if self.stage is not None:
-                self.stage.final(self, result)
+            self._tell_stop(Stop(event, message, self.t_s, result))
         return result
 
-    def _close_writers(self, event: str, message: str, error: BaseException | None) -> None:
-        """Every recording gets its stop line; one that cannot be written (the disk the
-        error is about) does not keep the others from theirs."""
-        for writer, t_s in self._writers():
-            if error is None:
-                writer.close(event, message, t_s=t_s)
-            else:
-                with contextlib.suppress(OSError):
-                    writer.close(event, message, t_s)
-        if self.take is not None:
-            self._take_saved = (f"take {self.take_count} saved to {self.take.path} "
-                                f"({self.t_s - self.take_t0_s:.1f} s, {self.take_ticks} ticks)")
-            self.take = None
+    def _tell_start(self) -> None:
+        handled = frozenset().union(*(o.actions for o in self.observers))
+        info = RunInfo(self.profile, self.layers, self.names, self.rate_hz,
+                       {name: b.table for name, b in self.bus.buses.items()}, handled, self.tick)
+        for observer in self.observers:
+            observer.on_start(info)
+
+    def _tell_stop(self, stop: Stop) -> None:
+        for observer in self.observers:
+            observer.on_stop(stop)
 
     def _start(self) -> safety.SafetyState:
         """Bumpless start: goal := present before torque on, then ramp at the speed limit.
@@ -528,7 +317,7 @@ class LiveLoop:
         present_ticks = np.array([present[n] for n in self.names], dtype=float)
         state = safety.start(self.limits, present_ticks)
         self.bus.write_goals(dict(zip(self.names, state.command_ticks.tolist(), strict=True)))
-        self.command_ticks = state.command_ticks
+        self.command_ticks = self.tick.command_ticks = state.command_ticks
         if self.interrupted.is_set():
             return state  # the loop stops before its first write: torque never goes on
         self.torque_on = ()
@@ -538,7 +327,7 @@ class LiveLoop:
             failures = getattr(exc, "failures", None) or dict.fromkeys(self.names, exc)
             self.torque_on = tuple(n for n in self.names if n not in failures)
             raise
-        self.torque_on = self.names
+        self.torque_on = self.tick.torque_on = self.names
         return state
 
     def _loop(self) -> tuple[str, str]:
@@ -569,7 +358,9 @@ class LiveLoop:
         t0_s = self.clock()
         pacer = Pacer(period_s, write_wire_s, t0_s)
         due_s = np.nan if period_s is None else t0_s  # this tick's slot on the rate's grid
-        buttons = [0] * len(self.layers)
+        tick = self.tick
+        buttons = tick.buttons
+        every_tick, in_slack = observer_lists(self.observers)
         group = self._begin_feedback(pacer, read_wire_s)
         while True:
             if self.interrupted.is_set():
@@ -589,13 +380,6 @@ class LiveLoop:
             actions = {a for inp in inputs for a in inp.actions}
             if "quit" in actions:
                 return "interrupt", QUIT_MESSAGE
-            if self.takes is not None and "record" in actions:
-                self._toggle_take()
-            idle = list(dict.fromkeys(IDLE_ACTIONS[a] for a in sorted(actions)
-                                      if a in IDLE_ACTIONS
-                                      and not (a == "record" and self.takes is not None)))
-            if idle:
-                self.flash, self.flash_until_s = "; ".join(idle), self.t_s + FLASH_S
             for i, k in enumerate(which):
                 self.cursors[i] = inputs[k].cursor
                 buttons[i] = inputs[k].buttons
@@ -616,21 +400,19 @@ class LiveLoop:
             done_s = self.clock()
             self.bus_s += done_s - write_s
             self.stats.add(now_s, done_s - now_s, read, due_s, write_s)
-            if self.take is not None:
-                self.take_ticks += 1
-            if self.recorder is not None or self.take is not None:
-                goals = dict(zip(self.keys, self.command_ticks.tolist(), strict=True))
-                for writer, t_s in self._writers():
-                    writer.write_tick(t_s, self.cursors, buttons, goals, present)
             self.ticks += 1
             group = self._begin_feedback(pacer, read_wire_s)
-            if self.stage is not None:
-                self.stage.publish(self)
+            tick.now_s, tick.t_s, tick.ticks, tick.actions = now_s, self.t_s, self.ticks, actions
+            tick.command_ticks, tick.present, tick.budget_s = self.command_ticks, present, None
+            for observer in every_tick:
+                observer.on_tick(tick)
             start_s = pacer.next_start(self.clock())
             if period_s is not None:
                 due_s = pacer.next_s
-            self.status.show(now_s, self.snapshot,
-                             None if period_s is None else start_s - self.clock())
+            if in_slack:
+                tick.budget_s = None if period_s is None else start_s - self.clock()
+                for observer in in_slack:
+                    observer.on_tick(tick)
             pacer.woke(self._wait_until(start_s))
 
     def _begin_feedback(self, pacer: Pacer, read_wire_s: list[float]):
@@ -659,49 +441,6 @@ class LiveLoop:
         for s in servos:
             on[s.bus] = on.get(s.bus, 0) + 1
         return max(self.bus.buses[b].feedback_wire_s(n) for b, n in on.items())
-
-    def _note(self, final: bool = False) -> str:
-        """The status line's note: the run's own (a recording, playback progress), the
-        take, and a one-off message for a key that does nothing here."""
-        note = self.note() if callable(self.note) else self.note
-        take = f"take {self.take_count} recording to {self.take.path}" if self.take else ""
-        if self.take is None and self.take_count:
-            take = self._take_saved
-        flash = self.flash if self.t_s < self.flash_until_s and not final else ""
-        return "; ".join(n for n in (note, take, flash) if n)
-
-    def _writers(self):
-        """(writer, this tick's time in its recording) for the run's and the take's."""
-        if self.recorder is not None:
-            yield self.recorder, self.t_s
-        if self.take is not None:
-            yield self.take, self.t_s - self.take_t0_s
-
-    def _toggle_take(self) -> None:
-        if self.take is None:
-            self.take_count += 1
-            self.take, self.take_t0_s = self.takes(self.take_count), self.t_s
-        else:
-            length_s = self.t_s - self.take_t0_s
-            self.take.close("take", "the record button ended the take", length_s)
-            self._take_saved = (f"take {self.take_count} saved to {self.take.path} "
-                                f"({length_s:.1f} s, {self.take_ticks} ticks)")
-            self.take, self.take_ticks = None, 0
-
-    def _wait_until(self, deadline_s: float) -> float:
-        """Sleep until `deadline_s`; returns how late it woke (0 if it did not sleep).
-
-        No spinning: on a machine shared with the simulator (or other work), a spin
-        takes the CPU the far end needs to answer, which costs more than it saves; and
-        at real-time priority (`driver.realtime`) the loop must block to be safe. It
-        is not needed either: at SCHED_FIFO a sleep wakes late by 0.1 ms at p99 (load 8,
-        200 Hz; a spin for the last 50 µs made that 0.03 ms), well inside the 0.5 ms the
-        loop's write jitter is held to."""
-        left_s = deadline_s - self.clock()
-        if left_s <= 0:
-            return 0.0
-        self.sleep(left_s)
-        return max(0.0, self.clock() - deadline_s)
 
     def _finish_feedback(self) -> dict | None:
         """The feedback `_begin_feedback` asked for, by servo name, or None for a read some
@@ -850,39 +589,6 @@ class LiveLoop:
         if out.hold_failed:
             parts.append(unreached(self.profile, out.hold_failed, "hold", ()))
         return "; ".join(parts)
-
-    # --- status --------------------------------------------------------------------------
-
-    def snapshot(self, note: str | None = None) -> Snapshot:
-        timing = self.stats.summary()
-        layers = tuple(
-            LayerStatus(la.name, self.cursors[i].copy(),
-                        nearest_weights(la.keys, self.cursors[i]),
-                        outside_keys(la.keys, self.cursors[i]))
-            for i, la in enumerate(self.layers))
-        servos = []
-        for i, spec in enumerate(self.profile.servos):
-            fb = self.feedback.get(spec.name)
-            error = ""
-            if fb is not None and fb.hardware_error:
-                table = self.bus.buses[spec.bus].table
-                error = ", ".join(table.fault_names(fb.hardware_error)) or hex(fb.hardware_error)
-            servos.append(ServoStatus(
-                key=self.keys[i], name=spec.name,
-                goal_deg=spec.ticks_to_angle(self.command_ticks[i]),
-                present_deg=None if fb is None else spec.ticks_to_angle(fb.position_ticks),
-                load=None if fb is None else 100.0 * fb.load,
-                temperature_c=None if fb is None else fb.temperature_c, error=error,
-                goal_at_read_deg=(None if np.isnan(self.goal_at_read_ticks[i])
-                                  else spec.ticks_to_angle(self.goal_at_read_ticks[i])),
-                torque_on=None if fb is None else fb.torque_on))
-        return Snapshot(t_s=self.t_s, ticks=self.ticks, target_rate_hz=self.rate_hz,
-                        rate_hz=timing.rate_hz, tick_p50_ms=timing.tick_p50_ms,
-                        tick_p99_ms=timing.tick_p99_ms, jitter_p99_ms=timing.jitter_p99_ms,
-                        write_jitter_p99_ms=timing.write_jitter_p99_ms,
-                        layers=layers, servos=tuple(servos),
-                        note=self._note() if note is None else note, legend=self.legend)
-
 
 def torque_text(action: str, others: bool = False, read_back: bool = False) -> str:
     """What a result's `action` did, as the summary says it; `others`: to the servos the

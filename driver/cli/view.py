@@ -66,6 +66,7 @@ class PageCursor:
 def _run(args) -> int:
     from driver.cli.perform import exit_code, parse_rate, phases, summary, with_quit_key
     from driver.live import Layer, LiveLoop, check_timing, make_rig
+    from driver.panel import StatusPanel
     from driver.profile import load_profile
     from driver.session import connected_rig, layer_name, open_input
     from driver.stage import open_stage
@@ -102,9 +103,9 @@ def _run(args) -> int:
         layers = [Layer(n, s, p, src, args.input or "page")
                   for n, s, p, src in zip(names, sets, args.keys, sources, strict=True)]
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=args.duration,
-                        status=StatusView(args.status), priority=args.priority,
-                        announce=lambda text: say(f"loop at {text}"))
-        loop.stage = LoopPublisher(stage.slot, profile)
+                        observers=[StatusPanel(StatusView(args.status)),
+                                   LoopPublisher(stage.slot, profile, stage=stage)],
+                        priority=args.priority, announce=lambda text: say(f"loop at {text}"))
         result = loop.run()
     with signals.holding():
         signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
