@@ -78,6 +78,7 @@ def _osc_run(profile: Profile, keys, span_s: float, period_s: float | None) -> d
     from driver.bus import RigBus
     from driver.input import open_source
     from driver.live import Layer, LiveLoop
+    from driver.recorders import Recorder
     from driver.session import input_config
     from spatialkey.performance import (
         PerformanceWriter,
@@ -106,7 +107,7 @@ def _osc_run(profile: Profile, keys, span_s: float, period_s: float | None) -> d
                             layers=[RecordedLayer("bench", "bench", "0" * 64, keys.joints, "")])
         loop = LiveLoop(profile, bus, [Layer("bench", keys, "bench", source, "osc")],
                         rate_hz=None, duration_s=delay_s + span_s + 0.3, feedback_every=4,
-                        recorder=PerformanceWriter(record, header))
+                        observers=[Recorder(PerformanceWriter(record, header))])
         sim.requests()
         result = loop.run()
         requests = sim.requests()
