@@ -90,11 +90,24 @@ def load_script(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def script_path(t: np.ndarray, xyz: np.ndarray, buttons: np.ndarray):
-    """Linear in time between samples, held before the first and after the last; buttons step."""
+    """Linear in time between samples, held before the first and after the last; buttons step.
+
+    O(log n) a call: one binary search, then the two samples around ``t_s`` (np.interp
+    per axis would copy each strided column of the whole path every call). The
+    arithmetic is np.interp's, so the cursor is the same to the bit."""
+    t = np.ascontiguousarray(t, dtype=float)
+    xyz = np.ascontiguousarray(xyz, dtype=float)
+    buttons = np.asarray(buttons)
+    last = len(t) - 1
 
     def at(t_s: float) -> tuple[np.ndarray, int]:
-        cursor = np.array([np.interp(t_s, t, xyz[:, i]) for i in range(3)])
-        index = int(np.searchsorted(t, t_s, side="right")) - 1
-        return cursor, int(buttons[max(index, 0)]) if index >= 0 else 0
+        index = int(np.searchsorted(t, t_s, side="right")) - 1  # t[index] <= t_s
+        if index < 0:
+            return xyz[0].copy(), 0
+        if index >= last:
+            return xyz[last].copy(), int(buttons[last])
+        t0, before, after = t[index], xyz[index], xyz[index + 1]
+        slope = (after - before) / (t[index + 1] - t0)
+        return slope * (t_s - t0) + before, int(buttons[index])
 
     return at
