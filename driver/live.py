@@ -52,6 +52,9 @@ if TYPE_CHECKING:
 
 #: Tick statistics cover the last this many ticks (11 minutes at 100 Hz).
 STATS_WINDOW = 1 << 16
+#: The live status's timing covers the last this many ticks (10 s at 100 Hz): over the
+#: whole window a frame cost 6 ms by 400 s at 100 Hz, more than a tick's slack.
+STATUS_TICKS = 1000
 #: Smallest head start a tick gets on the wire becoming free (see `Pacer`).
 LEAD_MIN_S = 50e-6
 #: Feedback reads a servo may miss in a row (its retries spent) before the run stops.
@@ -180,24 +183,28 @@ class TickStats:
         self._due[i], self._write[i] = due_s, write_s
         self.count += 1
 
-    def schedule(self) -> tuple[np.ndarray, np.ndarray]:
-        """(due, write) times of the ticks in the window, oldest first (NaN where unknown)."""
-        return self._ordered(self._due), self._ordered(self._write)
+    def schedule(self, last: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(due, write) times of the ticks in the window (or its `last` ticks), oldest
+        first (NaN where unknown)."""
+        return self._ordered(self._due, last), self._ordered(self._write, last)
 
-    def _ordered(self, a: np.ndarray) -> np.ndarray:
+    def _ordered(self, a: np.ndarray, last: int | None = None) -> np.ndarray:
+        """The window's (or its `last`) entries of `a`, oldest first: O(what is returned)."""
         n = len(a)
-        if self.count <= n:
-            return a[: self.count]
-        i = self.count % n
-        return np.concatenate([a[i:], a[:i]])
+        end = self.count if self.count <= n else self.count % n  # one past the newest
+        k = min(self.count, n) if last is None else min(last, self.count, n)
+        if end - k >= 0:
+            return a[end - k:end]
+        return np.concatenate([a[end - k:], a[:end]])
 
-    def summary(self) -> Timing:
-        if self.count < 2:
-            busy = self._busy[: self.count] * 1e3
-            p = float(busy[0]) if self.count else 0.0
+    def summary(self, last: int | None = None) -> Timing:
+        """Over the whole window, or its `last` ticks: the live status's, which costs
+        O(last) however long the run (the whole window's costs milliseconds when full)."""
+        start, busy = self._ordered(self._start, last), self._ordered(self._busy, last) * 1e3
+        if len(start) < 2:
+            p = float(busy[-1]) if len(busy) else 0.0
             return Timing(0.0, p, p, 0.0, fixed_rate=self.period_s is not None)
-        start, busy = self._ordered(self._start), self._ordered(self._busy) * 1e3
-        read = self._ordered(self._read)
+        read = self._ordered(self._read, last)
         interval = np.diff(start)
         rate = len(interval) / (start[-1] - start[0]) if start[-1] > start[0] else 0.0
         if self.period_s is not None:
@@ -212,7 +219,7 @@ class TickStats:
         p50, p99 = np.percentile(busy, [50, 99])
         return Timing(float(rate), float(p50), float(p99),
                       float(np.percentile(np.abs(deviation), 99) * 1e3),
-                      write_jitter_ms(*self.schedule()), self.period_s is not None)
+                      write_jitter_ms(*self.schedule(last)), self.period_s is not None)
 
 
 def write_jitter_ms(due_s: np.ndarray, write_s: np.ndarray, q: float = 99.0) -> float:
@@ -486,7 +493,7 @@ class LiveLoop:
                                torque_out.read_off)
             with signals.unless_terminal_gone():
                 # The stop itself is the command's one summary line, printed after this.
-                self.status.final(self.snapshot(note=self._note(final=True)))
+                self.status.final(self.snapshot(note=self._note(final=True), last=None))
             if self.stage is not None:
                 self.stage.final(self, result)
         return result
@@ -810,8 +817,10 @@ class LiveLoop:
 
     # --- status --------------------------------------------------------------------------
 
-    def snapshot(self, note: str | None = None) -> Snapshot:
-        timing = self.stats.summary()
+    def snapshot(self, note: str | None = None, last: int | None = STATUS_TICKS) -> Snapshot:
+        """The state for the status view; its timing over the `last` ticks (None: the
+        whole window), so a frame's cost stays flat however long the run."""
+        timing = self.stats.summary(last)
         layers = tuple(
             LayerStatus(la.name, self.cursors[i].copy(),
                         nearest_weights(la.keys, self.cursors[i]))

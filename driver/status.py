@@ -10,7 +10,8 @@ second, and says how much time it has before the next tick. A frame waits for
 a tick with room for it (at a fixed rate the status does not make a tick
 late), but never longer than `FLAT_OUT_PERIOD_S`: then it is drawn anyway, so
 the panel cannot freeze on a loop that is busier than one frame's cost. A loop
-running flat out has no slack and gets a frame every `FLAT_OUT_PERIOD_S`.
+running flat out has no slack and gets a frame every `FLAT_OUT_PERIOD_S`. Frames
+are due on a fixed grid, so the plain line comes once a second over hours.
 
 The panel is `rich` Text laid out in fixed-width columns here, not a
 `rich.table.Table`: in a terminal a Table frame cost 11 ms for 9 servos and
@@ -242,8 +243,13 @@ class StatusView:
         # Twice the mean: a frame's cost varies (p90 1.3-1.5x the median, measured).
         if budget_s is not None and budget_s < 2 * self.draw_s and not overdue:
             return  # still due: the next tick with room draws
-        self._next_s = now_s + (self._period_s if budget_s is not None
-                                else max(self._period_s, FLAT_OUT_PERIOD_S))
+        # On a fixed grid from the first frame, not from this one: a frame that waited
+        # for room (or was drawn overdue) does not push every later frame back by as much.
+        step_s = self._period_s if budget_s is not None else max(self._period_s,
+                                                                   FLAT_OUT_PERIOD_S)
+        self._next_s += step_s
+        if self._next_s <= now_s:  # a whole period behind (or the first frame): no burst
+            self._next_s = now_s + step_s
         start_s = self._clock()
         self._draw(snapshot() if callable(snapshot) else snapshot)
         cost_s = self._clock() - start_s

@@ -280,3 +280,22 @@ def test_a_run_takes_the_priority_it_asked_for_says_so_once_and_gives_it_back(tm
     assert len(said) == 2 and said[1] == "normal priority (as --priority normal asks)"
     with pytest.raises(ValueError, match="priority 'high': choose auto or normal"):
         LiveLoop(profile, None, [Layer("k", _keys(profile), "k", None, "x")], priority="high")
+
+
+def test_tick_stats_over_the_last_ticks_are_those_ticks_own_after_the_ring_wraps():
+    rng = np.random.default_rng(3)
+    n, window, last = 700, 256, 100
+    start = np.cumsum(rng.uniform(0.004, 0.006, n))
+    busy, read = rng.uniform(1e-4, 2e-3, n), np.arange(n) % 4 == 0
+    late = rng.uniform(0, 1e-4, n)
+    for period in (0.005, None):
+        ring, alone = TickStats(period, window=window), TickStats(period, window=window)
+        for k in range(n):
+            ring.add(start[k], busy[k], read[k], start[k], start[k] + late[k])
+            if k >= n - last:
+                alone.add(start[k], busy[k], read[k], start[k], start[k] + late[k])
+        assert ring.summary(last) == alone.summary()
+        whole = TickStats(period, window=window)
+        for k in range(n - window, n):
+            whole.add(start[k], busy[k], read[k], start[k], start[k] + late[k])
+        assert ring.summary() == ring.summary(window) == whole.summary()

@@ -207,3 +207,22 @@ def test_a_100_hz_panel_keeps_redrawing_after_a_costly_first_frame(later_frame_s
     view.close()
     assert len(frames.ticks) >= at_least and frames.ticks[-1] >= 240
     assert f"ticks {frames.ticks[-1]} " in out.getvalue()
+
+
+@pytest.mark.parametrize(("tick_s", "frame_s", "budget_s"), [
+    (0.007, 0.001, 0.005),  # a frame fits the first tick after it is due
+    (0.010, 0.005, 0.008),  # never fits (twice its cost): drawn overdue, every time
+])
+def test_the_plain_line_comes_once_a_second_over_a_long_run(tick_s, frame_s, budget_s):
+    # Scheduled from each frame, the wait for a tick with room (up to FLAT_OUT_PERIOD_S)
+    # was added to every period: a line every 1.5 s once frames no longer fitted.
+    frames = _Frames(frame_s)
+    view = StatusView("plain", plain_every_s=1.0, stream=io.StringIO(), clock=frames.clock)
+    run_s, tick = 600.0, 0
+    while tick * tick_s < run_s:
+        view.show(1000.0 + tick * tick_s, frames.at(tick), budget_s=budget_s)
+        tick += 1
+    intervals_s = np.diff(frames.ticks) * tick_s
+    assert len(frames.ticks) >= run_s - 1, len(frames.ticks)
+    # The first overdue frame is late by FLAT_OUT_PERIOD_S; the grid keeps the rest on time.
+    assert intervals_s[2:].max() < 1.0 + FLAT_OUT_PERIOD_S / 2, intervals_s[2:].max()
