@@ -32,10 +32,14 @@ place, not through a temp file and rename, precisely so that a crashed run
 still leaves everything up to its last tick readable. A write that fails (a
 full disk) raises `RecordingWriteError`, an `OSError` naming the file and what
 it holds: how many ticks, up to which time.
+
+A recording read is held as arrays (`Columns`, one row per tick), so an hour's take
+stays small; `Performance.ticks` makes each `Tick` when it is asked for.
 """
 
 from __future__ import annotations
 
+import array
 import contextlib
 import datetime
 import errno
@@ -139,8 +143,10 @@ class Header:
         }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Tick:
+    """One tick of a recording, as `Performance.ticks` hands it out (made on access)."""
+
     t: float
     cursors: np.ndarray  # (L, 3), one row per layer
     buttons: tuple[int, ...]  # one per layer
@@ -152,27 +158,92 @@ class Tick:
         return self.cursors[0]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True, eq=False)
+class Columns:
+    """A recording's ticks as arrays, one row per tick (read-only): what a long recording
+    is held as. Servo columns are in the header's order; ``present_read[i, s]`` says tick
+    i read servo s (``present_ticks`` is 0 where not), ``has_present[i]`` that tick i has
+    a ``present`` at all. Keys a line holds beyond the header's servos (an edited file)
+    are kept by row in ``extra_goals`` / ``extra_present``."""
+
+    t_s: np.ndarray  # (N,)
+    cursors: np.ndarray  # (N, L, 3)
+    buttons: np.ndarray  # (N, L) int64
+    goals: np.ndarray  # (N, S) int64
+    has_present: np.ndarray  # (N,) bool
+    present_read: np.ndarray  # (N, S) bool
+    present_ticks: np.ndarray  # (N, S) int64
+    extra_goals: Mapping[int, Mapping[str, int]] = field(default_factory=dict)
+    extra_present: Mapping[int, Mapping[str, int]] = field(default_factory=dict)
+
+
+class Ticks(Sequence):
+    """`Performance.ticks`: a sequence of `Tick` made one at a time from the columns, so a
+    long recording is not held as an object per tick. Slices are views too."""
+
+    __slots__ = ("_cols", "_rows", "_servos")
+
+    def __init__(self, cols: Columns, servos: tuple[str, ...], rows: range | None = None):
+        self._cols, self._servos = cols, servos
+        self._rows = range(len(cols.t_s)) if rows is None else rows
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return Ticks(self._cols, self._servos, self._rows[index])
+        return self._tick(self._rows[index])
+
+    def __iter__(self):
+        return map(self._tick, self._rows)
+
+    def _tick(self, i: int) -> Tick:
+        c, servos = self._cols, self._servos
+        goals = dict(zip(servos, c.goals[i].tolist(), strict=True))
+        if i in c.extra_goals:
+            goals.update(c.extra_goals[i])
+        present = None
+        if c.has_present[i]:
+            read, ticks = c.present_read[i].tolist(), c.present_ticks[i].tolist()
+            present = {k: v for k, r, v in zip(servos, read, ticks, strict=True) if r}
+            if i in c.extra_present:
+                present.update(c.extra_present[i])
+        return Tick(t=float(c.t_s[i]), cursors=c.cursors[i], buttons=tuple(c.buttons[i].tolist()),
+                    goals=goals, present=present)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
 class Performance:
     path: str
     header: Header
-    ticks: tuple[Tick, ...]
+    columns: Columns
     stop: Mapping | None  # the stop line, or None if the run did not end in order
     truncated: bool
 
     @property
+    def ticks(self) -> Ticks:
+        """Every tick, as `Tick` objects made on access (`columns` holds the data)."""
+        return Ticks(self.columns, self.header.servos)
+
+    @property
     def times_s(self) -> np.ndarray:
-        return np.array([tk.t for tk in self.ticks], dtype=float)
+        return self.columns.t_s
 
     def cursor_path(self, layer: int = 0) -> np.ndarray:
         """(N, 3) cursor of one layer over the whole recording."""
-        if not self.ticks:
-            return np.zeros((0, 3))
-        return np.array([tk.cursors[layer] for tk in self.ticks], dtype=float)
+        return self.columns.cursors[:, layer, :].copy()
+
+    def buttons_of(self, layer: int = 0) -> np.ndarray:
+        """(N,) button words of one layer over the whole recording."""
+        return self.columns.buttons[:, layer].copy()
 
     def goal_ticks(self, servos: Sequence[str] | None = None) -> np.ndarray:
         """(N, S) goal ticks, servo order as given (default: the header's)."""
         keys = self.header.servos if servos is None else servos
+        index = {k: i for i, k in enumerate(self.header.servos)}
+        if all(k in index for k in keys):
+            return self.columns.goals[:, [index[k] for k in keys]].astype(float)
         return np.array([[tk.goals[k] for k in keys] for tk in self.ticks], dtype=float
                         ).reshape(len(self.ticks), len(keys))
 
@@ -390,40 +461,104 @@ def _time(value, previous: float | None, path, line: int, what: str) -> float:
     return float(value)
 
 
-def _parse_tick(obj, header: Header, path, line: int, previous_t: float | None) -> Tick:
-    if not isinstance(obj, dict):
-        raise PerformanceError("a tick line must be a JSON object", path=path, line=line)
-    t = _time(_require(obj, "t", (int, float), path, line, "the tick"), previous_t, path, line,
-              "the tick's 't'")
-    cursor = _cursor(_require(obj, "cursor", list, path, line, "the tick"), path, line,
-                     "the tick's 'cursor'")
-    buttons = _buttons(_require(obj, "buttons", int, path, line, "the tick"), path, line,
-                       "the tick's 'buttons'")
-    goals = _ticks_map(_require(obj, "goals", dict, path, line, "the tick"), path, line,
-                       "the tick's 'goals'")
-    missing = [k for k in header.servos if k not in goals]
-    if missing:
-        raise PerformanceError(f"the tick's 'goals' has no {missing[0]!r}, one of the header's "
-                               f"servos (every tick holds every servo's goal); {_MEND}",
-                               path=path, line=line)
-    n = len(header.layers)
-    if n > 1:
-        raw = _require(obj, "layer_cursors", list, path, line, "the layered tick")
-        raw_b = _require(obj, "layer_buttons", list, path, line, "the layered tick")
-        if len(raw) != n or len(raw_b) != n:
-            raise PerformanceError(f"'layer_cursors'/'layer_buttons' need {n} entries, one "
-                                   f"per header layer; {_MEND}", path=path, line=line)
-        cursors = [_cursor(c, path, line, f"the tick's 'layer_cursors[{i}]'")
-                   for i, c in enumerate(raw)]
-        layer_buttons = tuple(_buttons(b, path, line, f"the tick's 'layer_buttons[{i}]'")
-                              for i, b in enumerate(raw_b))
-    else:
-        cursors, layer_buttons = [cursor], (buttons,)
-    present = obj.get("present")
-    if present is not None:
-        present = _ticks_map(present, path, line, "the tick's 'present'")
-    return Tick(t=t, cursors=np.array(cursors, dtype=float), buttons=layer_buttons,
-                goals=goals, present=present)
+class _ColumnsBuilder:
+    """Checks tick lines one by one and packs them into `Columns` as it goes (flat C
+    arrays: 8 bytes a number, no object per tick, line or servo key)."""
+
+    def __init__(self, header: Header, path):
+        self.header, self.path = header, path
+        self.servos = header.servos
+        self.index = {k: i for i, k in enumerate(self.servos)}
+        self.n_layers = len(header.layers)
+        self.t, self.cursors = array.array("d"), array.array("d")
+        self.buttons, self.goals, self.present = (array.array("q"), array.array("q"),
+                                                  array.array("q"))
+        self.has_present, self.present_read = bytearray(), bytearray()
+        self.extra_goals: dict[int, dict[str, int]] = {}
+        self.extra_present: dict[int, dict[str, int]] = {}
+        self._unread = bytes(len(self.servos))
+        self._zeros = array.array("q", self._unread * 8)
+        self.count = 0
+        self.last_t: float | None = None
+
+    def add(self, obj, line: int) -> None:
+        path = self.path
+        if not isinstance(obj, dict):
+            raise PerformanceError("a tick line must be a JSON object", path=path, line=line)
+        t = _time(_require(obj, "t", (int, float), path, line, "the tick"), self.last_t, path,
+                  line, "the tick's 't'")
+        cursor = _cursor(_require(obj, "cursor", list, path, line, "the tick"), path, line,
+                         "the tick's 'cursor'")
+        buttons = _buttons(_require(obj, "buttons", int, path, line, "the tick"), path, line,
+                           "the tick's 'buttons'")
+        goals = _ticks_map(_require(obj, "goals", dict, path, line, "the tick"), path, line,
+                           "the tick's 'goals'")
+        missing = [k for k in self.servos if k not in goals]
+        if missing:
+            raise PerformanceError(f"the tick's 'goals' has no {missing[0]!r}, one of the "
+                                   f"header's servos (every tick holds every servo's goal); "
+                                   f"{_MEND}", path=path, line=line)
+        n = self.n_layers
+        if n > 1:
+            raw = _require(obj, "layer_cursors", list, path, line, "the layered tick")
+            raw_b = _require(obj, "layer_buttons", list, path, line, "the layered tick")
+            if len(raw) != n or len(raw_b) != n:
+                raise PerformanceError(f"'layer_cursors'/'layer_buttons' need {n} entries, one "
+                                       f"per header layer; {_MEND}", path=path, line=line)
+            cursors = [_cursor(c, path, line, f"the tick's 'layer_cursors[{i}]'")
+                       for i, c in enumerate(raw)]
+            layer_buttons = [_buttons(b, path, line, f"the tick's 'layer_buttons[{i}]'")
+                             for i, b in enumerate(raw_b)]
+        else:
+            cursors, layer_buttons = [cursor], [buttons]
+        present = obj.get("present")
+        if present is not None:
+            present = _ticks_map(present, path, line, "the tick's 'present'")
+        try:
+            goal_row = array.array("q", [goals[k] for k in self.servos])
+            if present is not None:
+                present_row = array.array("q", [present.get(k, 0) for k in self.servos])
+        except OverflowError:
+            raise PerformanceError(f"the tick's goal or present ticks are out of range (over "
+                                   f"64 bits); {_MEND}", path=path, line=line) from None
+        i = self.count
+        if len(goals) > len(self.servos):
+            self.extra_goals[i] = {k: v for k, v in goals.items() if k not in self.index}
+        self.t.append(t)
+        for c in cursors:
+            self.cursors.extend(c)
+        self.buttons.extend(layer_buttons)
+        self.goals.extend(goal_row)
+        if present is None:
+            self.has_present.append(0)
+            self.present_read.extend(self._unread)
+            self.present.extend(self._zeros)
+        else:
+            self.has_present.append(1)
+            self.present_read.extend(bytes(k in present for k in self.servos))
+            self.present.extend(present_row)
+            extra = {k: v for k, v in present.items() if k not in self.index}
+            if extra:
+                self.extra_present[i] = extra
+        self.count, self.last_t = i + 1, t
+
+    def columns(self) -> Columns:
+        n, s, layers = self.count, len(self.servos), self.n_layers
+
+        def packed(buffer, dtype, shape):
+            a = np.frombuffer(buffer, dtype=dtype) if len(buffer) else np.zeros(0, dtype)
+            a = a.reshape(shape)
+            a.flags.writeable = False
+            return a
+
+        return Columns(t_s=packed(self.t, np.float64, (n,)),
+                       cursors=packed(self.cursors, np.float64, (n, layers, 3)),
+                       buttons=packed(self.buttons, np.int64, (n, layers)),
+                       goals=packed(self.goals, np.int64, (n, s)),
+                       has_present=packed(self.has_present, np.bool_, (n,)),
+                       present_read=packed(self.present_read, np.bool_, (n, s)),
+                       present_ticks=packed(self.present, np.int64, (n, s)),
+                       extra_goals=self.extra_goals, extra_present=self.extra_present)
 
 
 def _parse_stop(obj: dict, path, line: int) -> dict:
@@ -434,50 +569,51 @@ def _parse_stop(obj: dict, path, line: int) -> dict:
 
 
 def read_performance(path: str | os.PathLike) -> Performance:
-    """Read a recording; tolerate (and warn about) a crash-truncated last line."""
+    """Read a recording; tolerate (and warn about) a crash-truncated last line.
+
+    Read line by line into `Columns`: memory is a few hundred bytes a tick, not the
+    file's text and an object per tick."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        file = open(path, encoding="utf-8")  # noqa: SIM115
     except FileNotFoundError:
         raise PerformanceError("no such recording; check the path", path=path) from None
-    except UnicodeDecodeError as exc:
-        raise PerformanceError(f"not UTF-8 text ({exc.reason}); is this a recording?",
-                               path=path) from None
-    lines = text.split("\n")
-    # A complete file ends in "\n", leaving one empty string; anything else last
-    # is a line the writer did not finish.
-    unfinished = lines.pop()
-    if not lines:
-        if not unfinished:
-            raise PerformanceError("the recording is empty", path=path)
-        lines, unfinished = [unfinished], ""
-    header = None
-    ticks: list[Tick] = []
+    builder: _ColumnsBuilder | None = None
     stop = None
     truncated = False
-    for number, raw in enumerate([*lines, unfinished] if unfinished else lines, start=1):
-        last = number == len(lines) + (1 if unfinished else 0)
-        if not raw.strip():
-            raise PerformanceError("empty line", path=path, line=number)
+    with file:
         try:
-            obj = parse_json(raw)
-        except json.JSONDecodeError as exc:
-            if last and unfinished and number > 1:
-                warnings.warn(f"{path}, line {number}: the last line is cut off (the "
-                              f"recording run crashed?); reading the {len(ticks)} complete "
-                              f"tick(s) before it", TruncatedRecordingWarning, stacklevel=2)
-                truncated = True
-                break
-            raise PerformanceError(f"not valid JSON ({exc.msg} at column {exc.colno})",
-                                   path=path, line=number) from None
-        if header is None:
-            header = _parse_header(obj, path)
-        elif stop is not None:
-            raise PerformanceError("a line after the stop line", path=path, line=number)
-        elif isinstance(obj, dict) and "stop" in obj:
-            stop = _parse_stop(obj, path, number)
-        else:
-            ticks.append(_parse_tick(obj, header, path, number,
-                                     ticks[-1].t if ticks else None))
-    assert header is not None
-    return Performance(path=str(path), header=header, ticks=tuple(ticks), stop=stop,
+            for number, text in enumerate(file, start=1):
+                # A complete line ends in "\n"; one that does not is the last, and one the
+                # writer did not finish if it does not parse.
+                unfinished = not text.endswith("\n")
+                raw = text if unfinished else text[:-1]
+                if not raw.strip():
+                    raise PerformanceError("empty line", path=path, line=number)
+                try:
+                    obj = parse_json(raw)
+                except json.JSONDecodeError as exc:
+                    if unfinished and number > 1:
+                        count = builder.count if builder is not None else 0
+                        warnings.warn(f"{path}, line {number}: the last line is cut off (the "
+                                      f"recording run crashed?); reading the {count} "
+                                      f"complete tick(s) before it", TruncatedRecordingWarning,
+                                      stacklevel=2)
+                        truncated = True
+                        break
+                    raise PerformanceError(f"not valid JSON ({exc.msg} at column {exc.colno})",
+                                           path=path, line=number) from None
+                if builder is None:
+                    builder = _ColumnsBuilder(_parse_header(obj, path), path)
+                elif stop is not None:
+                    raise PerformanceError("a line after the stop line", path=path, line=number)
+                elif isinstance(obj, dict) and "stop" in obj:
+                    stop = _parse_stop(obj, path, number)
+                else:
+                    builder.add(obj, number)
+        except UnicodeDecodeError as exc:
+            raise PerformanceError(f"not UTF-8 text ({exc.reason}); is this a recording?",
+                                   path=path) from None
+    if builder is None:
+        raise PerformanceError("the recording is empty", path=path)
+    return Performance(path=str(path), header=builder.header, columns=builder.columns(), stop=stop,
                        truncated=truncated)

@@ -248,3 +248,46 @@ def test_helpers(tmp_path):
 def test_unwritable_path_is_a_clear_error(tmp_path):
     with pytest.raises(PerformanceError, match="cannot write the recording"):
         PerformanceWriter(tmp_path / "no" / "such" / "dir.jsonl", _header())
+
+
+def test_ticks_are_made_from_columns_with_what_each_line_held(tmp_path):
+    path = tmp_path / "p.jsonl"
+    _write(path, n_ticks=6)
+    lines = path.read_text().splitlines()
+    edited = json.loads(lines[3])  # tick 2: a key beyond the header's, and a partial read
+    edited["goals"]["arm:7"] = 99
+    edited["present"] = {"body:2": 5, "arm:7": 98}
+    lines[3] = json.dumps(edited)
+    path.write_text("\n".join(lines) + "\n")
+    perf = read_performance(path)
+    ticks = perf.ticks
+    assert len(ticks) == 6 and ticks[-1].t == pytest.approx(0.05) and ticks[1:][0].t == 0.01
+    assert ticks[2].goals == {"body:1": 2002, "body:2": 998, "arm:7": 99}
+    assert ticks[2].present == {"body:2": 5, "arm:7": 98} and ticks[0].present is None
+    assert ticks[3].present == {"body:1": 1993, "body:2": 1007}
+    assert [tk.t for tk in ticks[::2]] == pytest.approx([0.0, 0.02, 0.04])
+    assert perf.goal_ticks(["body:2"])[:, 0].tolist() == [1000, 999, 998, 997, 996, 995]
+    assert perf.buttons_of(0).tolist() == [0, 1, 0, 1, 0, 1]
+    with pytest.raises(ValueError):
+        perf.columns.goals[0, 0] = 1  # the recording as read, not to be changed in place
+
+
+def test_a_long_recording_is_held_in_a_few_hundred_bytes_a_tick(tmp_path):
+    import tracemalloc
+
+    path, n, servos = tmp_path / "long.jsonl", 20_000, [f"body:{i}" for i in range(1, 10)]
+    header = new_header(profile="rig", rate_hz=100.0, servos=servos, layers=_header().layers)
+    with PerformanceWriter(path, header) as w:
+        for i in range(n):
+            w.write_tick(0.01 * i, [[0.1, 0.2, 0.3]], [0],
+                         {k: 1000 + i % 3000 + j for j, k in enumerate(servos)},
+                         {k: 2040 + i % 500 for k in servos} if i % 4 == 0 else None)
+    tracemalloc.start()
+    try:
+        perf = read_performance(path)
+        held, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    # A Tick object per line, with its dicts and a small array, held 1.5 KB a tick (and
+    # reading it held the whole text as well): a 100 MB recording took a gigabyte.
+    assert len(perf.ticks) == n and held / n < 400 and peak / n < 800, (held / n, peak / n)
