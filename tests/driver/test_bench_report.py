@@ -127,7 +127,7 @@ def test_json_keeps_every_figure_and_adds_the_headlines(fake_sections, capsys):
 
 
 CONVERTED = {"core", "sim", "packet", "rig", "buses", "input", "loop", "startup", "endings",
-             "simcontrol", "stage", "scan", "protocols"}
+             "simcontrol", "stage", "scan", "protocols", "soak"}
 
 
 def test_the_shipped_sections_declare_a_headline():
