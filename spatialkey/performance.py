@@ -161,18 +161,18 @@ class Tick:
 @dataclass(frozen=True, slots=True, eq=False)
 class Columns:
     """A recording's ticks as arrays, one row per tick (read-only): what a long recording
-    is held as. Servo columns are in the header's order; ``present_read[i, s]`` says tick
-    i read servo s (``present_ticks`` is 0 where not), ``has_present[i]`` that tick i has
-    a ``present`` at all. Keys a line holds beyond the header's servos (an edited file)
+    is held as. Servo columns are in the header's order. Feedback is held only for the
+    ticks that have a ``present``: ``present_rows`` (increasing tick indices), and for
+    each, ``present_read[k, s]`` says it read servo s (``present_ticks`` is 0 where not). Keys a line holds beyond the header's servos (an edited file)
     are kept by row in ``extra_goals`` / ``extra_present``."""
 
     t_s: np.ndarray  # (N,)
     cursors: np.ndarray  # (N, L, 3)
     buttons: np.ndarray  # (N, L) int64
     goals: np.ndarray  # (N, S) int64
-    has_present: np.ndarray  # (N,) bool
-    present_read: np.ndarray  # (N, S) bool
-    present_ticks: np.ndarray  # (N, S) int64
+    present_rows: np.ndarray  # (P,) int64, the ticks with a ``present``
+    present_read: np.ndarray  # (P, S) bool
+    present_ticks: np.ndarray  # (P, S) int64
     extra_goals: Mapping[int, Mapping[str, int]] = field(default_factory=dict)
     extra_present: Mapping[int, Mapping[str, int]] = field(default_factory=dict)
 
@@ -204,8 +204,9 @@ class Ticks(Sequence):
         if i in c.extra_goals:
             goals.update(c.extra_goals[i])
         present = None
-        if c.has_present[i]:
-            read, ticks = c.present_read[i].tolist(), c.present_ticks[i].tolist()
+        k = int(np.searchsorted(c.present_rows, i))
+        if k < len(c.present_rows) and c.present_rows[k] == i:
+            read, ticks = c.present_read[k].tolist(), c.present_ticks[k].tolist()
             present = {k: v for k, r, v in zip(servos, read, ticks, strict=True) if r}
             if i in c.extra_present:
                 present.update(c.extra_present[i])
@@ -473,11 +474,9 @@ class _ColumnsBuilder:
         self.t, self.cursors = array.array("d"), array.array("d")
         self.buttons, self.goals, self.present = (array.array("q"), array.array("q"),
                                                   array.array("q"))
-        self.has_present, self.present_read = bytearray(), bytearray()
+        self.present_rows, self.present_read = array.array("q"), bytearray()
         self.extra_goals: dict[int, dict[str, int]] = {}
         self.extra_present: dict[int, dict[str, int]] = {}
-        self._unread = bytes(len(self.servos))
-        self._zeros = array.array("q", self._unread * 8)
         self.count = 0
         self.last_t: float | None = None
 
@@ -529,12 +528,8 @@ class _ColumnsBuilder:
             self.cursors.extend(c)
         self.buttons.extend(layer_buttons)
         self.goals.extend(goal_row)
-        if present is None:
-            self.has_present.append(0)
-            self.present_read.extend(self._unread)
-            self.present.extend(self._zeros)
-        else:
-            self.has_present.append(1)
+        if present is not None:
+            self.present_rows.append(i)
             self.present_read.extend(bytes(k in present for k in self.servos))
             self.present.extend(present_row)
             extra = {k: v for k, v in present.items() if k not in self.index}
@@ -543,7 +538,7 @@ class _ColumnsBuilder:
         self.count, self.last_t = i + 1, t
 
     def columns(self) -> Columns:
-        n, s, layers = self.count, len(self.servos), self.n_layers
+        n, s, layers, p = self.count, len(self.servos), self.n_layers, len(self.present_rows)
 
         def packed(buffer, dtype, shape):
             a = np.frombuffer(buffer, dtype=dtype) if len(buffer) else np.zeros(0, dtype)
@@ -555,9 +550,9 @@ class _ColumnsBuilder:
                        cursors=packed(self.cursors, np.float64, (n, layers, 3)),
                        buttons=packed(self.buttons, np.int64, (n, layers)),
                        goals=packed(self.goals, np.int64, (n, s)),
-                       has_present=packed(self.has_present, np.bool_, (n,)),
-                       present_read=packed(self.present_read, np.bool_, (n, s)),
-                       present_ticks=packed(self.present, np.int64, (n, s)),
+                       present_rows=packed(self.present_rows, np.int64, (p,)),
+                       present_read=packed(self.present_read, np.bool_, (p, s)),
+                       present_ticks=packed(self.present, np.int64, (p, s)),
                        extra_goals=self.extra_goals, extra_present=self.extra_present)
 
 
