@@ -14,8 +14,8 @@ of ticks takes as long as their work. Its input is a recording an hour long
   and how many came over 1.1 s;
 - the process's resident memory after the first minute and at the end;
 - the recording source's poll, as the loop called it, first window against last; and
-  the path's per-call cost at the start and at the end of the recording, with the
-  former way (np.interp per axis) at the end beside it.
+  the path's per-call cost over the whole recording against the same path cut to its
+  first minute, with the former way (np.interp per axis) beside it.
 
 The simulated servos move in real time, so at the compressed clock they lag the
 goals: the rig's tracking check is set out of the way (this measures time and memory).
@@ -135,25 +135,29 @@ def _windows(values: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _path_costs(perf, quick: bool) -> dict:
-    """The recording's path, per call, at its start and its end; np.interp per axis
-    (the former way) at the end."""
+    """The recording's path per call, over the whole recording, against the same path cut
+    to its first minute (a tenth when quick); np.interp per axis (the former way) on the whole beside it."""
     from driver.bench._timing import per_call_us
     from driver.input.sources.script import script_path
 
-    t, xyz = perf.times_s - perf.times_s[0], perf.cursor_path(0)
-    at = script_path(t, xyz, perf.buttons_of(0))
+    t, xyz, buttons = perf.times_s - perf.times_s[0], perf.cursor_path(0), perf.buttons_of(0)
+    short = min(int(60 * RATE_HZ), len(t) // 10)  # a minute (a tenth when quick)
+    whole, minute = script_path(t, xyz, buttons), script_path(t[:short], xyz[:short],
+                                                              buttons[:short])
     n = 200 if quick else 2000
-    start, end = np.linspace(0, t[len(t) // 100], n), np.linspace(t[-len(t) // 100], t[-1], n)
+    rng = np.random.default_rng(24)
+    at_whole, at_minute = rng.uniform(0, t[-1], n), rng.uniform(0, t[short - 1], n)
 
     def former(t_s):
         return np.array([np.interp(t_s, t, xyz[:, i]) for i in range(3)])
 
     # Interleaved over the same indices, so the machine's load hits both alike.
-    start_us, end_us = per_call_us([lambda i: at(start[i]), lambda i: at(end[i])],
-                                   range(n), 3 if quick else 5)
-    former_us = per_call_us([former], list(end[: n // 10]), 3)[0]
-    return {"path_start_us": start_us, "path_end_us": end_us, "path_ratio": end_us / start_us,
-            "path_former_end_us": former_us}
+    whole_us, minute_us = per_call_us([lambda i: whole(at_whole[i]),
+                                       lambda i: minute(at_minute[i])],
+                                      range(n), 3 if quick else 5)
+    former_us = per_call_us([former], list(at_whole[: n // 10]), 3)[0]
+    return {"path_whole_us": whole_us, "path_minute_us": minute_us, "path_short_samples": short,
+            "path_ratio": whole_us / minute_us, "path_former_us": former_us}
 
 
 def run(quick: bool = False, run_s: float | None = None) -> dict:
@@ -283,10 +287,10 @@ def headline(f: dict):
                  baseline=f["rss_start_mb"], baseline_name=f"after the first {fmt(f['rss_start_s'], 's')}",
                  ratio=f["rss_ratio"], ratio_name="× the start",
                  goal=at_most(1.1, on="ratio", source=flat)),
-        Headline("recording path per call, at the end of the recording", f["path_end_us"], "µs",
-                 baseline=f["path_start_us"], baseline_name="at its start",
-                 ratio=f["path_ratio"], ratio_name="× the start",
-                 goal=at_most(1.1, on="ratio", source="the same at any point of a take"),
-                 details=[detail("np.interp per axis (the former way), at the end",
-                                 f["path_former_end_us"], "µs")]),
+        Headline(f"recording path per call, {f['recording_ticks']} samples", f["path_whole_us"],
+                 "µs", baseline=f["path_minute_us"], baseline_name=f"its first {f['path_short_samples']} samples",
+                 ratio=f["path_ratio"], ratio_name="× the short one",
+                 goal=at_most(1.1, on="ratio", source="a tick's cost does not grow with the take"),
+                 details=[detail("np.interp per axis (the former way), whole recording",
+                                 f["path_former_us"], "µs")]),
     ]

@@ -14,6 +14,6 @@ def test_soak_section_reports_first_against_last_window_cadence_and_memory():
     # The status line is due once a second of the loop's (compressed) time.
     assert abs(figures["status_lines"] - figures["run_s"]) <= 3
     for key in ("tick_first_p50_ms", "tick_last_p99_ms", "poll_last_p50_us", "rss_start_mb",
-                "path_end_us", "path_former_end_us"):
+                "path_whole_us", "path_former_us"):
         assert figures[key] > 0, key
     assert figures["tick_p50_ratio"] == figures["tick_last_p50_ms"] / figures["tick_first_p50_ms"]
