@@ -23,6 +23,7 @@ from driver.status import (
     nearest_weights,
     outside_keys,
 )
+from driver.tickstats import STATUS_TICKS
 
 #: How long a one-off message (a key that does nothing here) stays on the status line.
 FLASH_S = 4.0
@@ -73,7 +74,7 @@ class StatusPanel(LoopObserver):
                 self.view.close()  # give the terminal back before the traceback
             else:
                 # The stop itself is the command's one summary line, printed after this.
-                self.view.final(self.snapshot(note=self.note(final=True)))
+                self.view.final(self.snapshot(note=self.note(final=True), last=None))
 
     def note(self, final: bool = False) -> str:
         """The note line: the run's notes, and a one-off message for a key that does
@@ -83,11 +84,12 @@ class StatusPanel(LoopObserver):
         notes.append(self.flash if tick.t_s < self.flash_until_s and not final else "")
         return "; ".join(n for n in notes if n)
 
-    def snapshot(self, note: str | None = None) -> Snapshot:
-        """The loop's state now, for the view."""
+    def snapshot(self, note: str | None = None, last: int | None = STATUS_TICKS) -> Snapshot:
+        """The loop's state now, for the view; its timing over the `last` ticks (None: the
+        whole window), so a frame's cost stays flat however long the run."""
         run = self.run
         tick = run.tick
-        timing = tick.stats.summary()
+        timing = tick.stats.summary(last)
         cursors = tick.cursors
         layers = tuple(
             LayerStatus(la.name, cursors[i].copy(), nearest_weights(la.keys, cursors[i]),
