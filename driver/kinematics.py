@@ -26,7 +26,7 @@ Which solution: of an angle's 2π-wraps, the one inside the servo's limits (a
 servo's range is under one turn, so there is at most one), else the one nearest
 a reference; of the two 3-axis branches, the one inside the limits, else the
 one nearest the reference. The reference is the angles the keys were taught
-at, blended like the pose (`driver.rig`, from each key's ``angles_deg``), else
+at, blended like the pose (`driver.tickmath`, from each key's ``angles_deg``), else
 the previous tick's angles. So a pose taught at (100°, 120°, 100°) on "zyx" is
 performed so, not as the same rotation's (−80°, 60°, −80°); a motion inside the
 limits gives smooth servo angles and nothing flips near gimbal lock; and a key

@@ -4,13 +4,13 @@ Owns the loop's run: a fixed rate or as fast as the bus allows (paced by
 `driver.pacing`, counted by `driver.tickstats`), the stop conditions (duration,
 end of a scripted input, Ctrl-C, e-stop, a stall, a servo hardware error, a
 vanished port or device) and the torque policy applied at the stop
-(`SafetyPolicy.action_for`). The tick math is `driver.rig.Rig` and
+(`SafetyPolicy.action_for`). The tick math is `driver.tickmath.TickMath` and
 `driver.safety`; the I/O is a `driver.bus.RigBus` and the input sources. What
 watches the run (the recorder, the takes, the status panel, the stage) is an
 observer of each tick and of the stop (`driver.observers`), given to the loop.
 
 Layered performance: each `Layer` is a keyframe set covering some joints, with
-its own input (a device, a script, or a recording being replayed). `Rig`
+its own input (a device, a script, or a recording being replayed). `TickMath`
 evaluates every layer from its own cursor each tick; servos no layer covers
 hold where they were at start.
 
@@ -47,8 +47,8 @@ from driver.errors import (
 )
 from driver.observers import LoopObserver, RunInfo, Stop, Tick, observer_lists
 from driver.pacing import LEAD_MIN_S, MAX_OVERSLEEP_S, Pacer, wait_until
-from driver.rig import Rig, Ticker
 from driver.run import Layer, RunResult
+from driver.tickmath import Ticker, TickMath
 from driver.tickstats import STATS_WINDOW, TickStats, Timing, write_jitter_ms
 from spatialkey.performance import servo_key
 
@@ -62,7 +62,7 @@ QUIT_MESSAGE = "q pressed"
 
 __all__ = [  # with the run's data, tick statistics and pacing, where its users find them
     "LEAD_MIN_S", "MAX_OVERSLEEP_S", "STATS_WINDOW", "Layer", "LiveLoop", "Pacer",
-    "RunResult", "TickStats", "Timing", "check_timing", "make_rig", "result_torque_text",
+    "RunResult", "TickStats", "Timing", "check_timing", "make_tick_math", "result_torque_text",
     "torque_text", "unreached", "where", "write_jitter_ms"]
 
 
@@ -87,7 +87,7 @@ class TorqueOutcome:
                 + tuple(self.hold_failed))
 
 
-def make_rig(profile: Profile, keyframe_sets, keys_paths) -> Rig:
+def make_tick_math(profile: Profile, keyframe_sets, keys_paths) -> TickMath:
     """The tick math for these layers, each set named by its file: in a set that does not
     fit the profile, and in the refusal of a cursor out of a set's reach."""
     for path, kset in zip(keys_paths, keyframe_sets, strict=True):
@@ -108,7 +108,7 @@ def make_rig(profile: Profile, keyframe_sets, keys_paths) -> Rig:
                                 f"{np.round(box[1], 6).tolist()} (the profile's [cursor]) "
                                 "reaches further than these keys allow; spread the keys' "
                                 "cursors over more of it, or shrink the box", path=str(path))
-    return Rig(profile, keyframe_sets, sources=keys_paths)
+    return TickMath(profile, keyframe_sets, sources=keys_paths)
 
 
 @contextlib.contextmanager
@@ -193,7 +193,7 @@ class LiveLoop:
         check_timing(profile, rate_hz, feedback_every, feedback_group)
         self.priority, self.announce = priority, announce
         self.profile, self.bus, self.layers = profile, bus, tuple(layers)
-        self.rig = make_rig(profile, [la.keys for la in self.layers],
+        self.rig = make_tick_math(profile, [la.keys for la in self.layers],
                             [la.keys_path for la in self.layers])
         self.rate_hz, self.duration_s = rate_hz, duration_s
         self.feedback_every = feedback_every or min(b.feedback_every for b in profile.buses)

@@ -27,8 +27,8 @@ from driver import safety
 from driver.errors import InputError
 from driver.input import mapping
 from driver.input.sources.recording import check_speed, recording_settings
-from driver.rig import Rig, Ticker
 from driver.session import playback_config
+from driver.tickmath import Ticker, TickMath
 from spatialkey.files import atomic_write_text
 from spatialkey.performance import Performance, file_sha256, read_performance, servo_key
 
@@ -83,10 +83,10 @@ def recording_notes(profile: Profile, keys_paths: Sequence[str], keyframe_sets,
     return notes
 
 
-def check_reach(rig: Rig, keys_paths: Sequence[str], recorded) -> None:
+def check_reach(rig: TickMath, keys_paths: Sequence[str], recorded) -> None:
     """Refuse (InputError), before anything opens or moves, a playback with a cursor the
-    keys cannot pose: not finite, or out of its set's reach (`Rig.first_refused`). `rig`
-    is the playback's (`driver.live.make_rig`), `recorded` from `recorded_cursors`.
+    keys cannot pose: not finite, or out of its set's reach (`TickMath.first_refused`). `rig`
+    is the playback's (`driver.live.make_tick_math`), `recorded` from `recorded_cursors`.
 
     A recording's cursors stayed in the box of the run that made it, but an edited (or
     badly mended) file may hold any number. Played, it reaches the rig unclamped when the
@@ -131,7 +131,7 @@ def servo_tracks(profile: Profile, keyframe_sets, recorded, speed: float = 1.0,
     file has it. (The whole path at once, not a source polled tick by tick: for a
     5-minute take, 30 000 ticks, that took 1.26 s against 0.25 s, as fast as before.)"""
     check_speed(speed)
-    rig = Rig(profile, keyframe_sets, sources=keys_paths)
+    rig = TickMath(profile, keyframe_sets, sources=keys_paths)
     limits = safety.Limits.from_profile(profile)
     settings = recording_settings(playback_config(profile, keyframe_sets, recorded))
     # Every layer on the first recording's ticks, each from its own start, as the live

@@ -1,4 +1,4 @@
-"""Rig profiles: the TOML file that says which servos sit on which bus and how
+"""TickMath profiles: the TOML file that says which servos sit on which bus and how
 they move which joint, loaded into frozen dataclasses and validated.
 
 Every problem is a `ProfileError` naming the file and the dotted key path and

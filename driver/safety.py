@@ -3,7 +3,7 @@ clamp, bumpless start, the stall watchdog, and the torque policy.
 
 Pure and frozen: `start` and `step` return new states, nothing here does I/O.
 Positions are goal ticks in the profile's servo order (`Profile.servos`, the
-same order as `driver.rig.Rig`). The guarantees, also stated in docs/safety.md:
+same order as `driver.tickmath.TickMath`). The guarantees, also stated in docs/safety.md:
 
 - never a command outside a servo's limits (`ServoSpec.tick_limits`, rounded
   inwards, so rounding the command cannot leave them);
@@ -134,7 +134,7 @@ def credited_dt_s(dt_s: float) -> float:
 
 def stepped(limits: Limits, position_ticks: np.ndarray, command_ticks: np.ndarray) -> SafetyState:
     """The state `step` returns, from what `ramp` wrote (new arrays, frozen here): for a
-    compiled caller that runs `ramp` itself (`driver.rig.Ticker`, in the tick's kernel)."""
+    compiled caller that runs `ramp` itself (`driver.tickmath.Ticker`, in the tick's kernel)."""
     return SafetyState(limits, _frozen(position_ticks), _frozen(command_ticks))
 
 
@@ -149,7 +149,7 @@ def ramp_bounds(limits: Limits) -> np.ndarray:
 def ramp(position, goal, low, high, speed, dt_s, new_position, command):
     """new_position, command (N,) ← one step from `position` towards `goal`: inside
     [low, high], at most `speed · dt_s` (dt_s already `credited_dt_s`), a non-finite goal
-    holding. `step`'s work; `driver.rig`'s tick kernel calls it too."""
+    holding. `step`'s work; `driver.tickmath`'s tick kernel calls it too."""
     # One compiled pass: a dozen numpy calls on arrays this small cost more than the tick.
     for i in range(len(position)):
         p = position[i]

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from driver import __version__
-from driver.rig import Rig
+from driver.tickmath import TickMath
 from spatialkey.performance import servo_key
 
 if TYPE_CHECKING:
@@ -35,7 +35,7 @@ def connected_rig(profile: Profile, *, sim: bool = False, control=None,
 
     say = say or (lambda text: None)
     say("preparing the tick math")
-    Rig(profile, [])  # the tick's compiled code ready (compiled once, then cached) first
+    TickMath(profile, [])  # the tick's compiled code ready (compiled once, then cached) first
     with contextlib.ExitStack() as stack:
         if sim:
             say("starting the simulator")

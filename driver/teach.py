@@ -6,7 +6,7 @@ nothing) and `run_teach`, the interactive loop that polls the input for the
 cursor and its buttons and reads line commands from the terminal.
 
 Capture is the live loop run backwards: present ticks (one sync read) →
-servo angles → joint rotations (`Rig.pose_from_ticks`) → a keyframe at the
+servo angles → joint rotations (`TickMath.pose_from_ticks`) → a keyframe at the
 current cursor; the root translation comes from the `[root]` servos the same
 way. The joints being taught (and the root's servos, unless ``--joints``
 leaves out ``root``) have torque off so a hand can move them; the other
@@ -36,7 +36,7 @@ import numpy as np
 
 from driver.errors import BusError, RigError
 from driver.live import unreached
-from driver.rig import Rig
+from driver.tickmath import TickMath
 from spatialkey import Keyframe, KeyframeError, KeyframeSet
 
 if TYPE_CHECKING:
@@ -140,7 +140,7 @@ class TeachSession:
                  *, sleep: Callable[[float], None] = time.sleep):
         self.profile, self.bus, self.path, self._sleep = profile, bus, Path(keys_path), sleep
         self.keys, self.taught, self.teach_root = taught_keys(profile, self.path, joints)
-        self.rig = Rig(profile, [])
+        self.rig = TickMath(profile, [])
         root_servos = profile.root.servos if self.teach_root else ()
         # Servo and joint names as `RigBus.set_torque` takes them: what the hand moves.
         self.limp = tuple(self.taught) + tuple(root_servos)

@@ -210,7 +210,7 @@ def rbf_blend(cursor, centers, mean, coefficients):
 @kernel(inline="always")
 def rbf_blend_into(cursor, centers, mean, coefficients, blend):
     """blend (m,) ← `rbf_blend`'s values, written out to avoid temporaries. Compiled
-    callers share it: the set's evaluator here, the rig's tick in `driver.rig` (which
+    callers share it: the set's evaluator here, the rig's tick in `driver.tickmath` (which
     blends into its own buffer, so a tick allocates nothing)."""
     n = centers.shape[0]
     m = coefficients.shape[1]

@@ -112,7 +112,7 @@ class Keyframe:
     the figure was at when the key was taught: a hint, not part of the pose. A joint
     whose servos can reach one rotation several ways (a 3-axis chain's two branches,
     a servo turning more than half a turn) is performed near this key the way it was
-    taught (`driver.rig`); a key without a hint gets the solver's default choice.
+    taught (`driver.tickmath`); a key without a hint gets the solver's default choice.
     `as_read` is the key's JSON object as its file had it (None for a new key): a save
     writes back each of its values the key still has as read, digit for digit.
     """

@@ -15,7 +15,7 @@ Three ways, measured in the same run on the same key set and cursors:
 The key rotations are random in SO(3), which is harder on the fast path than
 a real figure (its blends are far from orthogonal and sometimes reflected).
 The second headline is the whole tick, cursor → servo ticks (`whole_tick_us`,
-the rig section's headline from `driver.bench.rig.tick_figures`: `Ticker.step`
+the tick section's headline from `driver.bench.tick.tick_figures`: `Ticker.step`
 on a 20-joint, 35-servo synthetic rig of 32 keys, against the pose alone on the
 same keys), with the same 10 µs goal.
 Each figure is the median over rounds of the mean over a batch of calls,
@@ -88,7 +88,7 @@ def run(quick: bool = False) -> dict:
         return float(np.median(np.linalg.norm(orthonormalize(blends, method) - nearest,
                                               axis=(1, 2))))
 
-    from driver.bench.rig import tick_figures
+    from driver.bench.tick import tick_figures
 
     whole = tick_figures(quick)
     return {
@@ -112,7 +112,7 @@ def run(quick: bool = False) -> dict:
 
 def headline(f: dict):
     from driver.bench import Headline, at_most, detail
-    from driver.bench.rig import GOAL_SOURCE, GOAL_US, tick_headline
+    from driver.bench.tick import GOAL_SOURCE, GOAL_US, tick_headline
 
     pose = Headline(
         f"pose compute, compiled ({f['keys']} keys, {f['joints']} joints)", f["tick_us"], "µs",

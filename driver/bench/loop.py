@@ -261,14 +261,14 @@ def _run_lerobot(profile: Profile, keys, duration_s: float) -> dict:
     from driver import safety
     from driver.bench._wiretap import TappedBus
     from driver.bus import RigBus
-    from driver.rig import Rig
+    from driver.tickmath import TickMath
 
     servos = {s.id: s.model for s in profile.servos}
     with TappedBus("dynamixel2", servos, baudrate=BAUDRATE, name="body") as sim, \
             RigBus(profile.with_ports({"body": sim.port})) as bus:
         clock = time.monotonic
         source = _fake_joystick(clock, duration_s)
-        rig = Rig(profile, [keys])
+        rig = TickMath(profile, [keys])
         names = rig.servo_names
         present = bus.read_positions()
         state = safety.start(safety.Limits.from_profile(profile),

@@ -1,7 +1,7 @@
 """Per-tick cost of pose → servo ticks → SYNC_WRITE packet, for 20 Dynamixels.
 
 A synthetic figure of 20 servos (8 one-axis, 3 "zy" and 2 "zyx" joints) and 32
-keys. Each tick evaluates the pose at a cursor through `driver.rig.Rig`
+keys. Each tick evaluates the pose at a cursor through `driver.tickmath.TickMath`
 (kinematics, angles → ticks) and `driver.safety.step` (limits, speed clamp,
 whole ticks), then builds the goal packet two ways: (a) the SDK's way,
 GroupSyncWrite, clearParam + addParam per servo (bytes split with
@@ -51,11 +51,11 @@ def run(quick: bool = False) -> dict:
     from driver.bench._timing import per_call_us
     from driver.bus.dxl_packet import SyncWriteBuilder
     from driver.protocols.dynamixel2.table import DYNAMIXEL_X
-    from driver.rig import Rig
     from driver.safety import Limits, start, step
+    from driver.tickmath import TickMath
 
     profile, keys = rig_and_keys(CHAINS, KEYS, seed=7)
-    rig = Rig(profile, [keys])
+    rig = TickMath(profile, [keys])
     limits = Limits.from_profile(profile)
     ids = rig.servo_ids.tolist()
     goal = DYNAMIXEL_X["goal_position"]

@@ -11,7 +11,7 @@ the next SYNC_WRITE, the first tick's, which spans torque going on: with the tic
 prepared before the bus opens nothing compiles in it, so it is milliseconds, not the
 compiler's seconds. The cache is emptied by pointing ``NUMBA_CACHE_DIR`` at a new empty
 folder (`spatialkey.jit` files kernels there first); ``printed_first_run_line`` says
-whether the run printed `driver.rig.FIRST_RUN_LINE` (cold: 1, warm: 0).
+whether the run printed `driver.tickmath.FIRST_RUN_LINE` (cold: 1, warm: 0).
 
 Baseline, measured in the same run: the obvious script, ``python`` importing
 ``dynamixel_sdk`` and numpy, opening the same pty and sending one GroupSyncWrite of the
@@ -19,7 +19,7 @@ same servos: what any Python tool pays before its first goal. ``cold_ratio`` and
 ``warm_ratio`` are ours over it. The goals (`COLD_GOAL_S`, `WARM_GOAL_S`) are for a quiet
 machine; the 1-minute load average is given alongside.
 
-The tick: `Rig.goal_ticks` + `safety.step` for the same rig and keys in this process,
+The tick: `TickMath.goal_ticks` + `safety.step` for the same rig and keys in this process,
 against the numpy reference of the same math (`KeyframeSet.pose_at`, then
 `servo_angles_deg` per joint) in the same rounds.
 """
@@ -83,9 +83,9 @@ def _tick_us(profile: Profile, keys, quick: bool) -> tuple[float, float]:
     from driver import safety
     from driver.bench._timing import per_call_us
     from driver.kinematics import servo_angles_deg
-    from driver.rig import Rig
+    from driver.tickmath import TickMath
 
-    rig = Rig(profile, [keys])
+    rig = TickMath(profile, [keys])
     cursors = np.random.default_rng(9).uniform(-1, 1, (100 if quick else 500, 3))
     state = {"angles": np.zeros(len(rig.servo_names)),
              "safety": safety.start(safety.Limits.from_profile(profile),
@@ -112,7 +112,7 @@ def _tick_us(profile: Profile, keys, quick: bool) -> tuple[float, float]:
 def run(quick: bool = False) -> dict:
     from driver.bench._wiretap import TappedBus
     from driver.profile import load_profile
-    from driver.rig import FIRST_RUN_LINE
+    from driver.tickmath import FIRST_RUN_LINE
     from spatialkey import KeyframeSet
 
     load_before = os.getloadavg()[0]

@@ -40,7 +40,7 @@ def skeleton(found: list[Found], port: str, name: str) -> str:
             + f"; known models: {', '.join(sorted(MODELS))}")
     protocol, baud = rates[0]
     lines = [
-        f"# Rig profile skeleton written by `spatialkey profile new` from a scan of {port}.",
+        f"# TickMath profile skeleton written by `spatialkey profile new` from a scan of {port}.",
         "# Rename the servos and joints, give each joint its axes (a chain such as \"zy\"),",
         "# then run `spatialkey calibrate` on this file: it measures zero, direction and the",
         "# limits by hand and writes them here.",

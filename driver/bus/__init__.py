@@ -15,7 +15,7 @@ from driver.bus.base import (
     FeedbackTimeout,
     ServoBus,
 )
-from driver.bus.rig import RigBus
+from driver.bus.rigbus import RigBus
 from driver.bus.sdkport import latency_advice, latency_timer_ms
 from driver.bus.servoconfig import Finding, ServoConfigError, ServoConfigWarning, ServoReport
 from driver.errors import BusError

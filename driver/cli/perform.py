@@ -66,7 +66,7 @@ def parse_rate(text: str) -> float | None:
 def _run(args) -> int:
     say = phases("perform", args.status != "off")
     say("loading the profile and keys")
-    from driver.live import Layer, LiveLoop, check_timing, make_rig
+    from driver.live import Layer, LiveLoop, check_timing, make_tick_math
     from driver.panel import StatusPanel
     from driver.profile import load_profile
     from driver.recorders import Recorder, Takes
@@ -85,7 +85,7 @@ def _run(args) -> int:
     profile = load_profile(args.profile)
     check_timing(profile, rate_hz, args.feedback_every, args.feedback_group)
     sets = [KeyframeSet.load(k) for k in args.keys]
-    make_rig(profile, sets, args.keys)  # a set that does not fit fails before the bus opens
+    make_tick_math(profile, sets, args.keys)  # a set that does not fit fails before the bus opens
     names: list[str] = []
     for path in args.keys:
         names.append(layer_name(path, names))

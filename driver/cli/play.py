@@ -59,7 +59,7 @@ def _run(args) -> int:
     from driver.cli.perform import exit_code, legend, parse_rate, phases, summary
     from driver.input import QuitKey
     from driver.input.sources.recording import check_speed, recording_source
-    from driver.live import Layer, LiveLoop, check_timing, make_rig
+    from driver.live import Layer, LiveLoop, check_timing, make_tick_math
     from driver.panel import StatusPanel
     from driver.play import (
         check_reach,
@@ -83,7 +83,7 @@ def _run(args) -> int:
                      verb="export")
     profile = load_profile(args.profile)
     sets = [KeyframeSet.load(k) for k in keys_paths]
-    rig = make_rig(profile, sets, keys_paths)  # a set that does not fit fails before the bus
+    rig = make_tick_math(profile, sets, keys_paths)  # a set that does not fit fails before the bus
     recorded = recorded_cursors(recordings, len(sets))
     header = recorded[0][0].header
     for note in recording_notes(profile, keys_paths, sets, recorded):

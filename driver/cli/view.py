@@ -65,7 +65,7 @@ class PageCursor:
 
 def _run(args) -> int:
     from driver.cli.perform import exit_code, parse_rate, phases, summary, with_quit_key
-    from driver.live import Layer, LiveLoop, check_timing, make_rig
+    from driver.live import Layer, LiveLoop, check_timing, make_tick_math
     from driver.panel import StatusPanel
     from driver.profile import load_profile
     from driver.session import connected_rig, layer_name, open_input
@@ -83,7 +83,7 @@ def _run(args) -> int:
     profile = load_profile(args.profile)
     check_timing(profile, rate_hz)
     sets = [KeyframeSet.load(k) for k in args.keys]
-    make_rig(profile, sets, args.keys)
+    make_tick_math(profile, sets, args.keys)
     names: list[str] = []
     for path in args.keys:
         names.append(layer_name(path, names))

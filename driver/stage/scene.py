@@ -428,14 +428,14 @@ class Stage:
         self.ghost.visible = True
 
     def _blend(self, keys=None):
-        """Teach: the keys' blend (a `driver.rig.Rig`), for the ghost; None without keys."""
+        """Teach: the keys' blend (a `driver.tickmath.TickMath`), for the ghost; None without keys."""
         keys = keys if keys is not None else self.layers[0][1] if self.layers else None
         if self.mode != "teach" or keys is None or not len(keys.keys):
             return None
-        from driver.rig import Rig
+        from driver.tickmath import TickMath
 
         try:
-            return Rig(self.profile, [keys])
+            return TickMath(self.profile, [keys])
         except ValueError:  # a set the rig refuses: teach says why when it saves; no ghost
             return None
 

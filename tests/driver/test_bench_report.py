@@ -126,7 +126,7 @@ def test_json_keeps_every_figure_and_adds_the_headlines(fake_sections, capsys):
     assert data["broken"]["headlines"] == [] and data["broken"]["ratio"] == 1.0
 
 
-CONVERTED = {"core", "sim", "packet", "rig", "buses", "input", "loop", "startup", "endings",
+CONVERTED = {"core", "sim", "packet", "tick", "buses", "input", "loop", "startup", "endings",
              "faults", "simcontrol", "stage", "scan", "protocols", "soak"}
 
 

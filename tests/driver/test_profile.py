@@ -1,4 +1,4 @@
-"""Rig profiles: the shipped ones load; every malformed one gets its own message."""
+"""TickMath profiles: the shipped ones load; every malformed one gets its own message."""
 
 from __future__ import annotations
 

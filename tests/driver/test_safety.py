@@ -14,7 +14,6 @@ from driver.errors import SafetyStop
 from driver.events import EVENTS
 from driver.kinematics import joint_rotation
 from driver.profile import load_profile
-from driver.rig import Rig
 from driver.safety import (
     MAX_STEP_DT_S,
     START_TOLERANCE_DEG,
@@ -24,6 +23,7 @@ from driver.safety import (
     start,
     step,
 )
+from driver.tickmath import TickMath
 from spatialkey import KeyframeSet
 
 SHIPPED = Path(__file__).resolve().parents[2] / "hw_profiles"
@@ -144,7 +144,7 @@ def test_scripted_cursor_jump_through_the_rig_is_speed_limited():
     keys = (KeyframeSet(neck)
             .add("left", [-1, 0, 0], {"neck": joint_rotation("zy", [-80, -30])})
             .add("right", [1, 0, 0], {"neck": joint_rotation("zy", [80, 40])}))
-    rig = Rig(FIGURE, [keys])
+    rig = TickMath(FIGURE, [keys])
     angles = rig.ticks_to_angles(CENTRE)
     state = start(LIMITS, CENTRE)
     dt = 0.008

@@ -13,8 +13,8 @@ import pytest
 from driver.bus import RigBus
 from driver.kinematics import joint_rotation
 from driver.profile import load_profile
-from driver.rig import Rig
 from driver.safety import Limits, start, step
+from driver.tickmath import TickMath
 from sim import SimulatedBus
 from spatialkey import KeyframeSet
 
@@ -48,7 +48,7 @@ def test_cursor_jump_on_the_wire_is_bumpless_and_speed_limited(rig_file):
             for b in profile.buses}
         profile = profile.with_ports({name: sim.port for name, sim in sims.items()})
         bus = stack.enter_context(RigBus(profile, timeout_slack_ms=SLACK_MS))
-        rig = Rig(profile, [keys_at_the_limits(profile)])
+        rig = TickMath(profile, [keys_at_the_limits(profile)])
         limits = Limits.from_profile(profile)
         # Someone left the figure posed by hand somewhere inside its limits.
         rng = np.random.default_rng(2)

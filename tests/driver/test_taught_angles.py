@@ -8,7 +8,7 @@ import pytest
 
 from driver.kinematics import SINGULAR_BAND, joint_rotation, servo_angles_deg
 from driver.profile import load_profile
-from driver.rig import Rig
+from driver.tickmath import TickMath
 from spatialkey import KeyframeError, KeyframeSet
 
 WRIST_PROFILE = """
@@ -104,15 +104,15 @@ def test_the_two_branches_are_one_rotation():
 
 def test_a_taught_key_is_performed_on_its_taught_branch(wrist):
     previous = np.zeros(5)  # the figure starts at rest
-    with_hints = Rig(wrist, [wrist_keys(hints=True)])
+    with_hints = TickMath(wrist, [wrist_keys(hints=True)])
     np.testing.assert_allclose(with_hints.angles_deg([1, 0, 0], previous)[:3], TAUGHT, atol=1e-9)
     # Without the hint the same rotation is reached the way nearest the previous angles.
-    without = Rig(wrist, [wrist_keys(hints=False)])
+    without = TickMath(wrist, [wrist_keys(hints=False)])
     np.testing.assert_allclose(without.angles_deg([1, 0, 0], previous)[:3], OTHER, atol=1e-9)
 
 
 def test_between_taught_keys_the_branch_follows_the_blended_hint(wrist):
-    rig = Rig(wrist, [wrist_keys(hints=True)])
+    rig = TickMath(wrist, [wrist_keys(hints=True)])
     angles = np.zeros(5)
     steps = []
     for x in np.linspace(-1, 1, 201):
@@ -133,7 +133,7 @@ def test_keys_without_a_hint_count_as_their_own_solution(wrist):
              .add("rest", [-1, 0, 0], {"wrist": np.eye(3)})  # no hint: (0, 0, 0) is its own
              .add("twist", [1, 0, 0], {"wrist": joint_rotation("zyx", TAUGHT)},
                   angles_deg={"wrist": TAUGHT}))
-    rig = Rig(wrist, [mixed])
+    rig = TickMath(wrist, [mixed])
     np.testing.assert_allclose(rig.angles_deg([1, 0, 0], np.zeros(5))[:3], TAUGHT, atol=1e-9)
     np.testing.assert_allclose(rig.angles_deg([-1, 0, 0], np.full(5, 90.0))[:3], [0, 0, 0],
                                atol=1e-9)
@@ -143,7 +143,7 @@ def test_a_hint_with_the_wrong_number_of_angles_names_key_and_joint(wrist):
     keys = KeyframeSet(("wrist",)).add("k", [0, 0, 0], {"wrist": np.eye(3)},
                                        angles_deg={"wrist": [1.0, 2.0]})
     with pytest.raises(KeyframeError, match=r"keyframe 'k' has 2 angles_deg for joint 'wrist'"):
-        Rig(wrist, [keys], sources=["keys.json"])
+        TickMath(wrist, [keys], sources=["keys.json"])
 
 
 def target(alpha_deg: float) -> np.ndarray:
@@ -189,7 +189,7 @@ def test_the_rig_keeps_a_two_axis_joint_on_its_side_across_the_singularity(wrist
     keys = (KeyframeSet(("head",))
             .add("a", [0, 0, 0], {"head": target(86.0)})
             .add("b", [1, 0, 0], {"head": target(92.0)}))
-    rig = Rig(wrist, [keys])
+    rig = TickMath(wrist, [keys])
     angles = rig.angles_deg([0, 0, 0], np.zeros(5))
     steps = []
     for x in np.concatenate([np.linspace(0, 1, 200), np.linspace(1, 0, 200)] * 3):
@@ -207,7 +207,7 @@ def test_shipped_keys_are_performed_at_their_taught_angles_and_reproduced():
 
     figure = load_profile(Path(__file__).resolve().parents[2] / "hw_profiles" / "dxl_figure.toml")
     keys = KeyframeSet.load(files("spatialkey") / "examples" / "figure_keys.json")
-    rig = Rig(figure, [keys])
+    rig = TickMath(figure, [keys])
     for key in keys.keys:
         angles = rig.angles_deg(key.cursor, np.full(len(rig.servo_names), 33.0))
         for j, name in enumerate(keys.joints):

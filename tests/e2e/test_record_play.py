@@ -16,7 +16,7 @@ import pytest
 
 from driver.cli import main
 from driver.input import open_source
-from driver.live import Layer, LiveLoop, make_rig
+from driver.live import Layer, LiveLoop, make_tick_math
 from driver.play import (
     check_reach,
     export_csv,
@@ -320,7 +320,7 @@ def test_play_refuses_a_cursor_the_keys_cannot_pose_before_anything_moves(tmp_pa
         # Refused before the simulator started: no bus opened, nothing moved.
         assert "starting the simulator" not in out and "connecting to" not in out, out
     # With the profile's [cursor] box the playback keeps the far cursor inside it: it plays.
-    check_reach(make_rig(boxed, [head, arms], [head_json, arms_json]), [head_json, arms_json],
+    check_reach(make_tick_math(boxed, [head, arms], [head_json, arms_json]), [head_json, arms_json],
                 recorded_cursors([far], 2))
     with pytest.raises(PerformanceError, match=r"line 5: the tick's 'cursor' must be finite"):
         recorded_cursors([nan], 2)
@@ -367,7 +367,7 @@ def test_export_renders_what_play_sends_for_a_cursor_outside_the_box(tmp_path, c
                  "--export", str(csv_path), "--and-play", "--status", "off"])
     assert code == 0, capsys.readouterr().err
     live = read_performance(played)
-    rig = make_rig(profile, [keys], [str(keys_json)])
+    rig = make_tick_math(profile, [keys], [str(keys_json)])
     t_s, angles = servo_tracks(profile, [keys], recorded_cursors([take], 1))
     exported = np.floor(rig.angles_to_ticks(angles) + 0.5).astype(int)
     # The CSV is those tracks (to its 4 decimals).

@@ -90,11 +90,11 @@ def test_editing_only_a_constant_a_kernel_imports_invalidates_its_cache(tmp_path
 
 
 def test_the_cache_key_covers_the_modules_a_kernel_reaches():
-    from driver import rig
+    from driver import tickmath as rig
     from spatialkey import jit
 
     reached = jit._reached_modules(rig._tick.py_func, set())
-    assert {"driver.rig", "driver.kinematics", "driver.safety", "spatialkey.fast"} <= reached
+    assert {"driver.tickmath", "driver.kinematics", "driver.safety", "spatialkey.fast"} <= reached
     # safety's ramp reaches nothing else of the project: its key is its own module's.
     from driver import safety
 
@@ -118,11 +118,11 @@ def test_with_no_writable_cache_location_the_rig_still_compiles_and_runs(tmp_pat
            "PYTHONDONTWRITEBYTECODE": "1"}
     done = run_python(f"""
         import numpy as np
-        import driver.rig as rig
+        import driver.tickmath as rig
         from driver.profile import load_profile
         from spatialkey import KeyframeSet, jit
         assert rig.__file__.startswith({str(tmp_path)!r}), rig.__file__
-        r = rig.Rig(load_profile({str(FIGURE)!r}), [KeyframeSet.load({str(FIGURE_KEYS)!r})])
+        r = rig.TickMath(load_profile({str(FIGURE)!r}), [KeyframeSet.load({str(FIGURE_KEYS)!r})])
         ticks, _ = r.goal_ticks([0.3, 0.2, 0.1], np.zeros(len(r.servo_names)))
         assert np.all(np.isfinite(ticks))
         assert jit.cache_location(rig._tick) is None and jit.UNCACHED
@@ -142,13 +142,14 @@ def test_with_no_writable_cache_location_the_rig_still_compiles_and_runs(tmp_pat
     lambda c: np.array(c, dtype=np.int64),
 ], ids=["float64", "float32", "list", "tuple", "strided", "read-only", "int"])
 def test_no_cursor_type_compiles_another_signature(make):
-    from driver import kinematics, rig, safety
+    from driver import kinematics, safety
+    from driver import tickmath as rig
     from driver.profile import load_profile
     from spatialkey import KeyframeSet, fast, jit
 
     keys = KeyframeSet.load(FIGURE_KEYS)
     evaluator = keys.compile()
-    the_rig = rig.Rig(load_profile(FIGURE), [keys])
+    the_rig = rig.TickMath(load_profile(FIGURE), [keys])
     kernels = (fast._evaluate, rig._tick, kinematics.solve, safety.ramp)
     before = [jit.signatures(k) for k in kernels]
     cursor = make([0.5, -0.25, 0.0])
@@ -171,7 +172,7 @@ def test_ctrl_c_during_the_first_compile_stops_at_once(tmp_path):
         text=True)
     try:
         line = child.stderr.readline()
-        from driver.rig import FIRST_RUN_LINE
+        from driver.tickmath import FIRST_RUN_LINE
 
         assert line.strip() == FIRST_RUN_LINE
         time.sleep(0.5)  # well into the compiler, which takes seconds
@@ -311,7 +312,7 @@ def test_a_rig_command_runs_uncached_on_a_full_disk_and_mends_a_damaged_cache(tm
                      ], done.stderr
     # With room, the run saves the cache; a data file cut off afterwards is compiled again.
     _perform(env)
-    (tick,) = cache.rglob("rig._tick-*.nbc")
+    (tick,) = cache.rglob("tickmath._tick-*.nbc")
     tick.write_bytes(tick.read_bytes()[:100])
     done = _perform(env)
     lines = [line for line in done.stderr.splitlines() if "cache" in line]

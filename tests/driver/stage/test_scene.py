@@ -256,7 +256,7 @@ def test_dragging_on_the_page_moves_the_cursor_and_keys():
 
 
 def test_in_teach_the_ghost_is_the_keys_blend_at_the_cursor(slot):
-    from driver.rig import Rig
+    from driver.tickmath import TickMath
 
     profile = load_profile(FIGURE)
     keys = KeyframeSet.load(KEYS)
@@ -266,7 +266,7 @@ def test_in_teach_the_ghost_is_the_keys_blend_at_the_cursor(slot):
         _write(slot, profile, {}, key.cursor)
         stage.apply(slot.read())
         assert stage.ghost.visible
-        angles = Rig(profile, [keys]).angles_deg(key.cursor, np.zeros(len(profile.servos)))
+        angles = TickMath(profile, [keys]).angles_deg(key.cursor, np.zeros(len(profile.servos)))
         expected = Figure(profile).pose(dict(zip(stage.servo_names, angles, strict=True)))
         assert np.allclose(stage.ghost.points, expected.links(stage.figure.parents))
         # A key moved away (a drag on the page): the blend at the cursor changes at once.
@@ -278,7 +278,7 @@ def test_in_teach_the_ghost_is_the_keys_blend_at_the_cursor(slot):
 
 
 def test_while_a_key_is_dragged_the_figure_re_blends_live(slot):
-    from driver.rig import Rig
+    from driver.tickmath import TickMath
 
     profile = load_profile(FIGURE)
     keys = KeyframeSet.load(KEYS)
@@ -293,7 +293,7 @@ def test_while_a_key_is_dragged_the_figure_re_blends_live(slot):
         assert np.allclose(stage.key_positions()[key.name], point)
         stage.apply(slot.read())
         moved = keys.move(key.name, stage.to_cursor(0, point))
-        angles = Rig(profile, [moved]).angles_deg(key.cursor, np.zeros(len(profile.servos)))
+        angles = TickMath(profile, [moved]).angles_deg(key.cursor, np.zeros(len(profile.servos)))
         expected = Figure(profile).pose(dict(zip(stage.servo_names, angles, strict=True)))
         assert np.allclose(stage.ghost.points, expected.links(stage.figure.parents))
         assert not np.allclose(stage.ghost.points, still)

@@ -1,8 +1,8 @@
-"""The `rig` bench section runs and reports its figures (no timing asserted)."""
+"""The `tick` bench section runs and reports its figures (no timing asserted)."""
 
 import pytest
 
-from driver.bench import rig
+from driver.bench import tick as rig
 from tests.bench_headlines import assert_headlines
 
 

@@ -1,6 +1,6 @@
 """The tick math: cursors → servo angles → goal ticks, and present ticks → pose.
 
-`Rig(profile, keyframe_sets)` precompiles everything once. Sets are layers:
+`TickMath(profile, keyframe_sets)` precompiles everything once. Sets are layers:
 each covers some of the profile's joints (head from one, arms from another)
 and gets its own cursor. Servos of joints no set covers keep their previous
 angle.
@@ -31,7 +31,7 @@ directly (`spatialkey.fast.rbf_blend_into` and `_polar_rotation`), so the blend
 and the rotations are the ones `KeyframeSet.compile()` gives, to rounding. It
 calls `solve` compiled, not inlined: inlining it doubled the first run's compile.
 
-Compiling: `Rig(...)` compiles (or loads from the cache) and warms every
+Compiling: `TickMath(...)` compiles (or loads from the cache) and warms every
 compiled function a run's tick calls — this kernel, `driver.safety`'s ramp,
 the Dynamixel packet builder — before it returns, so a caller that builds the
 rig before opening the bus compiles nothing once torque is on (`prepare`).
@@ -98,7 +98,7 @@ class _CompiledSet:
     Direct outputs, ``servo_deg = scale · blend[column]``: angle-space servos and root servos.
     """
 
-    def __init__(self, rig: Rig, kset, drives_root: bool, source: str | None):
+    def __init__(self, rig: TickMath, kset, drives_root: bool, source: str | None):
         profile = rig.profile
         if not kset.keys:
             raise KeyframeError(f"{source or 'a keyframe set'}: the keyframe set has no keys; "
@@ -175,7 +175,7 @@ class _CompiledSet:
         return KeyframeError(f"{which}: {why}")
 
 
-class Rig:
+class TickMath:
     """Precompiled tick math for one profile and its layered keyframe sets.
 
     `root_set` names which set's root translation drives the profile's `[root]`
@@ -357,7 +357,7 @@ class Rig:
 
 
 class Ticker:
-    """The tick pipeline a run carries its state through: cursors → `Rig.goal_ticks` →
+    """The tick pipeline a run carries its state through: cursors → `TickMath.goal_ticks` →
     `safety.step`, in one compiled call (`_tick` runs `safety.ramp` after the servo
     angles), so a tick costs one kernel call and the two arrays of its new state. The live
     loop starts it from the measured pose, `play.servo_tracks` from the first pose of a
@@ -366,7 +366,7 @@ class Ticker:
     `previous_deg`: the angles the first tick's kinematics start nearest (default: those
     of the start state)."""
 
-    def __init__(self, rig: Rig, state: safety.SafetyState, previous_deg=None):
+    def __init__(self, rig: TickMath, state: safety.SafetyState, previous_deg=None):
         self.rig = rig
         self.state = state
         self._n = len(rig.servo_names)
@@ -408,7 +408,7 @@ def _frozen_empty() -> np.ndarray:
     return a
 
 
-#: `_tick`'s ramp arguments for a tick without the ramp (`Rig.goal_ticks`).
+#: `_tick`'s ramp arguments for a tick without the ramp (`TickMath.goal_ticks`).
 _NO_RAMP, _NO_BOUNDS, _NO_RAMP_OUT = _frozen_empty(), np.zeros((3, 0)), np.zeros(0)
 _NO_COMMAND = np.zeros(0, dtype=np.int64)
 #: `_pack`'s sections: ints, then floats; each a (start, length) pair in the header of ints.
@@ -543,7 +543,7 @@ def _tick(cursors, ints, floats, work, position, bounds, dt_s, new_position, com
     position (N,) towards those ticks within bounds (3, N) over dt_s into new_position
     and command (`Ticker`). Returns −1, or the first layer whose cursor is not finite or
     further than its reach from its keys' mean on an axis, before anything is written
-    (`Rig._run` says which and why)."""
+    (`TickMath._run` says which and why)."""
     # The sections as flat views (2D views compile a reshape each): row r, column c of a
     # table of C columns is at [C·r + c].
     layers = ints[ints[2 * _LAYERS]:ints[2 * _LAYERS] + ints[2 * _LAYERS + 1]]

@@ -5,7 +5,7 @@ keys. Measured in the same run: (a) the pose alone (`KeyframeSet.compile()`,
 the core's evaluator: the RBF blend and a polar factor per joint), (b) the
 whole tick as the live loop runs it, `Ticker.step` (blend, polar factors,
 kinematics, ticks and the safety ramp in one compiled call), and the same tick
-in two calls, `Rig.goal_ticks` then `safety.step`, as `play` and the benches of
+in two calls, `TickMath.goal_ticks` then `safety.step`, as `play` and the benches of
 the loop call it; and the inverse kinematics of the 5 three-axis joints by
 `driver.kinematics.solve` against scipy's `Rotation.as_euler` (one call per
 joint, no branch choice), the obvious way to write it. The tick is also given
@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-NAME = "rig"
-TITLE = "Rig tick: cursor → 20 joints' goal ticks (32 keys), per tick"
+NAME = "tick"
+TITLE = "The tick: cursor → 20 joints' goal ticks (32 keys), per tick"
 CHAINS = ["z"] * 10 + ["zy"] * 5 + ["zyx"] * 5
 KEYS = 32
 GOAL_US = 10.0
@@ -28,19 +28,19 @@ GOAL_SOURCE = "a small share of a 20-servo SYNC_WRITE's 285 µs at 4 Mbps"
 
 def _setup(quick: bool):
     from driver.bench._synthetic import rig_and_keys
-    from driver.rig import Rig
+    from driver.tickmath import TickMath
 
     profile, keys = rig_and_keys(CHAINS, KEYS, seed=11)
     cursors = np.random.default_rng(12).uniform(-1, 1, (300 if quick else 3000, 3))
-    return profile, keys, Rig(profile, [keys]), cursors
+    return profile, keys, TickMath(profile, [keys]), cursors
 
 
 def tick_figures(quick: bool = False, setup=None) -> dict:
     """{"pose_only_us", "full_tick_us", "two_call_tick_us", "ratio", "servos", ...}: the
     live tick (`Ticker.step`), the same in two calls, and the pose alone, in one run."""
     from driver.bench._timing import per_call_us
-    from driver.rig import Ticker
     from driver.safety import Limits, start, step
+    from driver.tickmath import Ticker
 
     profile, keys, rig, cursors = setup or _setup(quick)
     evaluator = keys.compile()
@@ -124,7 +124,7 @@ def headline(f: dict):
     from driver.bench import detail
 
     return tick_headline(f, details=[
-        detail("  the same in two calls, Rig.goal_ticks + safety.step", f["two_call_tick_us"],
+        detail("  the same in two calls, TickMath.goal_ticks + safety.step", f["two_call_tick_us"],
                "µs"),
         detail("3-axis inverse kinematics, kinematics.solve", f["euler_solve_us"], "µs"),
         detail("  scipy Rotation.as_euler, same rotations", f["scipy_as_euler_us"], "µs"),

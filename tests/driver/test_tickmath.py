@@ -1,4 +1,4 @@
-"""Rig: layered keyframe sets → servo angles and goal ticks, against the
+"""TickMath: layered keyframe sets → servo angles and goal ticks, against the
 reference path (`KeyframeSet.pose_at` + kinematics), and back for teach."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 from driver.errors import ProfileError
 from driver.kinematics import joint_rotation, servo_angles_deg
 from driver.profile import load_profile
-from driver.rig import Rig
+from driver.tickmath import TickMath
 from spatialkey import KeyframeError, KeyframeSet
 from spatialkey.rbf import REACH_RATIO
 
@@ -64,7 +64,7 @@ def reference_angles(rig, sets, cursors, previous_deg):
 
 def test_layers_match_the_reference_path_and_leave_uncovered_servos():
     sets = [head_set(), arm_set()]
-    rig = Rig(FIGURE, sets)
+    rig = TickMath(FIGURE, sets)
     assert rig.servo_names == tuple(s.name for s in FIGURE.servos)
     rng = np.random.default_rng(1)
     previous = rng.uniform(-5, 5, len(rig.servo_names))
@@ -72,14 +72,14 @@ def test_layers_match_the_reference_path_and_leave_uncovered_servos():
         cursors = rng.uniform(-1.2, 1.2, (2, 3))
         got = rig.angles_deg(cursors, previous)
         np.testing.assert_allclose(got, reference_angles(rig, sets, cursors, previous), atol=1e-9)
-    only_head = Rig(FIGURE, [head_set()])
+    only_head = TickMath(FIGURE, [head_set()])
     got = only_head.angles_deg([0.3, 0.1, 0.2], previous)
     arm_servos = [only_head.index[s] for j in ARM_JOINTS for s in FIGURE.joint(j).servos]
     np.testing.assert_array_equal(got[arm_servos], previous[arm_servos])
 
 
 def test_keys_are_reproduced_in_ticks():
-    rig = Rig(FIGURE, [head_set()])
+    rig = TickMath(FIGURE, [head_set()])
     zero = np.zeros(len(rig.servo_names))
     ticks, angles = rig.goal_ticks([1, 0, 0], zero)
     pan, tilt, jaw = (rig.index[s] for s in ("neck_pan", "neck_tilt", "jaw"))
@@ -97,7 +97,7 @@ def test_angle_space_blends_angles_not_rotations():
     keys = (KeyframeSet(("jaw",))
             .add("shut", [0, 0, 0], {"jaw": joint_rotation("x", [0])})
             .add("open", [1, 0, 0], {"jaw": joint_rotation("x", [35])}))
-    rig = Rig(FIGURE, [keys])
+    rig = TickMath(FIGURE, [keys])
     jaw = rig.index["jaw"]
     for t in np.linspace(0, 1, 7):
         assert rig.angles_deg([t, 0, 0], np.zeros(9))[jaw] == pytest.approx(35 * t, abs=1e-9)
@@ -108,7 +108,7 @@ def test_a_far_key_is_reached_inside_the_limits_not_by_the_short_way():
     keys = (KeyframeSet(("l_shoulder",))
             .add("back", [0, 0, 0], {"l_shoulder": joint_rotation("yx", [-96, 5])})
             .add("front", [1, 0, 0], {"l_shoulder": joint_rotation("yx", [96, 5])}))
-    rig = Rig(FIGURE, [keys])
+    rig = TickMath(FIGURE, [keys])
     pitch = rig.index["l_shoulder_pitch"]
     angles = rig.angles_deg([0, 0, 0], np.zeros(9))
     assert angles[pitch] == pytest.approx(-96)
@@ -116,7 +116,7 @@ def test_a_far_key_is_reached_inside_the_limits_not_by_the_short_way():
 
 
 def test_a_nan_previous_angle_does_not_stick():
-    rig = Rig(FIGURE, [head_set()])
+    rig = TickMath(FIGURE, [head_set()])
     previous = np.zeros(9)
     previous[rig.index["neck_pan"]] = np.nan
     got = rig.angles_deg([1, 0, 0], previous)
@@ -125,7 +125,7 @@ def test_a_nan_previous_angle_does_not_stick():
 
 def test_previous_angles_choose_the_branch():
     keys = KeyframeSet(("neck",)).add("back", [0, 0, 0], {"neck": joint_rotation("zy", [178, 5])})
-    rig = Rig(FIGURE, [keys])
+    rig = TickMath(FIGURE, [keys])
     previous = np.zeros(9)
     previous[rig.index["neck_pan"]] = -170.0
     got = rig.angles_deg([0, 0, 0], previous)
@@ -133,7 +133,7 @@ def test_previous_angles_choose_the_branch():
 
 
 def test_pose_from_ticks_round_trips_for_teach():
-    rig = Rig(FIGURE, [head_set(), arm_set()])
+    rig = TickMath(FIGURE, [head_set(), arm_set()])
     rng = np.random.default_rng(3)
     angles = np.array([rng.uniform(s.min_deg, s.max_deg) for s in FIGURE.servos])
     ticks = rig.angles_to_ticks(angles)
@@ -189,7 +189,7 @@ def test_root_translation_drives_its_servo(tmp_path):
     keys = (KeyframeSet(("turn",))
             .add("low", [0, 0, 0], {"turn": np.eye(3)}, root=[0, 0, -0.25])
             .add("high", [1, 0, 0], {"turn": joint_rotation("z", [45])}, root=[0.1, 0, 0.25]))
-    rig = Rig(profile, [keys])
+    rig = TickMath(profile, [keys])
     ticks, angles = rig.goal_ticks([0.5, 0, 0], np.zeros(2))
     assert angles[1] == pytest.approx(0.0, abs=1e-9)
     ticks, angles = rig.goal_ticks([1, 0, 0], np.zeros(2))
@@ -199,8 +199,8 @@ def test_root_translation_drives_its_servo(tmp_path):
     np.testing.assert_allclose(root, [0, 0, 0.25], atol=1e-12)
     np.testing.assert_allclose(rotations[0], joint_rotation("z", [45]), atol=1e-12)
     with pytest.raises(ProfileError, match="root_set 1 is not one of the 1 keyframe sets"):
-        Rig(profile, [keys], root_set=1)
-    teach = Rig(profile, [])  # teach mode: no sets yet, only the way back
+        TickMath(profile, [keys], root_set=1)
+    teach = TickMath(profile, [])  # teach mode: no sets yet, only the way back
     np.testing.assert_array_equal(teach.angles_deg([0, 0, 0], [5.0, -7.0]), [5.0, -7.0])
     np.testing.assert_allclose(teach.pose_from_ticks(ticks, ["turn"])[1], [0, 0, 0.25])
 
@@ -208,24 +208,24 @@ def test_root_translation_drives_its_servo(tmp_path):
 def test_coverage_and_shape_errors():
     with pytest.raises(ProfileError, match=r"dxl_figure\.toml: keyframe set 1 names joint 'tail', "
                                            r"which profile 'dxl_figure' does not have"):
-        Rig(FIGURE, [head_set(), KeyframeSet(("tail",)).add("a", [0, 0, 0], [np.eye(3)])])
+        TickMath(FIGURE, [head_set(), KeyframeSet(("tail",)).add("a", [0, 0, 0], [np.eye(3)])])
     with pytest.raises(ProfileError, match="joint 'neck' is covered by keyframe sets 0 and 1"):
-        Rig(FIGURE, [head_set(), head_set()])
+        TickMath(FIGURE, [head_set(), head_set()])
     # Given the sets' files, the error names the file to fix, and the profile.
     tail = KeyframeSet(("tail",)).add("a", [0, 0, 0], [np.eye(3)])
     with pytest.raises(ProfileError, match=r"^keys/tail\.json: names joint 'tail', which profile "
                                            r"'dxl_figure' \(.*dxl_figure\.toml\) does not have") as info:
-        Rig(FIGURE, [head_set(), tail], sources=["keys/head.json", "keys/tail.json"])
+        TickMath(FIGURE, [head_set(), tail], sources=["keys/head.json", "keys/tail.json"])
     assert info.value.path == "keys/tail.json"
     with pytest.raises(ProfileError, match=r"^b\.json: joint 'neck' is also in a\.json; each joint "
                                            r"may come from one set only"):
-        Rig(FIGURE, [head_set(), head_set()], sources=["a.json", "b.json"])
+        TickMath(FIGURE, [head_set(), head_set()], sources=["a.json", "b.json"])
     with pytest.raises(ProfileError, match=r"^a\.json: joint 'neck' is covered twice: this "
                                            r"file is given as keyframe sets 0 and 1; each joint"):
-        Rig(FIGURE, [head_set(), head_set()], sources=["a.json", "a.json"])
+        TickMath(FIGURE, [head_set(), head_set()], sources=["a.json", "a.json"])
     with pytest.raises(ValueError, match="2 keyframe sets but 1 source"):
-        Rig(FIGURE, [head_set(), arm_set()], sources=["a.json"])
-    rig = Rig(FIGURE, [head_set(), arm_set()])
+        TickMath(FIGURE, [head_set(), arm_set()], sources=["a.json"])
+    rig = TickMath(FIGURE, [head_set(), arm_set()])
     with pytest.raises(ValueError, match=r"one cursor per keyframe set, shape \(2, 3\)"):
         rig.angles_deg(np.zeros((3, 3)), np.zeros(9))
     with pytest.raises(ValueError, match="previous angles for 9 servos"):
@@ -234,7 +234,7 @@ def test_coverage_and_shape_errors():
 
 def test_32_keys_far_outside_the_key_box_match_the_reference():
     sets = [arm_set(32)]
-    rig = Rig(FIGURE, sets)
+    rig = TickMath(FIGURE, sets)
     rng = np.random.default_rng(5)
     angles = np.zeros(9)
     for cursor in rng.uniform(-3, 3, (30, 3)):
@@ -250,7 +250,7 @@ def test_a_nearly_degenerate_blend_takes_the_svd_path_and_matches_the_reference(
     keys = (KeyframeSet(("neck",))
             .add("ahead", [0, 0, 0], {"neck": joint_rotation("zy", [0, 0])})
             .add("behind", [1, 0, 0], {"neck": joint_rotation("zy", [180, 0])}))
-    rig = Rig(FIGURE, [keys])
+    rig = TickMath(FIGURE, [keys])
     previous = np.zeros(9)
     for t in (0.49999, 0.50001, 0.3):
         np.testing.assert_allclose(rig.angles_deg([t, 0, 0], previous),
@@ -265,7 +265,7 @@ def test_a_one_axis_joint_with_off_axis_keys_still_takes_the_polar_factor():
             .add("a", [0, 0, 0], {"l_elbow": joint_rotation("y", [10.0])})
             .add("b", [1, 0, 0], {"l_elbow": tilted})
             .add("c", [0, 1, 0], {"l_elbow": joint_rotation("y", [90.0])}))
-    rig = Rig(FIGURE, [keys])
+    rig = TickMath(FIGURE, [keys])
     rng = np.random.default_rng(3)
     for cursor in rng.uniform(-1, 1, (10, 3)):
         np.testing.assert_allclose(rig.angles_deg(cursor, np.zeros(9)),
@@ -274,9 +274,9 @@ def test_a_one_axis_joint_with_off_axis_keys_still_takes_the_polar_factor():
 
 
 def test_any_cursor_array_runs_the_one_compiled_kernel():
-    from driver.rig import _tick
+    from driver.tickmath import _tick
 
-    rig = Rig(FIGURE, [head_set(), arm_set()])
+    rig = TickMath(FIGURE, [head_set(), arm_set()])
     cursors = np.array([[0.3, 0.1, 0.2], [-0.4, 0.5, 0.0]])
     expected = rig.goal_ticks(cursors, np.zeros(9))
     frozen = cursors.copy()
@@ -304,7 +304,7 @@ def test_a_cursor_out_of_the_keys_reach_is_refused_as_pose_at_refuses_it():
     # words and the set's file, and nothing is computed; just inside the reach the tick
     # is the finite extrapolation, as pose_at's.
     keys = head_set()
-    rig = Rig(FIGURE, [head_set(), arm_set()], sources=["head.json", "arms.json"])
+    rig = TickMath(FIGURE, [head_set(), arm_set()], sources=["head.json", "arms.json"])
     previous = np.zeros(9)
     reach = REACH_RATIO * keys.layout().size
     far = np.array([2.0 * reach, 0.0, 0.0])
@@ -318,7 +318,7 @@ def test_a_cursor_out_of_the_keys_reach_is_refused_as_pose_at_refuses_it():
         rig.goal_ticks([[0.0, 0.0, 0.0], [0.0, -1e200, 0.0]], previous)
     # 1e200 used to give a NaN jaw angle (the squared distances overflow).
     near = np.array([0.5 * reach, 0.0, 0.0])
-    head = Rig(FIGURE, [keys])
+    head = TickMath(FIGURE, [keys])
     ticks, angles = head.goal_ticks(near, previous)
     assert np.all(np.isfinite(ticks))
     np.testing.assert_allclose(angles, reference_angles(head, [keys], [near], previous),
@@ -370,12 +370,12 @@ def test_play_of_an_edited_recording_with_a_far_cursor_is_refused_naming_it(tmp_
 
 
 def test_the_live_loops_rig_names_each_set_by_its_file():
-    # make_rig (perform, play, view, demo and the live loop build their rig with it) gives
+    # make_tick_math (perform, play, view, demo and the live loop build their rig with it) gives
     # the rig the sets' files: a far cursor's refusal, and a set that does not fit, name
     # the file, not "keyframe set 0".
-    from driver.live import make_rig
+    from driver.live import make_tick_math
 
-    rig = make_rig(FIGURE, [head_set(), arm_set()], ["keys/head.json", Path("keys/arms.json")])
+    rig = make_tick_math(FIGURE, [head_set(), arm_set()], ["keys/head.json", Path("keys/arms.json")])
     previous = np.zeros(9)
     with pytest.raises(KeyframeError, match=r"^keys/arms\.json: cursor \[0.0, 1e\+200, 0.0\] "
                                             r"is more than 1e\+06 times the layout's size"):
@@ -386,13 +386,13 @@ def test_the_live_loops_rig_names_each_set_by_its_file():
     tail = KeyframeSet(("tail",)).add("a", [0, 0, 0], [np.eye(3)])
     with pytest.raises(ProfileError, match=r"^keys/tail\.json: names joint 'tail', which profile "
                                            r"'dxl_figure' \(.*dxl_figure\.toml\) does not have"):
-        make_rig(FIGURE, [head_set(), tail], ["keys/head.json", "keys/tail.json"])
+        make_tick_math(FIGURE, [head_set(), tail], ["keys/head.json", "keys/tail.json"])
 
 
 def test_first_refused_finds_on_a_path_what_the_tick_refuses():
     # The check `play` runs on a whole recording before anything moves: the same cursors
     # as the compiled tick refuses, no more, and the first of them.
-    rig = Rig(FIGURE, [head_set(), arm_set()], sources=["head.json", "arms.json"])
+    rig = TickMath(FIGURE, [head_set(), arm_set()], sources=["head.json", "arms.json"])
     reach = REACH_RATIO * head_set().layout().size
     mean = np.mean([k.cursor for k in head_set().keys], axis=0)
     rng = np.random.default_rng(7)
@@ -422,10 +422,10 @@ def test_ticker_step_is_goal_ticks_then_safety_step_in_one_call():
     # The Ticker runs the rig's angles, ticks and safety's ramp in one compiled call, on
     # tables packed from every layer: tick for tick, it is the two-step path exactly.
     from driver import safety
-    from driver.rig import Ticker
+    from driver.tickmath import Ticker
 
     sets = [head_set(), arm_set()]
-    rig = Rig(FIGURE, sets)
+    rig = TickMath(FIGURE, sets)
     limits = safety.Limits.from_profile(FIGURE)
     start = safety.start(limits, rig.zero_ticks)
     ticker = Ticker(rig, start)
@@ -469,10 +469,10 @@ def test_the_ticks_kernel_allocates_nothing():
         from numba.core.runtime import rtsys
         from driver import safety
         from driver.profile import load_profile
-        from driver.rig import Rig, Ticker
-        from tests.driver.test_rig import arm_set, head_set
+        from driver.tickmath import TickMath, Ticker
+        from tests.driver.test_tickmath import arm_set, head_set
         figure = load_profile({str(SHIPPED / "dxl_figure.toml")!r})
-        rig = Rig(figure, [head_set(), arm_set()])
+        rig = TickMath(figure, [head_set(), arm_set()])
         ticker = Ticker(rig, safety.start(safety.Limits.from_profile(figure), rig.zero_ticks))
         cursors = np.array([[0.3, 0.1, 0.2], [-0.4, 0.5, 0.0]])
         @numba.njit
@@ -518,7 +518,7 @@ def test_one_axis_joints_blend_their_twist_and_match_the_reference(axis, tmp_pat
         keys = keys.add(f"k{k}", rng.uniform(-1, 1, 3), {
             "j0": joint_rotation(axis, [twist]),
             "j1": joint_rotation(profile.joint("j1").axes, rng.uniform(-60, 60, 2))})
-    rig = Rig(profile, [keys])
+    rig = TickMath(profile, [keys])
     limits = rig.limits_deg(profile.joint("j0").servos)
     for k, twist in zip(keys.keys, twists, strict=True):
         assert rig.angles_deg(k.cursor, np.zeros(3))[0] == pytest.approx(twist, abs=1e-9)
@@ -536,7 +536,7 @@ def test_the_ticks_polar_factor_on_identity_half_turns_and_reflected_blends():
     half_x, half_y = joint_rotation("x", [180.0]), joint_rotation("y", [180.0])
     keys = (KeyframeSet(("neck",)).add("rest", [0, 0, 0], {"neck": np.eye(3)})
             .add("x", [1, 0, 0], {"neck": half_x}).add("y", [0, 1, 0], {"neck": half_y}))
-    rig = Rig(FIGURE, [keys])
+    rig = TickMath(FIGURE, [keys])
     neck = [rig.index[s] for s in FIGURE.joint("neck").servos]
     previous = np.zeros(9)
     np.testing.assert_allclose(rig.angles_deg([0, 0, 0], previous), np.zeros(9), atol=1e-12)
