@@ -10,14 +10,12 @@ process (`driver.cli.main`), each `--sim` one against its own simulator child.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import json
 import multiprocessing
 import os
 import re
 import shutil
-import sys
 import threading
 import time
 import urllib.request
@@ -25,7 +23,6 @@ import urllib.request
 import numpy as np
 import pytest
 
-from driver.cli import main
 from driver.kinematics import joint_rotation
 from driver.profile import load_profile
 from driver.protocols import PROTOCOLS
@@ -33,7 +30,7 @@ from driver.simcontrol import SimControl
 from sim import SimulatedBus
 from spatialkey import KeyframeSet
 from spatialkey.performance import read_performance
-from tests.e2e.conftest import hold_script, keyset
+from tests.e2e.conftest import hold_script, keyset, run_cli, text_in
 from tests.e2e.test_stage import _free_port
 
 # Servo angles (degrees) at cursor positions; the skeleton names its servos servo_ID.
@@ -47,27 +44,15 @@ SETUP_BAUDS = (1_000_000, 500_000, 115_200, 57_600)
 
 
 def cli(*args, stdin=None, out: io.StringIO | None = None) -> tuple[int, str]:
-    """`spatialkey ARGS` in this process: (exit status, what it printed on stdout and stderr)."""
+    """`spatialkey ARGS` in this process: (exit status, what it printed on stdout and stderr,
+    interleaved; into `out` as it goes, if given)."""
     out = io.StringIO() if out is None else out
-    saved = sys.stdin
-    sys.stdin = sys.stdin if stdin is None else stdin
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
-            try:
-                code = main([str(a) for a in args])
-            except SystemExit as exc:  # argparse
-                code = exc.code
-    finally:
-        sys.stdin = saved
-    return code, out.getvalue()
+    return run_cli(*args, stdin=stdin, stdout=out, stderr=out).returncode, out.getvalue()
 
 
 def lines_in(*lines: str):
     """A standard input that holds these lines, then ends (as a script's pipe)."""
-    read_fd, write_fd = os.pipe()
-    os.write(write_fd, "".join(f"{line}\n" for line in lines).encode())
-    os.close(write_fd)
-    return os.fdopen(read_fd)
+    return text_in("".join(f"{line}\n" for line in lines))
 
 
 @pytest.fixture(scope="module", params=list(PROTOCOLS))
