@@ -1,9 +1,9 @@
 """Bring-up end to end, through the CLI, against simulated buses and the real SDKs: scan,
-setup, profile new, calibrate, import-lerobot."""
+setup, profile new, calibrate, import-lerobot. The commands run in this process
+(`run_cli`, `Scripted`); one scan runs as a user's child process, for its exit status."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import shutil
@@ -17,6 +17,7 @@ from driver.bringup.scan import Found, render, scan
 from driver.bus import RigBus
 from driver.profile import load_profile
 from sim import SimulatedBus
+from tests.e2e.conftest import Scripted, factory_line, run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
@@ -25,8 +26,9 @@ ENV = dict(os.environ, PYTHONPATH=os.pathsep.join(
     p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p))
 
 
-def cli(*args, input: str | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "driver.cli", *map(str, args)], input=input,
+def cli_process(*args, timeout: float = 120) -> subprocess.CompletedProcess:
+    """`spatialkey ARGS` as a user's shell runs it: a child process of its own."""
+    return subprocess.run([sys.executable, "-m", "driver.cli", *map(str, args)],
                           capture_output=True, text=True, timeout=timeout, env=ENV)
 
 
@@ -42,7 +44,7 @@ def test_scan_finds_servos_at_mixed_ids_and_bauds_on_both_protocols():
         sts.poke(253, "baud_rate", 7)  # 38 400
         sts.poke(253, "min_angle_limit", 1000)
         dxl.inject("hardware_error", 7, kind="overheating")
-        run = cli("scan", dxl.port, "--protocol", "dynamixel2", "--json")
+        run = run_cli("scan", dxl.port, "--protocol", "dynamixel2", "--json")
         assert run.returncode == 0, run.stderr
         found = {"dynamixel2": {(s["id"], s["baud"]): s for s in json.loads(run.stdout)}}
         # The Feetech sweep (id by id, every rate) once, its report both as `scan --json`
@@ -66,33 +68,33 @@ def test_scan_finds_servos_at_mixed_ids_and_bauds_on_both_protocols():
 def test_scan_of_an_empty_line_says_what_to_check():
     with SimulatedBus("feetech-sts", {3: "STS3215"}) as sts:
         sts.inject("absent", 3)
-        run = cli("scan", sts.port, "--protocol", "feetech-sts", "--baud", "1000000")
+        run = cli_process("scan", sts.port, "--protocol", "feetech-sts", "--baud", "1000000")
     assert run.returncode == 1
     assert "no servo answered; check that the servos are powered" in run.stderr
 
 
 def test_setup_renumbers_a_factory_servo_and_sets_its_baud():
     with SimulatedBus("dynamixel2", {1: "XL430-W250"}, baudrate=57_600) as dxl:
-        run = cli("setup", dxl.port, "--id", 4, "--baud", 1_000_000, "--protocol", "dynamixel2")
+        run = run_cli("setup", dxl.port, "--id", 4, "--baud", 1_000_000, "--protocol", "dynamixel2")
         assert run.returncode == 0, run.stderr
         assert "id 1 -> 4, 57600 -> 1000000 baud; it answers at the new ones" in run.stdout
         assert "connect the next servo" in run.stdout
         assert dxl.peek(4, "baud_rate") == 3  # the register, read from the servo itself
-        after = cli("scan", dxl.port, "--protocol", "dynamixel2", "--baud", 1_000_000, "--json")
+        after = run_cli("scan", dxl.port, "--protocol", "dynamixel2", "--baud", 1_000_000, "--json")
     assert [(s["id"], s["baud"]) for s in json.loads(after.stdout)] == [(4, 1_000_000)]
 
 
 def test_setup_refuses_two_servos_on_the_line_and_writes_nothing():
     with SimulatedBus("feetech-sts", {1: "STS3215", 2: "STS3215"}) as sts:
-        run = cli("setup", sts.port, "--id", 6, "--protocol", "feetech-sts",
-                  "--from-baud", 1_000_000)
+        run = run_cli("setup", sts.port, "--id", 6, "--protocol", "feetech-sts",
+                      "--from-baud", 1_000_000)
         assert run.returncode == 1
         assert "2 servos answer" in run.stderr and "nothing was written" in run.stderr
         assert (sts.peek(1, "id"), sts.peek(2, "id")) == (1, 2)
         # Two factory servos, both id 1: their replies collide.
         sts.poke(2, "id", 1)
-        run = cli("setup", sts.port, "--id", 6, "--protocol", "feetech-sts",
-                  "--from-baud", 1_000_000)
+        run = run_cli("setup", sts.port, "--id", 6, "--protocol", "feetech-sts",
+                      "--from-baud", 1_000_000)
         assert run.returncode == 1
         assert "garbled replies" in run.stderr and "Nothing was written" in run.stderr
         with pytest.raises(ValueError, match="2 simulated servos share id 1"):
@@ -103,11 +105,11 @@ def test_profile_new_writes_a_skeleton_that_loads(tmp_path):
     out = tmp_path / "rig.toml"
     with SimulatedBus("feetech-sts", {2: "STS3215", 9: "STS3215"}) as sts:
         sts.poke(9, "homing_offset", -300)  # set by another tool: the profile must expect it
-        run = cli("profile", "new", sts.port, out, "--protocol", "feetech-sts",
-                  "--baud", 1_000_000)
+        run = run_cli("profile", "new", sts.port, out, "--protocol", "feetech-sts",
+                      "--baud", 1_000_000)
         assert run.returncode == 0, run.stderr
-        again = cli("profile", "new", sts.port, out, "--protocol", "feetech-sts",
-                    "--baud", 1_000_000)
+        again = run_cli("profile", "new", sts.port, out, "--protocol", "feetech-sts",
+                        "--baud", 1_000_000)
         profile = load_profile(out)
         # Ready for calibrate: the connect check accepts the servos as the skeleton has them.
         with RigBus(profile, timeout_slack_ms=250) as bus:
@@ -118,36 +120,6 @@ def test_profile_new_writes_a_skeleton_that_loads(tmp_path):
     assert [s.homing_offset for s in profile.servos] == [0, -300]
     assert again.returncode == 1 and (f"{out} exists; write to a new file, or give --force to "
                                       "replace it") in again.stderr
-
-
-class Scripted:
-    """A CLI child whose stdin we type lines into, reading its stdout as it comes."""
-
-    def __init__(self, *args):
-        self.proc = subprocess.Popen([sys.executable, "-m", "driver.cli", *map(str, args)],
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, bufsize=1, env=ENV)
-        self.seen = ""
-
-    def until(self, text: str) -> str:
-        start = len(self.seen)
-        while text not in self.seen[start:]:
-            line = self.proc.stdout.readline()
-            assert line, f"ended before {text!r}: {self.seen}"
-            self.seen += line
-        return self.seen[start:]
-
-    def send(self, line: str = "") -> None:
-        self.proc.stdin.write(line + "\n")
-        self.proc.stdin.flush()
-
-    def finish(self, timeout: float = 60) -> int:
-        # Not communicate(): it reads the pipe itself and would miss what readline()
-        # already buffered.
-        self.proc.stdin.close()
-        self.seen += self.proc.stdout.read()
-        self.proc.stdout.close()
-        return self.proc.wait(timeout)
 
 
 def _figure_copy(tmp_path) -> tuple[Path, object]:
@@ -162,27 +134,27 @@ def test_calibrate_with_scripted_hand_moves_writes_zero_limits_and_direction(tmp
                       baudrate=1_000_000, name="body") as sim:
         for s in profile.servos:
             sim.hand_move(s.id, s.zero_ticks)
-        run = Scripted("calibrate", path, "neck", "--port", sim.port, "--yes")
-        run.until("step 1")
-        assert sim.peek(1, "torque_enable") == 0 and sim.peek(2, "torque_enable") == 0
-        # The hand takes neck_pan (id 1) and neck_tilt (id 2) to both ends of their range.
-        for pan, tilt in [(1000, 1500), (3000, 2600), (2048, 2048)]:
-            sim.hand_move(1, pan)
-            sim.hand_move(2, tilt)
-            run.send("s")
-            run.until("range")
-        run.send()
-        run.until("step 2")
-        sim.hand_move(1, 2100)
-        sim.hand_move(2, 2000)
-        run.send()
-        run.until("step 3: move `neck_pan`")
-        sim.hand_move(1, 2300)  # positive is up in ticks for the pan ...
-        run.send()
-        run.until("step 3: move `neck_tilt`")
-        sim.hand_move(2, 1800)  # ... and down for the tilt: mounted the other way
-        run.send()
-        assert run.finish() == 0, run.seen
+        with Scripted("calibrate", path, "neck", "--port", sim.port, "--yes") as run:
+            run.until("step 1")
+            assert sim.peek(1, "torque_enable") == 0 and sim.peek(2, "torque_enable") == 0
+            # The hand takes neck_pan (id 1) and neck_tilt (id 2) to both ends of their range.
+            for pan, tilt in [(1000, 1500), (3000, 2600), (2048, 2048)]:
+                sim.hand_move(1, pan)
+                sim.hand_move(2, tilt)
+                run.send("s")
+                run.until("range")
+            run.send()
+            run.until("step 2")
+            sim.hand_move(1, 2100)
+            sim.hand_move(2, 2000)
+            run.send()
+            run.until("step 3: move `neck_pan`")
+            sim.hand_move(1, 2300)  # positive is up in ticks for the pan ...
+            run.send()
+            run.until("step 3: move `neck_tilt`")
+            sim.hand_move(2, 1800)  # ... and down for the tilt: mounted the other way
+            run.send()
+            assert run.finish() == 0, run.seen
     assert "-zero = 2048\n+zero = 2100" in run.seen  # the diff, shown before writing
     neck_pan, neck_tilt = load_profile(path).servo("neck_pan"), load_profile(path).servo(
         "neck_tilt")
@@ -221,7 +193,7 @@ def test_import_lerobot_maps_a_so101_calibration_by_motor_name(tmp_path):
     }
     path = tmp_path / "follower.json"
     path.write_text(json.dumps(calibration, indent=4))
-    run = cli("import-lerobot", path, profile, "--yes")
+    run = run_cli("import-lerobot", path, profile, "--yes")
     assert run.returncode == 0, run.stderr
     assert "--- " in run.stdout and "+zero = 2087" in run.stdout
     got = {s.name: (s.zero_ticks, s.direction, s.min_deg, s.max_deg)
@@ -245,7 +217,7 @@ def test_import_lerobot_maps_a_so101_calibration_by_motor_name(tmp_path):
     shutil.copy(SO101, profile)
     path.write_text(json.dumps({"shoulder_pan": dict(calibration["shoulder_pan"],
                                                      homing_offset=100)}))
-    run = cli("import-lerobot", path, profile, "--yes", "--offsets-cleared")
+    run = run_cli("import-lerobot", path, profile, "--yes", "--offsets-cleared")
     assert run.returncode == 0, run.stderr
     assert "not in the calibration file, left as they were: elbow_flex, gripper" in run.stdout
     pan = load_profile(profile).servo("shoulder_pan")
@@ -291,8 +263,8 @@ servos = ["pan", "tilt"]
 def test_setup_walks_a_profile_one_servo_at_a_time(tmp_path):
     path = tmp_path / "pair.toml"
     path.write_text(TWO_SERVOS)
-    with SimulatedBus("feetech-sts", {11: "STS3215", 12: "STS3215"}) as sts:
-        run = Scripted("setup", path, "--port", sts.port, "--from-baud", 1_000_000)
+    with SimulatedBus("feetech-sts", {11: "STS3215", 12: "STS3215"}) as sts, \
+            Scripted("setup", path, "--port", sts.port, "--from-baud", 1_000_000) as run:
         run.until("connect only `pan`")
         run.send()  # both still connected: refused, nothing written
         assert "2 servos answer" in run.until("press Enter to try again")
@@ -311,39 +283,22 @@ def test_setup_walks_a_profile_one_servo_at_a_time(tmp_path):
     assert "all 2 servo(s) set up" in run.seen, run.seen
 
 
-@contextlib.contextmanager
-def factory_line(*servos: str):
-    """`spatialkey sim serve --factory` with these servos (ID:MODEL): (its port)."""
-    args = [sys.executable, "-m", "driver.cli", "sim", "serve", "--factory", "--protocol",
-            "dynamixel2"] + [a for s in servos for a in ("--servo", s)]
-    child = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env=ENV)
-    try:
-        _, port = child.stdout.readline().split()
-        yield port
-    finally:
-        child.terminate()
-        child.wait(10)
-        child.stdout.close()
-        child.stderr.close()
-
-
 def test_setup_renumbers_a_servo_out_of_the_box_and_refuses_two():
-    with factory_line("1:XL430-W250") as port:
-        run = cli("setup", port, "--id", 8, "--baud", 1_000_000, "--protocol", "dynamixel2")
+    with factory_line("dynamixel2", "1:XL430-W250") as port:
+        run = run_cli("setup", port, "--id", 8, "--baud", 1_000_000, "--protocol", "dynamixel2")
         assert run.returncode == 0, run.stderr
         assert "id 1 -> 8, 57600 -> 1000000 baud" in run.stdout
         # At its new rate and no longer at the factory one (a sweep of every 2.0 rate took
         # ~4 s more, and setup touches only these two).
-        after = cli("scan", port, "--protocol", "dynamixel2", "--baud", 1_000_000, "--baud",
-                    57_600, "--json")
+        after = run_cli("scan", port, "--protocol", "dynamixel2", "--baud", 1_000_000, "--baud",
+                        57_600, "--json")
         assert [(s["id"], s["baud"]) for s in json.loads(after.stdout)] == [(8, 1_000_000)]
     # Two servos out of the box: both id 1 at 57600, their replies collide.
-    with factory_line("1:XL430-W250", "1:XM430-W350") as port:
-        run = cli("setup", port, "--id", 8, "--protocol", "dynamixel2", "--from-baud", 57_600)
+    with factory_line("dynamixel2", "1:XL430-W250", "1:XM430-W350") as port:
+        run = run_cli("setup", port, "--id", 8, "--protocol", "dynamixel2", "--from-baud", 57_600)
         assert run.returncode == 1
         assert "garbled replies" in run.stderr and "Nothing was written" in run.stderr
-        scan = cli("scan", port, "--protocol", "dynamixel2", "--baud", 57_600)
+        scan = run_cli("scan", port, "--protocol", "dynamixel2", "--baud", 57_600)
         # What was found is said: servos sharing the factory id, and how to set them up.
         assert "several servos answer as id 1" in scan.stdout and "setup" in scan.stdout
         assert "no servo answered" not in scan.stderr and "share one id" in scan.stderr
