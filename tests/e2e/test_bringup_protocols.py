@@ -2,7 +2,8 @@
 against `spatialkey sim serve --protocol dynamixel1|feetech-scs` and the real SDKs over a
 pty: scan, setup, profile new, calibrate, configure and reboot, and the whole path a
 builder with a bag of factory-fresh AX-12As or SCS0009s takes, from `scan` to a
-calibrated profile that `perform --sim` runs."""
+calibrated profile that `perform --sim` runs. The commands run in this process (`run_cli`,
+`Scripted`); one factory line is `sim serve --factory` as a user starts it."""
 
 from __future__ import annotations
 
@@ -16,35 +17,35 @@ import pytest
 
 from driver.bringup.scan import render, scan
 from driver.bus import RigBus
-from driver.cli import main
 from driver.kinematics import joint_rotation
 from driver.profile import load_profile
 from sim import SimulatedBus
 from spatialkey import KeyframeSet
 from spatialkey.performance import read_performance
-from tests.e2e.test_bringup import ENV, Scripted, cli
+from tests.e2e.conftest import Scripted, factory_line, run_cli
+from tests.e2e.test_bringup import ENV
 
 
 @contextlib.contextmanager
-def factory_line(protocol: str, *servos: str):
-    """`spatialkey sim serve --factory --protocol PROTOCOL` with these servos (ID:MODEL),
-    as they come out of the box: (its port)."""
+def served_factory_line(protocol: str, *servos: str):
+    """`spatialkey sim serve --factory --protocol PROTOCOL` with these servos (ID:MODEL), a
+    child process as a user starts it: (its port, its stderr once it has stopped)."""
     args = [sys.executable, "-m", "driver.cli", "sim", "serve", "--factory", "--protocol",
             protocol] + [a for s in servos for a in ("--servo", s)]
     child = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=ENV)
+    said: list[str] = []
     try:
         _, port = child.stdout.readline().split()
-        yield port
+        yield port, said
     finally:
         child.terminate()
-        child.wait(10)
-        child.stdout.close()
-        child.stderr.close()
+        _, err = child.communicate(timeout=10)
+        said.append(err)
 
 
 def scan_json(port, *args) -> list[dict]:
-    run = cli("scan", port, "--json", *args)
+    run = run_cli("scan", port, "--json", *args)
     assert run.returncode in (0, 1), run.stderr
     return json.loads(run.stdout)
 
@@ -116,8 +117,8 @@ def test_setup_renumbers_a_factory_servo_and_sets_its_baud(protocol, model, new_
             line.poke(1, "lock", 1)  # EEPROM locked, as a servo left by Feetech's tools
         # Searched at its factory rate only, to keep the test short (the order of a full
         # search, factory rates first, is test_scan_plan's; a full 1.0 sweep is above).
-        run = cli("setup", line.port, "--id", 6, "--baud", new_baud, "--protocol", protocol,
-                  "--from-baud", factory)
+        run = run_cli("setup", line.port, "--id", 6, "--baud", new_baud, "--protocol", protocol,
+                      "--from-baud", factory)
         assert run.returncode == 0, run.stderr
         assert f"{model} ({protocol}): id 1 -> 6, {factory} -> {new_baud} baud" in run.stdout
         # The registers, read from the servo itself, and what a scan now finds.
@@ -130,8 +131,8 @@ def test_setup_renumbers_a_factory_servo_and_sets_its_baud(protocol, model, new_
 
 def test_setup_refuses_a_rate_the_sdk_cannot_drive_before_writing_anything():
     with SimulatedBus("dynamixel1", [(1, "AX-12A")], factory=True) as line:
-        run = cli("setup", line.port, "--id", 2, "--baud", 250_000, "--protocol", "dynamixel1",
-                  "--from-baud", 1_000_000)
+        run = run_cli("setup", line.port, "--id", 2, "--baud", 250_000, "--protocol", "dynamixel1",
+                      "--from-baud", 1_000_000)
         assert run.returncode == 1
         assert "cannot drive 250000 baud" in run.stderr and "nothing was written" in run.stderr
         assert "500000, 1000000" in run.stderr  # rates an AX takes that the SDK drives
@@ -145,8 +146,8 @@ def test_setup_refuses_the_mx_2_25m_and_an_ax_at_the_mx_rates():
     runs = {}
     for model, new_baud in (("MX-28", 2_250_000), ("AX-12A", 3_000_000)):
         with SimulatedBus("dynamixel1", [(1, model)], factory=True) as line:
-            runs[model] = cli("setup", line.port, "--id", 2, "--baud", new_baud, "--protocol",
-                              "dynamixel1", "--from-baud", line.baudrate)
+            runs[model] = run_cli("setup", line.port, "--id", 2, "--baud", new_baud, "--protocol",
+                                  "dynamixel1", "--from-baud", line.baudrate)
             (servo,) = line.state()
             assert (servo["id"], servo["baudrate"]) == (1, line.baudrate)  # as it came
     mx, ax = runs["MX-28"], runs["AX-12A"]
@@ -160,19 +161,22 @@ def test_setup_refuses_a_1_0_servo_whose_eeprom_is_locked():
     # Lock (47) = 1 on a 1.0 servo refuses EEPROM writes until a power cycle (the e-manual).
     with SimulatedBus("dynamixel1", [(1, "AX-12A")], factory=True) as line:
         line.poke(1, "lock", 1)
-        run = cli("setup", line.port, "--id", 2, "--protocol", "dynamixel1", "--from-baud",
-                  1_000_000)
+        run = run_cli("setup", line.port, "--id", 2, "--protocol", "dynamixel1", "--from-baud",
+                      1_000_000)
         assert run.returncode == 1
         assert "EEPROM locked (Lock, register 47, is 1 until its power is cycled)" in run.stderr
         assert line.peek(1, "id") == 1
 
 
 def test_setup_refuses_two_factory_scs_servos_sharing_id_1():
-    with factory_line("feetech-scs", "1:SCS0009", "1:SCS0009") as port:
-        run = cli("setup", port, "--id", 2, "--protocol", "feetech-scs", "--from-baud",
-                  1_000_000)
+    # The line as a user serves it, a child process (the other tests' lines are the same
+    # simulator started from here): it says the two share an id.
+    with served_factory_line("feetech-scs", "1:SCS0009", "1:SCS0009") as (port, said):
+        run = run_cli("setup", port, "--id", 2, "--protocol", "feetech-scs", "--from-baud",
+                      1_000_000)
     assert run.returncode == 1
     assert "garbled replies" in run.stderr and "Nothing was written" in run.stderr
+    assert "bus 'bus': 2 servos share id 1; all of them answer" in said[0]
 
 
 def _keys(profile, path) -> None:
@@ -201,7 +205,7 @@ NO_REBOOT = {"dynamixel1": "Dynamixel Protocol 1.0", "feetech-scs": "Feetech SCS
 
 @pytest.mark.parametrize("protocol", sorted(PATHS))
 def test_a_bag_of_factory_servos_from_scan_to_a_calibrated_profile_that_performs(
-        tmp_path, capsys, protocol):
+        tmp_path, protocol):
     model, ids, baud = PATHS[protocol]
     # 1. Each servo out of the bag, connected alone: found at the factory id and rate, then
     #    given its own id and the figure's rate.
@@ -211,8 +215,8 @@ def test_a_bag_of_factory_servos_from_scan_to_a_calibrated_profile_that_performs
             # ~1 s a rate. The search of every rate is test_scan_finds_factory_ax_and_mx_...)
             fresh = scan_json(port, "--protocol", protocol, "--baud", 1_000_000)
             assert [(s["id"], s["baud"], s["model"]) for s in fresh] == [(1, 1_000_000, model)]
-            run = cli("setup", port, "--id", new_id, "--baud", baud, "--protocol", protocol,
-                      "--from-baud", 1_000_000)
+            run = run_cli("setup", port, "--id", new_id, "--baud", baud, "--protocol", protocol,
+                          "--from-baud", 1_000_000)
             assert run.returncode == 0, run.stderr
             after = scan_json(port, "--protocol", protocol, "--baud", baud)
             assert [(s["id"], s["baud"]) for s in after] == [(new_id, baud)]
@@ -222,7 +226,7 @@ def test_a_bag_of_factory_servos_from_scan_to_a_calibrated_profile_that_performs
         found = scan_json(line.port, "--protocol", protocol, "--baud", baud)
         assert [(s["id"], s["baud"]) for s in found] == [(i, baud) for i in ids]
         # 3. profile new: a skeleton of this protocol that loads and passes the connect check.
-        run = cli("profile", "new", line.port, out, "--protocol", protocol, "--baud", baud)
+        run = run_cli("profile", "new", line.port, out, "--protocol", protocol, "--baud", baud)
         assert run.returncode == 0, run.stderr
         skeleton = load_profile(out)
         assert (skeleton.buses[0].protocol, skeleton.buses[0].baudrate) == (protocol, baud)
@@ -232,40 +236,40 @@ def test_a_bag_of_factory_servos_from_scan_to_a_calibrated_profile_that_performs
             assert set(bus.read_positions()) == {f"servo_{i}" for i in ids}
         # 4. calibrate, the hand moves scripted, the confirmations typed on stdin.
         first, second = (f"servo_{i}" for i in ids)
-        cal = Scripted("calibrate", out, "--port", line.port, "--yes")
-        cal.until("step 1")
-        assert [line.peek(i, "torque_enable") for i in ids] == [0, 0]
-        for a, b in [(200, 300), (850, 700), (512, 512)]:
-            line.hand_move(ids[0], a)
-            line.hand_move(ids[1], b)
-            cal.send("s")
-            cal.until("range")
-        cal.send()
-        cal.until("step 2")
-        line.hand_move(ids[0], 520)
-        line.hand_move(ids[1], 500)
-        cal.send()
-        cal.until(f"step 3: move `{first}`")
-        line.hand_move(ids[0], 600)  # up in ticks is positive for the first ...
-        cal.send()
-        cal.until(f"step 3: move `{second}`")
-        line.hand_move(ids[1], 420)  # ... and down for the second: mounted the other way
-        cal.send()
-        assert cal.finish() == 0, cal.seen
+        with Scripted("calibrate", out, "--port", line.port, "--yes") as cal:
+            cal.until("step 1")
+            assert [line.peek(i, "torque_enable") for i in ids] == [0, 0]
+            for a, b in [(200, 300), (850, 700), (512, 512)]:
+                line.hand_move(ids[0], a)
+                line.hand_move(ids[1], b)
+                cal.send("s")
+                cal.until("range")
+            cal.send()
+            cal.until("step 2")
+            line.hand_move(ids[0], 520)
+            line.hand_move(ids[1], 500)
+            cal.send()
+            cal.until(f"step 3: move `{first}`")
+            line.hand_move(ids[0], 600)  # up in ticks is positive for the first ...
+            cal.send()
+            cal.until(f"step 3: move `{second}`")
+            line.hand_move(ids[1], 420)  # ... and down for the second: mounted the other way
+            cal.send()
+            assert cal.finish() == 0, cal.seen
         profile = load_profile(out)
         # 5. configure: the servos' own limits become the calibrated range, Return Delay
         #    Time 0 (the AX leaves the factory at 250, 500 us); a second run has nothing to do.
-        conf = cli("configure", out, "--yes")
+        conf = run_cli("configure", out, "--yes")
         assert conf.returncode == 0, conf.stdout + conf.stderr
         low_reg, high_reg = LIMITS[protocol]
         for s in profile.servos:
             assert (line.peek(s.id, low_reg), line.peek(s.id, high_reg)) == s.tick_limits
             assert line.peek(s.id, "return_delay_time") == 0
-        again = cli("configure", out, "--yes")
+        again = run_cli("configure", out, "--yes")
         assert again.returncode == 0 and "already hold what the profile needs" in again.stdout
         # 6. reboot: these servos have no REBOOT instruction; it says so, and what to do.
         line.inject("hardware_error", ids[0], kind="overload")
-        reboot = cli("reboot", out)
+        reboot = run_cli("reboot", out)
         assert reboot.returncode == 1
         assert (f"servo {ids[0]} ({first}): hardware error overload; {NO_REBOOT[protocol]} "
                 "servos have no REBOOT instruction: remove the cause, then power-cycle the "
@@ -279,11 +283,10 @@ def test_a_bag_of_factory_servos_from_scan_to_a_calibrated_profile_that_performs
     keys = tmp_path / "keys.json"
     _keys(profile, keys)
     record = tmp_path / "take.jsonl"
-    capsys.readouterr()
-    code = main(["perform", str(out), str(keys), "--sim", "--input", "figure8", "--duration",
-                 "0.5", "--rate", "max", "--record", str(record), "--status", "plain"])
-    printed = capsys.readouterr().out
-    assert code == 0, printed
+    run = run_cli("perform", out, keys, "--sim", "--input", "figure8", "--duration", "0.5",
+                  "--rate", "max", "--record", record, "--status", "plain", "--priority",
+                  "normal")
+    assert run.returncode == 0, run.stdout + run.stderr
     goals = read_performance(record).goal_ticks()
     assert len(goals) > 10 and np.ptp(goals, axis=0).max() > 10  # the goals moved
     low, high = zip(*(s.tick_limits for s in profile.servos), strict=True)
@@ -325,17 +328,17 @@ def test_setup_walks_a_1_0_profile_one_servo_at_a_time(tmp_path):
     path.write_text(TWO_SERVOS.replace('"feetech-sts"', '"dynamixel1"').replace(
         '"STS3215"', '"AX-12A"').replace("zero = 2048", "zero = 512"))
     with SimulatedBus("dynamixel1", {11: "AX-12A", 12: "AX-12A"}) as line:
-        run = Scripted("setup", path, "--port", line.port, "--from-baud", 1_000_000)
-        run.until("connect only `pan`")
-        line.inject("absent", 12)  # only pan is connected
-        run.send()
-        run.until("pan: id 11 -> 1")
-        run.until("connect only `tilt`")
-        line.inject("absent", 1)  # pan unplugged, tilt plugged in
-        line.clear_faults(12)
-        run.send()
-        run.until("tilt: id 12 -> 2")
-        assert run.finish() == 0, run.seen
+        with Scripted("setup", path, "--port", line.port, "--from-baud", 1_000_000) as run:
+            run.until("connect only `pan`")
+            line.inject("absent", 12)  # only pan is connected
+            run.send()
+            run.until("pan: id 11 -> 1")
+            run.until("connect only `tilt`")
+            line.inject("absent", 1)  # pan unplugged, tilt plugged in
+            line.clear_faults(12)
+            run.send()
+            run.until("tilt: id 12 -> 2")
+            assert run.finish() == 0, run.seen
         line.clear_faults()
         assert (line.peek(1, "model_number"), line.peek(2, "model_number")) == (12, 12)
     assert "all 2 servo(s) set up" in run.seen, run.seen
