@@ -1,6 +1,7 @@
 """Posing the simulated figure from the commands' own screens, through the simulator's
 control channel: teach --sim → keys → perform reproduces the taught ticks, and
-calibrate --sim takes its hand moves from the same keys."""
+calibrate --sim takes its hand moves from the same keys. Teach and calibrate run on a real
+terminal (a pty), as children; the performances that check the keys run in this process."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ import pytest
 from driver.profile import load_profile
 from driver.simcontrol import SimControl
 from spatialkey.performance import read_performance, servo_key
+from tests.e2e.conftest import run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
@@ -118,10 +120,8 @@ def test_teach_keys_pose_the_simulator_and_perform_reproduces_the_taught_ticks(t
         hold = tmp_path / f"{name}.csv"
         hold.write_text(f"t,x,y,z\n0,{cursor}\n")
         take = tmp_path / f"{name}.jsonl"
-        run = subprocess.run([sys.executable, "-m", "driver.cli", "perform", path, keys_path,
-                              "--sim", "--input", f"script:{hold}", "--duration", "2.5",
-                              "--record", take], capture_output=True, text=True, env=ENV,
-                             timeout=120)
+        run = run_cli("perform", path, keys_path, "--sim", "--input", f"script:{hold}",
+                      "--duration", "2.5", "--record", take, "--priority", "normal")
         assert run.returncode == 0, run.stderr
         last = read_performance(take).ticks[-1].goals
         for servo, ticks in taught[name].items():
