@@ -31,18 +31,13 @@ def test_perform_records_a_run_on_the_simulator(tmp_path, capsys, profile, keys)
 
 
 def test_teach_command_captures_at_the_input_cursor(tmp_path):
-    import subprocess
-    import sys
-
     from spatialkey import KeyframeSet
-    from tests.e2e.conftest import hold_script
+    from tests.e2e.conftest import hold_script, run_cli
 
     keys = tmp_path / "taught.json"
-    out = subprocess.run(
-        [sys.executable, "-m", "driver.cli", "teach", str(ROOT / "hw_profiles" / "dxl_figure.toml"),
-         str(keys), "--sim", "--joints", "neck,jaw",
-         "--input", f"script:{hold_script(tmp_path, [0.25, -0.5, 0.75])}"],
-        input="a first\nl\nq\n", capture_output=True, text=True, cwd=ROOT, timeout=120)
+    out = run_cli("teach", ROOT / "hw_profiles" / "dxl_figure.toml", keys, "--sim", "--joints",
+                  "neck,jaw", "--input", f"script:{hold_script(tmp_path, [0.25, -0.5, 0.75])}",
+                  input="a first\nl\nq\n")
     assert out.returncode == 0, out.stderr
     assert "captured first at (+0.250, -0.500, +0.750)" in out.stdout
     assert "teach: exit; torque off" in out.stdout
