@@ -14,7 +14,7 @@ import pytest
 
 from driver.cli import main
 from driver.profile import load_profile
-from tests.e2e.conftest import ROOT, start_sim
+from tests.e2e.conftest import ROOT, run_cli, start_sim
 
 KEYS = {"dxl_figure.toml": "figure_keys.json", "so101_follower.toml": "so101_keys.json"}
 SHIPPED_PORT = {"dxl_figure.toml": "/dev/ttyUSB0", "so101_follower.toml": "/dev/ttyACM0"}
@@ -89,9 +89,7 @@ def test_configure_with_no_terminal_and_no_yes_writes_nothing(tmp_path):
     with start_sim(base) as sim:
         profile = rig_profile(tmp_path, "dxl_figure.toml", port=sim.port)
         sim.poke(4, "operating_mode", 1)
-        run = subprocess.run([sys.executable, "-m", "driver.cli", "configure", str(profile.path)],
-                             stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                             env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
+        run = run_cli("configure", profile.path, input="")  # stdin a pipe: no terminal
         assert run.returncode == 1
         assert "  Operating Mode (11): 1 -> 3  (goals are ignored" in run.stdout
         assert run.stderr.strip() == ("spatialkey configure: error: nothing written: there is no "
