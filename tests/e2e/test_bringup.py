@@ -17,7 +17,8 @@ from driver.bringup.scan import Found, render, scan
 from driver.bus import RigBus
 from driver.profile import load_profile
 from sim import SimulatedBus
-from tests.e2e.conftest import Scripted, factory_line, run_cli
+from tests.cli_run import Scripted, run_cli
+from tests.e2e.conftest import factory_line
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"

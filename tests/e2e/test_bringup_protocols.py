@@ -22,7 +22,8 @@ from driver.profile import load_profile
 from sim import SimulatedBus
 from spatialkey import KeyframeSet
 from spatialkey.performance import read_performance
-from tests.e2e.conftest import Scripted, factory_line, run_cli
+from tests.cli_run import Scripted, run_cli
+from tests.e2e.conftest import factory_line
 from tests.e2e.test_bringup import ENV
 
 

@@ -30,7 +30,8 @@ from driver.simcontrol import SimControl
 from sim import SimulatedBus
 from spatialkey import KeyframeSet
 from spatialkey.performance import read_performance
-from tests.e2e.conftest import hold_script, keyset, run_cli, text_in
+from tests.cli_run import run_cli, text_in
+from tests.e2e.conftest import hold_script, keyset
 from tests.e2e.test_stage import _free_port
 
 # Servo angles (degrees) at cursor positions; the skeleton names its servos servo_ID.

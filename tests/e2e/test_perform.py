@@ -32,7 +32,8 @@ def test_perform_records_a_run_on_the_simulator(tmp_path, capsys, profile, keys)
 
 def test_teach_command_captures_at_the_input_cursor(tmp_path):
     from spatialkey import KeyframeSet
-    from tests.e2e.conftest import hold_script, run_cli
+    from tests.cli_run import run_cli
+    from tests.e2e.conftest import hold_script
 
     keys = tmp_path / "taught.json"
     out = run_cli("teach", ROOT / "hw_profiles" / "dxl_figure.toml", keys, "--sim", "--joints",

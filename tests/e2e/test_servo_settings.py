@@ -14,7 +14,8 @@ import pytest
 
 from driver.cli import main
 from driver.profile import load_profile
-from tests.e2e.conftest import ROOT, run_cli, start_sim
+from tests.cli_run import run_cli
+from tests.e2e.conftest import ROOT, start_sim
 
 KEYS = {"dxl_figure.toml": "figure_keys.json", "so101_follower.toml": "so101_keys.json"}
 SHIPPED_PORT = {"dxl_figure.toml": "/dev/ttyUSB0", "so101_follower.toml": "/dev/ttyACM0"}

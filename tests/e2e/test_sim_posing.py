@@ -19,7 +19,7 @@ import pytest
 from driver.profile import load_profile
 from driver.simcontrol import SimControl
 from spatialkey.performance import read_performance, servo_key
-from tests.e2e.conftest import run_cli
+from tests.cli_run import run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
