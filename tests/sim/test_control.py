@@ -1,6 +1,6 @@
 """The control channel as a user drives it: ``sim serve --control SOCKET`` in a real child
-process, ``sim move / inject / state`` and raw JSON Lines on the socket, the real SDK on
-the pty."""
+process, ``sim move / inject / state`` (run in this process) and raw JSON Lines on the
+socket, the real SDK on the pty."""
 
 from __future__ import annotations
 
@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler, PortHandler
+
+from tests.cli_run import Ran, run_cli
 
 ROOT = Path(__file__).resolve().parents[2]
 TORQUE, PRESENT = 64, 132
@@ -46,9 +48,9 @@ servos = ["{bus}_{i}"]
 """ for bus, ids in (("left", (1, 2)), ("right", (1, 3))) for i in ids)
 
 
-def _cli(*args, check: bool = True) -> subprocess.CompletedProcess:
-    done = subprocess.run([sys.executable, "-m", "driver.cli", "sim", *map(str, args)],
-                          capture_output=True, text=True, cwd=ROOT, timeout=60)
+def _cli(*args, check: bool = True) -> Ran:
+    """``spatialkey sim ARGS`` run in this process (the server it talks to is a child)."""
+    done = run_cli("sim", *args)
     if check:
         assert done.returncode == 0, done.stderr
     return done
