@@ -1,13 +1,20 @@
 """A bench section's headlines, checked against the figures its `run` returned: what
-`spatialkey bench` prints first must be made from those figures (no timing asserted)."""
+`spatialkey bench` prints first must be made from those figures (no timing asserted).
+`STORED` is one real quick run's figures of every section."""
 
 from __future__ import annotations
 
+import json
 import math
 import re
+from pathlib import Path
 
 from driver.bench import Headline, headlines_of
 from driver.cli.bench import section_lines
+
+#: `spatialkey bench --quick --json` on the 2-core CI machine (load about 6), one real run:
+#: {section: figures}. Regenerate after a section's figures change.
+STORED = json.loads((Path(__file__).resolve().parent / "bench_figures.json").read_text())
 
 
 def assert_headlines(section, figures: dict) -> list[Headline]:
@@ -25,3 +32,4 @@ def assert_headlines(section, figures: dict) -> list[Headline]:
     # A goal is said in words a user has, not as a project document or issue number.
     assert not re.search(r"DESIGN|\bissues? \d", text), text
     return heads
+
