@@ -1,9 +1,12 @@
 """A bench section's headlines, checked against the figures its `run` returned: what
 `spatialkey bench` prints first must be made from those figures (no timing asserted).
-`STORED` is one real quick run's figures of every section."""
+`quick_run` is one section's ``spatialkey bench --quick --json``, run once a session for
+every test that checks it; `STORED` is one real quick run's figures of every section."""
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
 import math
 import re
@@ -11,6 +14,7 @@ from pathlib import Path
 
 from driver.bench import Headline, headlines_of
 from driver.cli.bench import section_lines
+from tests.cli_run import run_cli
 
 #: `spatialkey bench --quick --json` on the 2-core CI machine (load about 6), one real run:
 #: {section: figures}. Regenerate after a section's figures change.
@@ -33,3 +37,16 @@ def assert_headlines(section, figures: dict) -> list[Headline]:
     assert not re.search(r"DESIGN|\bissues? \d", text), text
     return heads
 
+
+@functools.cache
+def _quick_run(name: str) -> str:
+    ran = run_cli("bench", "--only", name, "--quick", "--json")
+    assert ran.returncode == 0, ran.stdout + ran.stderr
+    return ran.stdout
+
+
+def quick_run(name: str) -> dict:
+    """Section `name`'s figures from ``spatialkey bench --only NAME --quick --json`` (with
+    its ``headlines`` and ``verdict``), run once per test session: several suites check
+    the same run."""
+    return copy.deepcopy(json.loads(_quick_run(name))[name])

@@ -30,6 +30,7 @@ from driver.simcontrol import SimControl
 from sim import SimulatedBus
 from spatialkey import KeyframeSet
 from spatialkey.performance import read_performance
+from tests.bench_headlines import quick_run
 from tests.cli_run import run_cli, text_in
 from tests.e2e.conftest import hold_script, keyset
 from tests.e2e.test_stage import _free_port
@@ -260,9 +261,7 @@ def test_play_drives_the_recording_through_the_keys(take, figure):
 
 @pytest.fixture(scope="module")
 def bench_figures() -> dict:
-    code, out = cli("bench", "--only", "protocols", "--quick", "--json")
-    assert code == 0, out
-    return json.loads(out)["protocols"]
+    return quick_run("protocols")  # `spatialkey bench --only protocols --quick --json`
 
 
 def test_the_bench_reads_feedback_on_the_protocol(protocol, bench_figures):

@@ -10,7 +10,7 @@ from driver.bus import ServoConfigError, open_bus
 from driver.bus.servoconfig import REFUSE, changes
 from driver.errors import BusError, ServoTimeoutError
 from sim import SimulatedBus
-from tests.bench_headlines import assert_headlines
+from tests.bench_headlines import assert_headlines, quick_run
 from tests.driver.bus.conftest import bus_spec, servo_specs
 
 CASES = {
@@ -74,7 +74,8 @@ def test_mx_multi_turn_is_refused_and_a_speed_cap_warns():
 def test_protocols_bench_section_reads_every_protocol_and_says_its_wire_bytes():
     from driver.bench import protocols
 
-    figures = protocols.run(quick=True)  # no timing asserted: the bench reports, tests don't
+    # The same quick run test_every_protocol checks per protocol: no timing asserted.
+    figures = quick_run("protocols")
     over = [v for k, v in figures.items() if k.endswith(": over_wire")]
     assert len(over) == len(protocols.cases())
     # 6 servos: BULK_READ 7 + 3N + N(6 + 20); in turn N(8 + 6 + 20) (1.0), N(8 + 6 + 26) (SCS).
