@@ -70,9 +70,9 @@ def text_in(text: str):
 
 def run_cli(*args, input: str | None = None, stdin=None, stdout: io.StringIO | None = None,
             stderr: io.StringIO | None = None) -> Ran:
-    """`spatialkey ARGS` in this process. `input` (text) or `stdin` (a file) is its standard input, else the test's; `stdout` and
-    `stderr` collect what it prints (the same object for both: interleaved as a terminal
-    shows it)."""
+    """`spatialkey ARGS` in this process. `input` (text) or `stdin` (a file) is its standard
+    input, else the test's; `stdout` and `stderr` collect what it prints (the same object
+    for both: interleaved as a terminal shows it)."""
     out = io.StringIO() if stdout is None else stdout
     err = io.StringIO() if stderr is None else stderr
     feed = text_in(input) if input is not None else stdin
@@ -110,8 +110,7 @@ class Scripted:
 
     def _main(self) -> None:
         try:
-            # On its own thread the stop signals are not caught (`driver.signals`): main()
-            # itself, as the test runs it, leaves their handlers alone.
+            # Off the main thread `driver.signals` installs no handler: the test's stay.
             with contextlib.redirect_stdout(self._out_write), \
                     contextlib.redirect_stderr(self._out_write):
                 saved, sys.stdin = sys.stdin, self._stdin
