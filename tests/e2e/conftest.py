@@ -3,6 +3,7 @@ driver through the real SDKs and a pty. Nothing here stands in for a part of the
 
 from __future__ import annotations
 
+import contextlib
 import re
 import time
 from pathlib import Path
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from driver.bus import RigBus, ServoBus
+from driver.cli.sim import parse_servo
 from driver.input import open_source
 from driver.input.devices import FakeClock
 from driver.kinematics import joint_rotation
@@ -32,6 +34,14 @@ POSES = {
     "up": ([0.0, 0.8, 0.0], {"neck_tilt": 20.0, "l_shoulder_roll": 40.0, "r_elbow": 45.0}),
     "front": ([0.0, 0.0, 0.8], {"r_elbow": 60.0, "neck_tilt": -10.0}),
 }
+
+
+@contextlib.contextmanager
+def factory_line(protocol: str, *servos: str):
+    """Servos as they come out of the box (``ID:MODEL``; ids may repeat) on one simulated
+    line, as `spatialkey sim serve --factory` serves them: (its port)."""
+    with SimulatedBus(protocol, [parse_servo(s) for s in servos], factory=True) as line:
+        yield line.port
 
 
 @pytest.fixture(autouse=True)
