@@ -183,7 +183,8 @@ def test_devices_watch_advice_names_its_own_option(capsys):
 
 def test_the_unknown_input_list_includes_recordings(capsys):
     assert main(["perform", str(FIGURE), str(FIGURE_KEYS), "--input", "mouse"]) == 1
-    assert "script:FILE or recording:FILE[#LAYER]" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "script:FILE, recording:FILE[#LAYER]" in err and "osc[:[HOST:]PORT]" in err
 
 
 def test_import_seed_of_a_missing_file_says_what_to_give(tmp_path, capsys):
