@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 
+from driver.bench._children import descendants, running
 from driver.input import open_source
 from driver.live import Layer, LiveLoop, torque_text
 from driver.recorders import Recorder
@@ -248,7 +249,7 @@ def test_sigterm_ends_the_demo_after_its_first_run_and_stops_its_simulator(tmp_p
     sims: set[int] = set()
     try:
         cmd.wait_for(lambda: "(target 100 Hz)" in cmd.stdout, "the demo's first status line")
-        sims = _descendants(cmd.proc.pid)
+        sims = descendants(cmd.proc.pid)
         cmd.proc.send_signal(signal.SIGTERM)
         code = cmd.finish()
     finally:
@@ -263,37 +264,10 @@ def test_sigterm_ends_the_demo_after_its_first_run_and_stops_its_simulator(tmp_p
     assert sims and not _alive(sims)
 
 
-def _pids() -> dict[int, tuple[int, str]]:
-    """{pid: (parent pid, state)} of every process, from /proc."""
-    found = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            stat = Path(f"/proc/{entry}/stat").read_text()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        found[int(entry)] = (int(fields[1]), fields[0])
-    return found
-
-
-def _descendants(pid: int) -> set[int]:
-    table = _pids()
-    out, todo = set(), [pid]
-    while todo:
-        parent = todo.pop()
-        kids = [p for p, (pp, _) in table.items() if pp == parent]
-        out.update(kids)
-        todo.extend(kids)
-    return out
-
-
 def _alive(pids: set[int]) -> set[int]:
     """Those of `pids` still running (a zombie is gone: it only waits to be reaped, and
     this container's init may never reap it)."""
-    table = _pids()
-    return {p for p in pids if p in table and table[p][1] != "Z"}
+    return {p for p in pids if running(p)}
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
@@ -305,7 +279,7 @@ def test_a_simulator_started_by_sim_never_outlives_perform(tmp_path, figure, sig
     sims: set[int] = set()
     try:
         cmd.wait_for(lambda: "(target " in cmd.stdout, "perform's first status line")
-        sims = _descendants(cmd.proc.pid)
+        sims = descendants(cmd.proc.pid)
         assert len(sims) >= 2, sims  # `sim serve` and its bus server (the figure's one bus)
         cmd.proc.send_signal(signum)  # SIGKILL: no handler, no cleanup, no goodbye
         sent = time.monotonic()
@@ -329,7 +303,7 @@ def test_sim_serve_ends_by_each_signal_with_its_bus_servers(tmp_path, signum):
     cmd = Command("sim", "serve", figure_profile(tmp_path).path)
     try:
         cmd.wait_for(lambda: "body /dev/" in cmd.stdout, "the port line")
-        servers = _descendants(cmd.proc.pid)
+        servers = descendants(cmd.proc.pid)
         assert servers
         cmd.proc.send_signal(signum)
         code = cmd.finish()
