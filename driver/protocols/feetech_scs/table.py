@@ -3,8 +3,7 @@
 
 from __future__ import annotations
 
-from types import MappingProxyType
-
+from driver.protocols.feetech_sts.table import FEETECH_STS
 from driver.protocols.table import ControlTable, registers
 
 FEETECH_SCS = ControlTable(
@@ -36,15 +35,11 @@ FEETECH_SCS = ControlTable(
         status=(65, 1),
     ),
     sign_magnitude=True,
-    fault_bits=MappingProxyType({
-        0: "input_voltage", 1: "angle_sensor", 2: "overheating", 3: "overcurrent", 5: "overload",
-    }),
-    # 40..65: 26 bytes, as on the STS.
-    feedback=("torque_enable", "present_position", "present_load", "present_temperature",
-              "status"),
-    hardware_error="status",
+    # The STS's error bits, feedback block (40..65: 26 bytes) and, in Feetech's SCSCL
+    # headers (SCSCL_1M .. SCSCL_38400), its baud codes.
+    fault_bits=FEETECH_STS.fault_bits,
+    feedback=FEETECH_STS.feedback,
+    hardware_error=FEETECH_STS.hardware_error,
     big_endian=True,
-    # Feetech's SCSCL headers (SCSCL_1M .. SCSCL_38400): the STS's codes.
-    baud_codes=MappingProxyType({0: 1_000_000, 1: 500_000, 2: 250_000, 3: 128_000, 4: 115_200,
-                                 5: 76_800, 6: 57_600, 7: 38_400}),
+    baud_codes=FEETECH_STS.baud_codes,
 )
