@@ -27,15 +27,18 @@ test: lint browser
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not e2e and not browser and not slow"
 
-# The stage's browser tests need a headless Chromium (Debian's package, never a downloaded
-# build): installed here as root where apt is, else those tests skip saying how to install it.
+# Debian's packages the tests use: Chromium for the stage's browser tests (never a downloaded
+# build), PortAudio for sound, libltc for timecode, espeak-ng and sox to make speech. Installed
+# here as root where apt is, in one go; else the tests that need one skip, saying which.
+SYSTEM_PACKAGES := chromium libportaudio2 libltc11 espeak-ng sox
 browser:
-	@command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1 || \
+	@missing=$$(for p in $(SYSTEM_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	  [ -z "$$missing" ] || \
 	  { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 && \
-	    echo "make: installing chromium for the stage's browser tests" && \
+	    echo "make: installing" $$missing "for the tests" && \
 	    DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null && \
-	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } || \
-	  echo "make: no chromium; the stage's browser tests will skip (apt-get install chromium)"
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; } || \
+	  echo "make: missing" $$missing"; the tests that need them will skip (apt-get install" $$missing")"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
