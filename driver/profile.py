@@ -29,6 +29,7 @@ from driver._toml import Table, too_deep
 from driver.errors import ProfileError
 from driver.events import EVENTS, OFFENDING
 from driver.input.config import parse_input_config
+from driver.lipsync import parse_settings as parse_lipsync
 from driver.protocols import ServoModel, get_model, get_protocol
 
 AXIS_LETTERS = "xyz"
@@ -272,7 +273,7 @@ def load_profile(path: str | Path) -> Profile:
                                "PROFILE.toml KEYS.json", path=where) from None
         raise ProfileError(f"not valid TOML: {exc}; fix the syntax there", path=where) from None
     top = Table(where, "", raw, ("name", "safety", "cursor", "buses", "servos", "joints",
-                                 "root", "input", "figure"))
+                                 "root", "input", "figure", "lipsync"))
     name = top.get("name", str)
     if not name.strip():
         top.fail("name", "name is empty; give the rig a name")
@@ -288,6 +289,7 @@ def load_profile(path: str | Path) -> Profile:
     # `spatialkey profile` calls ok must run.
     input_table = dict(top.get("input", dict, default={}))
     parse_input_config(input_table, where)
+    parse_lipsync(top.get("lipsync", dict, default={}), where)  # the jaw's voice envelope
     for servo in servos:
         if servo.name not in users:
             raise ProfileError(
