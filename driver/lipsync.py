@@ -3,7 +3,8 @@
 The DSP is scipy.signal's: a Butterworth band-pass to speech (second-order sections,
 ``sosfilt`` carrying its state ``zi`` from block to block), the RMS of each hop (over the
 last ``window_s`` of hops), a noise gate and a dB range mapped to 0..1, attack and
-release smoothing, and a gamma curve. `Envelope.feed` takes any number of samples and
+release smoothing (a release ends, shut, under 1 % of the range while gated), and a
+gamma curve. `Envelope.feed` takes any number of samples and
 returns the values of the hops they complete, so a live source (a block of a
 microphone at a time) and `envelope_of` (a whole file in one call) run the same code
 and give the same values. Value k is the envelope of the hop ending at sample
@@ -68,6 +69,8 @@ _RANGES: dict[str, tuple[type, float, float, str]] = {
     "gamma": (float, 0.1, 5.0, "(the curve's exponent)"),
 }
 KEYS = tuple(_RANGES)
+#: A release below this share of the range, the voice gated, ends: the jaw is shut.
+_SHUT = 0.01
 
 
 def parse_settings(table: Mapping[str, Any] | None, where: str | None,
@@ -187,6 +190,8 @@ class Envelope:
             target = min(max((db - gate_db) / span_db, 0.0), 1.0)
             a = self._attack if target > level else self._release
             level = a * level + (1.0 - a) * target
+            if level < _SHUT and target == 0.0:
+                level = 0.0  # shut, not an endless tail of a release
             out[k] = level ** gamma
         self._level = level
         self.hops += n

@@ -29,7 +29,8 @@ loses at most the line being written; the reader tolerates such a truncated
 last line with a `TruncatedRecordingWarning` and rejects any other malformed
 line with a `PerformanceError` naming the file and line. The file is written in
 place, not through a temp file and rename, precisely so that a crashed run
-still leaves everything up to its last tick readable. A write that fails (a
+still leaves everything up to its last tick readable. A recording made offline
+(`write_performance`, e.g. a voice's jaw) is written whole, through a temp file and rename. A write that fails (a
 full disk) raises `RecordingWriteError`, an `OSError` naming the file and what
 it holds: how many ticks, up to which time.
 
@@ -54,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
-from spatialkey.files import check_output, parse_json
+from spatialkey.files import atomic_write_text, check_output, parse_json
 
 FORMAT = "spatialkey.performance/1"
 #: The latest time a recording may hold, in seconds (a day): a later one is an edit, and
@@ -253,6 +254,45 @@ def _jsonable_cursor(c) -> list[float]:
     return [round(float(v), 9) for v in c]
 
 
+def _tick_line(t_s: float, cursors: Sequence, buttons: Sequence[int], goals: Mapping[str, int],
+               present: Mapping[str, int] | None = None) -> dict:
+    line: dict[str, object] = {"t": round(float(t_s), 6), "cursor": _jsonable_cursor(cursors[0]),
+                               "buttons": int(buttons[0]),
+                               "goals": {k: int(v) for k, v in goals.items()}}
+    if len(cursors) > 1:
+        line["layer_cursors"] = [_jsonable_cursor(c) for c in cursors]
+        line["layer_buttons"] = [int(b) for b in buttons]
+    if present is not None:
+        line["present"] = {k: int(v) for k, v in present.items()}
+    return line
+
+
+def write_performance(path: str | os.PathLike, header: Header, t_s: Sequence[float],
+                      cursors: np.ndarray, goals: np.ndarray, *, stop: str = "exit",
+                      message: str = "", replace: bool = True) -> None:
+    """A whole recording made offline (not by a run), written atomically: one tick a row of
+    `t_s`, `cursors` (N, L, 3), `goals` (N, S) in the header's servo order, no buttons
+    pressed, and the stop line (``replace=False``: never over an existing file)."""
+    n_layers = len(header.layers)
+    if n_layers < 1:
+        raise PerformanceError("a recording needs at least one layer", path=path)
+    cursors = np.asarray(cursors, dtype=float)
+    goals = np.asarray(goals)
+    if cursors.shape != (len(t_s), n_layers, 3) or goals.shape != (len(t_s), len(header.servos)):
+        raise ValueError(f"{path}: expected cursors {(len(t_s), n_layers, 3)} and goals "
+                         f"{(len(t_s), len(header.servos))}, got {cursors.shape} and "
+                         f"{goals.shape}")
+    idle = [0] * n_layers
+    lines = [json.dumps(header.to_json(), separators=(",", ":"))]
+    for t, c, g in zip(t_s, cursors, goals.tolist(), strict=True):
+        tick = _tick_line(t, c, idle, dict(zip(header.servos, g, strict=True)))
+        lines.append(json.dumps(tick, separators=(",", ":")))
+    end = round(float(t_s[-1]), 6) if len(t_s) else 0.0
+    lines.append(json.dumps({"t": end, "stop": stop, "message": message},
+                            separators=(",", ":")))
+    atomic_write_text(path, "\n".join(lines) + "\n", replace=replace)
+
+
 class PerformanceWriter:
     """Streams a recording: header at open, one flushed line per tick.
 
@@ -313,17 +353,9 @@ class PerformanceWriter:
         if len(cursors) != self._n_layers or len(buttons) != self._n_layers:
             raise ValueError(f"{self.path}: expected {self._n_layers} cursor(s) and button "
                              f"word(s), one per layer; got {len(cursors)} and {len(buttons)}")
-        t = round(float(t_s), 6)
-        line: dict[str, object] = {"t": t, "cursor": _jsonable_cursor(cursors[0]),
-                "buttons": int(buttons[0]),
-                "goals": {k: int(v) for k, v in goals.items()}}
-        if self._n_layers > 1:
-            line["layer_cursors"] = [_jsonable_cursor(c) for c in cursors]
-            line["layer_buttons"] = [int(b) for b in buttons]
-        if present is not None:
-            line["present"] = {k: int(v) for k, v in present.items()}
+        line = _tick_line(t_s, cursors, buttons, goals, present)
         self._write(line)
-        self.ticks_written, self.last_t_s = self.ticks_written + 1, t
+        self.ticks_written, self.last_t_s = self.ticks_written + 1, line["t"]
 
     def close(self, stop_reason: str | None = None, message: str = "", t_s: float = 0.0) -> None:
         """Write the stop line (if a reason is given) and close. Idempotent."""

@@ -17,6 +17,7 @@ from spatialkey.performance import (
     new_header,
     read_performance,
     servo_key,
+    write_performance,
 )
 
 
@@ -74,6 +75,31 @@ def test_layered_recording_has_one_cursor_per_layer(tmp_path):
     np.testing.assert_allclose(perf.cursor_path(1)[:, 0], 0.1 * np.arange(5) + 1)
     np.testing.assert_allclose(perf.ticks[2].cursor, perf.ticks[2].cursors[0])
     assert perf.header.keys_sha256 == combined_sha256([f"{0:064x}", f"{1:064x}"])
+
+
+def test_a_recording_made_offline_is_written_whole_and_reads_as_a_run_s(tmp_path):
+    path, live = tmp_path / "offline.jsonl", tmp_path / "live.jsonl"
+    header = _header(n_layers=2)
+    t = 0.01 * np.arange(4)
+    cursors = np.stack([[[0.1 * i, 0.0, 0.0], [0.0, 0.2 * i, 0.0]] for i in range(4)])
+    goals = np.array([[2000 + i, 1000 - i] for i in range(4)])
+    write_performance(path, header, t, cursors, goals, message="the voice ended")
+    with PerformanceWriter(live, header) as w:
+        for i in range(4):
+            w.write_tick(t[i], cursors[i], [0, 0], {"body:1": 2000 + i, "body:2": 1000 - i})
+        w.close("exit", "the voice ended", t_s=t[-1])
+    assert path.read_text() == live.read_text()  # the same lines as a run's recorder writes
+    perf = read_performance(path)
+    np.testing.assert_array_equal(perf.goal_ticks(), goals)
+    np.testing.assert_allclose(perf.cursor_path(1), cursors[:, 1])
+    assert perf.stop == {"t": 0.03, "stop": "exit", "message": "the voice ended"}
+    before = path.read_text()
+    with pytest.raises(FileExistsError):
+        write_performance(path, header, t[:1], cursors[:1], goals[:1], replace=False)
+    with pytest.raises(ValueError, match="expected cursors"):
+        write_performance(path, header, t, cursors[:, :1], goals)
+    assert path.read_text() == before and sorted(p.name for p in tmp_path.iterdir()) == [
+        "live.jsonl", "offline.jsonl"]  # no temp file left
 
 
 def test_every_tick_is_on_disk_before_close(tmp_path):
