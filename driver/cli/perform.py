@@ -175,7 +175,8 @@ def _check_options(args) -> None:
 
     inputs = [args.profile, *args.keys]
     inputs += [s.split(":", 1)[1].split("#", 1)[0]
-               for s in args.input or () if s.startswith(("recording:", "script:", "midi-file:"))]
+               for s in args.input or ()
+               if s.startswith(("recording:", "script:", "midi-file:", "audio:"))]
     outputs = [args.record] if args.record else []
     if args.takes:
         # Every take of an earlier run under this name, not only the first: take 2 would
