@@ -290,7 +290,7 @@ def write_performance(path: str | os.PathLike, header: Header, t_s: Sequence[flo
     end = round(float(t_s[-1]), 6) if len(t_s) else 0.0
     lines.append(json.dumps({"t": end, "stop": stop, "message": message},
                             separators=(",", ":")))
-    atomic_write_text(path, "\n".join(lines) + "\n", replace=replace)
+    atomic_write_text(Path(path), "\n".join(lines) + "\n", replace=replace)
 
 
 class PerformanceWriter:
