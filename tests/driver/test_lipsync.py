@@ -148,3 +148,11 @@ def test_a_sound_too_slow_for_the_band_or_not_a_sound_is_named(tmp_path):
         read_sound(text)
     with pytest.raises(InputError, match=r"none\.wav: no such sound file"):
         read_sound(tmp_path / "none.wav")
+
+
+def test_the_page_gives_every_setting_and_its_default():
+    import tomllib
+
+    page = (ROOT / "docs" / "lipsync.md").read_text()
+    table = tomllib.loads(page.split("```toml\n", 1)[1].split("```", 1)[0])["lipsync"]
+    assert table == LipsyncSettings().table()

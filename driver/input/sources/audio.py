@@ -73,12 +73,12 @@ class _Feed:
 class AudioSource(InputSource):
     kind = "audio"
     block_s = 0.0  # the feed's block: one hop of the envelope
+    started_s: float | None = None  # the first poll: a file's first sample is due then
 
     def __init__(self, settings: mapping.MapSettings, clock: Callable[[], float], feed: _Feed,
                  description: str, duration_s: float | None):
         super().__init__(settings, clock)
         self._feed, self.description, self.duration_s = feed, description, duration_s
-        self._started = False
         self._still = np.zeros(3)
 
     @property
@@ -87,8 +87,8 @@ class AudioSource(InputSource):
 
     def poll(self, now_s: float) -> InputState:
         feed = self._feed
-        if not self._started:
-            self._started = True
+        if self.started_s is None:
+            self.started_s = now_s
             feed.start(now_s)
         if feed.error:
             raise InputError(f"{self.description}: {feed.error}")
