@@ -115,6 +115,21 @@ def test_play_re_renders_the_voice_through_edited_keys(voice, jaw_take, tmp_path
     assert "exit: ran its" in ran.stderr
 
 
+def test_play_takes_the_jaw_take_beside_a_body_take(voice, jaw_take, tmp_path):
+    body_take, out = tmp_path / "body.jsonl", tmp_path / "both.csv"
+    ran = run_cli("lipsync", voice.path, body_take, "--profile", FIGURE, "--keys", BODY)
+    assert ran.returncode == 0, ran.stderr  # any layer's cursor: here the body's x
+    ran = run_cli("play", FIGURE, BODY, JAW, body_take, jaw_take, "--export", out)
+    assert ran.returncode == 0, ran.stderr
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    t = np.array([float(r["t_s"]) for r in rows])
+    envelope = _envelope_at(read_performance(jaw_take), t)
+    for servo in ("jaw", "neck_pan"):  # each layer from its own recording
+        track = np.array([float(r[f"{servo}_deg"]) for r in rows])
+        assert np.ptp(track) > 10 and abs(np.corrcoef(envelope, track)[0, 1]) >= 0.8, servo
+
+
 def test_silence_keeps_the_jaw_shut(tmp_path):
     out = tmp_path / "quiet.jsonl"
     ran = run_cli("lipsync", silence(tmp_path, noise_db=-60.0), out, "--profile", FIGURE,
