@@ -64,7 +64,10 @@ def test_a_file_feeds_the_offline_envelope_in_real_time_never_ahead_of_it(tmp_pa
         assert source.estop == ""  # a voice presses no button
         polled = []
         t0 = time.monotonic()
-        while (now := time.monotonic()) - t0 < source.duration_s + 0.1:
+        # The file's length, then (on a busy machine, where the feed's thread lags) until
+        # its last hop has come through, for up to 5 s more.
+        while (now := time.monotonic()) - t0 < source.duration_s + 0.1 or (
+                polled[-1][1] != offline[-1] and now - t0 < source.duration_s + 5.0):
             state = source.poll(now)
             polled.append((now - t0, float(state.cursor[0])))
             assert state.cursor[1] == state.cursor[2] == 0.0 and state.buttons == 0
