@@ -173,6 +173,10 @@ class LiveLoop:
     the stop, in the order given.
     ``clock`` is a monotonic clock in seconds and ``sleep`` its matching sleep;
     both are injectable so tests can stall the loop in simulated time.
+    ``timebase(now_s)``, if given, is the run's time its observers are told (`Tick.t_s`,
+    `Stop.t_s`: what the recordings stamp) at the clock's instant ``now_s``, e.g. a
+    sound's position (`driver.sound`); by default the seconds since the first tick. The
+    loop's own checks (the duration, the safety timeouts) keep the loop's clock.
     ``priority`` is the loop thread's scheduling for the run (`driver.realtime`:
     "auto" takes real-time priority where permitted); ``announce(text)`` is told once,
     as the run starts, what it got (and, short of real-time, how to allow it).
@@ -183,7 +187,8 @@ class LiveLoop:
                  feedback_group: int | None = None, observers: Sequence[LoopObserver] = (),
                  clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], None] = time.sleep, priority: str = "auto",
-                 announce: Callable[[str], None] | None = None):
+                 announce: Callable[[str], None] | None = None,
+                 timebase: Callable[[float], float] | None = None):
         if not layers:
             raise ValueError("a performance needs at least one keyframe set")
         if rate_hz is not None and not rate_hz > 0:
@@ -203,7 +208,7 @@ class LiveLoop:
         self.feedback_groups = [profile.servos[i:i + group]
                                 for i in range(0, len(profile.servos), group)]
         self.observers = tuple(observers)
-        self.clock, self.sleep = clock, sleep
+        self.clock, self.sleep, self.timebase = clock, sleep, timebase
         self._wait_until = partial(wait_until, clock, sleep)
         self.names = self.rig.servo_names
         self.keys = tuple(servo_key(s.bus, s.id) for s in profile.servos)
@@ -280,9 +285,10 @@ class LiveLoop:
             if priority.dropped:
                 message = f"{message}; {priority.dropped}"
             tick = self.tick
-            tick.t_s, tick.ticks, tick.torque_on = self.t_s, self.ticks, self.torque_on
+            stop_t_s = self.t_s if self.timebase is None else tick.t_s  # the last tick's
+            tick.t_s, tick.ticks, tick.torque_on = stop_t_s, self.ticks, self.torque_on
             if error is not None:
-                self._tell_stop(Stop(event, message, self.t_s, None, error))
+                self._tell_stop(Stop(event, message, stop_t_s, None, error))
                 # What the figure was left as: the command prints an OSError's notes
                 # with it (a full disk under the recording), a bug's traceback shows them.
                 error.add_note(f"the run stopped at {self.t_s:.1f} s: {torque_text(action)}")
@@ -293,7 +299,7 @@ class LiveLoop:
                                self.stats.summary(), self.max_tracking_error_deg,
                                torque_out.unconfirmed, stop.signum, priority.kind, offending,
                                torque_out.read_off)
-            self._tell_stop(Stop(event, message, self.t_s, result))
+            self._tell_stop(Stop(event, message, stop_t_s, result))
         return result
 
     def _tell_start(self) -> None:
@@ -361,6 +367,7 @@ class LiveLoop:
         tick = self.tick
         buttons = tick.buttons
         every_tick, in_slack = observer_lists(self.observers)
+        timebase = self.timebase
         group = self._begin_feedback(pacer, read_wire_s)
         while True:
             if self.interrupted.is_set():
@@ -402,7 +409,8 @@ class LiveLoop:
             self.stats.add(now_s, done_s - now_s, read, due_s, write_s)
             self.ticks += 1
             group = self._begin_feedback(pacer, read_wire_s)
-            tick.now_s, tick.t_s, tick.ticks, tick.actions = now_s, self.t_s, self.ticks, actions
+            tick.now_s, tick.ticks, tick.actions = now_s, self.ticks, actions
+            tick.t_s = self.t_s if timebase is None else timebase(now_s)
             tick.command_ticks, tick.present, tick.budget_s = self.command_ticks, present, None
             for observer in every_tick:
                 observer.on_tick(tick)

@@ -42,16 +42,18 @@ class Recorder(LoopObserver):
 
 class Takes(LoopObserver):
     """Takes: the ``record`` action starts take n (``make(n)``: its writer, 1 first), the
-    next one ends it; each take's times run from its start. `note()` says what the status
-    line shows of them."""
+    next one ends it; each take's times run from its start (``rebase=False``: stay the
+    run's, as on a sound's clock, where t is the sound's position). `note()` says what the
+    status line shows of them."""
 
     actions = frozenset({"record"})
 
-    def __init__(self, make: Callable[[int], Any]):
-        self.make = make
+    def __init__(self, make: Callable[[int], Any], rebase: bool = True):
+        self.make, self.rebase = make, rebase
         self.take: Any = None  # the writer of the take being recorded
         self.count = 0  # takes started
-        self.t0_s = 0.0  # the run's time at the take's start
+        self.t0_s = 0.0  # the run's time the take's times count from
+        self.started_s = 0.0  # the run's time at the take's start
         self.ticks = 0  # ticks in the take so far
         self.saved = ""  # what the last take saved says
 
@@ -59,7 +61,8 @@ class Takes(LoopObserver):
         if "record" in tick.actions:
             if self.take is None:
                 self.count += 1
-                self.take, self.t0_s = self.make(self.count), tick.t_s
+                self.take = self.make(self.count)
+                self.t0_s, self.started_s = tick.t_s if self.rebase else 0.0, tick.t_s
             else:
                 self.take.close("take", "the record button ended the take", tick.t_s - self.t0_s)
                 self._saved(tick.t_s)
@@ -76,7 +79,7 @@ class Takes(LoopObserver):
 
     def _saved(self, t_s: float) -> None:
         self.saved = (f"take {self.count} saved to {self.take.path} "
-                      f"({t_s - self.t0_s:.1f} s, {self.ticks} ticks)")
+                      f"({t_s - self.started_s:.1f} s, {self.ticks} ticks)")
         self.take, self.ticks = None, 0
 
     def note(self) -> str:

@@ -23,6 +23,9 @@ A recording is one header line, then one line per live-loop tick, then
   and add ``layer_cursors`` / ``layer_buttons``, one entry per header layer.
 - ``keys_sha256`` is the SHA-256 of the keys file for one layer; for several,
   the SHA-256 of the layers' hashes joined by newlines (each layer has its own).
+- ``sound`` (optional: ``perform --audio``) names the sound the ticks were timed on,
+  ``{"file", "sha256", "length_s", "sample_rate_hz", "channels"}``: then ``t`` is the
+  sound's position (0 at its first sample), not the loop's clock.
 
 Every tick is flushed to the OS as it is written, so a crash of the process
 loses at most the line being written; the reader tolerates such a truncated
@@ -110,6 +113,22 @@ class RecordedLayer:
 
 
 @dataclass(frozen=True)
+class RecordedSound:
+    """The sound a recording was timed on (``perform --audio``): its ticks' ``t`` is the
+    sound's position, 0 at its first sample. ``file`` as the command was given it."""
+
+    file: str
+    sha256: str
+    length_s: float
+    sample_rate_hz: int
+    channels: int = 0  # 0: not said
+
+    def to_json(self) -> dict:
+        return {"file": self.file, "sha256": self.sha256, "length_s": round(self.length_s, 9),
+                "sample_rate_hz": self.sample_rate_hz, "channels": self.channels}
+
+
+@dataclass(frozen=True)
 class Header:
     profile: str
     rate_hz: float | None  # None: the loop ran as fast as the bus allowed
@@ -118,6 +137,7 @@ class Header:
     profile_path: str = ""
     started_at: str = ""
     version: str = ""
+    sound: RecordedSound | None = None  # the sound the ticks were timed on
     extra: Mapping = field(default_factory=dict)  # unknown header keys, kept
 
     @property
@@ -125,6 +145,7 @@ class Header:
         return combined_sha256([layer.keys_sha256 for layer in self.layers])
 
     def to_json(self) -> dict:
+        sound = {} if self.sound is None else {"sound": self.sound.to_json()}
         return {
             **self.extra,
             "format": FORMAT,
@@ -140,6 +161,7 @@ class Header:
                  "joints": list(la.joints), "input": la.input}
                 for la in self.layers
             ],
+            **sound,
         }
 
 
@@ -349,12 +371,13 @@ class PerformanceWriter:
 
 
 def new_header(*, profile: str, rate_hz: float | None, servos: Sequence[str],
-               layers: Sequence[RecordedLayer], profile_path: str = "", version: str = "") -> Header:
+               layers: Sequence[RecordedLayer], profile_path: str = "", version: str = "",
+               sound: RecordedSound | None = None) -> Header:
     """A header stamped with the current UTC time."""
     now = datetime.datetime.now(datetime.UTC).isoformat(timespec="milliseconds")
     return Header(profile=profile, rate_hz=rate_hz, servos=tuple(servos), layers=tuple(layers),
                   profile_path=profile_path, started_at=now.replace("+00:00", "Z"),
-                  version=version)
+                  version=version, sound=sound)
 
 
 def _require(obj: Mapping, key: str, kind, path, line: int, what: str):
@@ -409,11 +432,37 @@ def _parse_header(obj, path) -> Header:
                                f"null (as fast as the bus allowed), got {rate!r:.60}; correct "
                                "it (was the recording edited?)", path=path, line=1)
     known = {"format", "version", "profile", "profile_path", "keys_sha256", "rate_hz",
-             "started_at", "servos", "layers"}
+             "started_at", "servos", "layers", "sound"}
+    sound = None if obj.get("sound") is None else _parse_sound(obj["sound"], path)
     return Header(profile=profile, rate_hz=rate, servos=tuple(str(s) for s in servos),
                   layers=tuple(layers), profile_path=str(obj.get("profile_path", "")),
                   started_at=str(obj.get("started_at", "")), version=str(obj.get("version", "")),
-                  extra={k: v for k, v in obj.items() if k not in known})
+                  sound=sound, extra={k: v for k, v in obj.items() if k not in known})
+
+
+def _parse_sound(obj, path) -> RecordedSound:
+    """The header's ``sound``: the file, its SHA-256, length and sample rate."""
+    what = "the header's 'sound'"
+    if not isinstance(obj, dict):
+        raise PerformanceError(f"{what} must be an object (file, sha256, length_s, "
+                               f"sample_rate_hz), got {obj!r:.60}", path=path, line=1)
+    file = _require(obj, "file", str, path, 1, what)
+    sha = _require(obj, "sha256", str, path, 1, what)
+    if len(sha) != 64 or any(c not in "0123456789abcdef" for c in sha):
+        raise PerformanceError(f"{what} key 'sha256' must be 64 lowercase hex digits, got "
+                               f"{sha!r:.70}; correct it (was the recording edited?)",
+                               path=path, line=1)
+    length = _require(obj, "length_s", (int, float), path, 1, what)
+    rate = _require(obj, "sample_rate_hz", int, path, 1, what)
+    channels = obj.get("channels", 0)
+    for key, value in (("length_s", length), ("sample_rate_hz", rate)):
+        if not 0 < value < math.inf:
+            raise PerformanceError(f"{what} key {key!r} must be positive, got {value!r}; "
+                                   "correct it (was the recording edited?)", path=path, line=1)
+    if not isinstance(channels, int) or isinstance(channels, bool) or channels < 0:
+        raise PerformanceError(f"{what} key 'channels' must be an integer >= 0, got "
+                               f"{channels!r:.60}", path=path, line=1)
+    return RecordedSound(file, sha, float(length), rate, channels)
 
 
 #: What a bad value in a tick line asks for: such a line is an edit, not the recorder's.

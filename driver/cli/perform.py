@@ -30,6 +30,10 @@ def register(sub) -> None:
                         "pose never goes past what was taught); default profile, keys for "
                         "figure8")
     p.add_argument("--record", metavar="OUT.jsonl", help="record the performance (JSON Lines)")
+    p.add_argument("--audio", metavar="FILE",
+                   help="play a sound (WAV, FLAC, OGG) and time the run on its sample clock "
+                        "(t = 0 at its first sample; the recording names it); the run stops "
+                        "at its end unless --duration says otherwise")
     p.add_argument("--force", action="store_true",
                    help="let --record/--takes replace an existing recording")
     p.add_argument("--takes", metavar="OUT",
@@ -90,6 +94,7 @@ def _run(args) -> int:
     for path in args.keys:
         names.append(layer_name(path, names))
     with contextlib.ExitStack() as stack:
+        sound = open_audio(stack, args.audio, "perform")  # a bad file fails before anything
         # Inputs first: a missing device fails before a bus or simulator is started. Each
         # keeps its cursor in the box of the keys it drives (or the profile's [cursor] box).
         one = len(specs) == 1
@@ -106,29 +111,50 @@ def _run(args) -> int:
                                 specs[i if len(specs) > 1 else 0] or source.kind))
         observers: list = []
         notes: list = []
+        duration_s = args.duration
+        if sound is not None:
+            from driver.sound import SoundPlays
+
+            observers.append(SoundPlays(sound))  # first: the first tick is the sound's start
+            if duration_s is None:  # to its last sample heard
+                duration_s = sound.length_s + sound.latency_s
         if args.record:
-            writer = PerformanceWriter(args.record, recording_header(profile, layers, rate_hz),
-                                       replace=args.force)
+            writer = PerformanceWriter(args.record, recording_header(profile, layers, rate_hz,
+                                                                     sound), replace=args.force)
             stack.push(_stop_line_if_unrun(writer))
             observers.append(Recorder(writer))
             notes.append(f"recording to {args.record}")
         if args.takes:
             takes = Takes(lambda n: PerformanceWriter(  # its own header: its own start time
-                take_path(args.takes, n), recording_header(profile, layers, rate_hz),
-                replace=args.force))
+                take_path(args.takes, n), recording_header(profile, layers, rate_hz, sound),
+                replace=args.force), rebase=sound is None)  # on a sound: its position
             observers.append(takes)
             notes.append(takes.note)
         observers.append(StatusPanel(StatusView(args.status), notes=notes,
-                                     legend=legend(sources, args.duration, bool(args.takes))))
+                                     legend=legend(sources, duration_s, bool(args.takes))))
         observers += watch(args, profile, layers, rate_hz)
-        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=args.duration,
+        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=duration_s,
                         feedback_every=args.feedback_every, feedback_group=args.feedback_group,
                         observers=observers, priority=args.priority,
-                        announce=lambda text: say(f"loop at {text}"))
+                        announce=lambda text: say(f"loop at {text}"),
+                        timebase=None if sound is None else sound.position_s)
         result = loop.run()
     with signals.holding():
         signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
     return exit_code(result)
+
+
+def open_audio(stack, path: str | None, command: str, device=None):
+    """The sound of ``--audio PATH`` (`driver.sound.open_sound`, closed with `stack`), or
+    None; with no output device, the one line that says it plays silently."""
+    if path is None:
+        return None
+    from driver.sound import open_sound
+
+    sound = stack.enter_context(open_sound(path, device=device))
+    if sound.silent:
+        signals.printed(f"spatialkey {command}: note: {sound.output}", file=sys.stderr)
+    return sound
 
 
 def phases(command: str, enabled: bool = True):
@@ -173,7 +199,7 @@ def _check_options(args) -> None:
             raise ValueError(f"{flag} {value}: give a positive number")
     from spatialkey.files import check_output
 
-    inputs = [args.profile, *args.keys]
+    inputs = [args.profile, *args.keys, *([args.audio] if args.audio else [])]
     inputs += [s.split(":", 1)[1].split("#", 1)[0]
                for s in args.input or () if s.startswith(("recording:", "script:", "midi-file:"))]
     outputs = [args.record] if args.record else []
