@@ -193,3 +193,44 @@ def goal_difference_deg(profile: Profile, reference: Performance, other: Perform
     expected = np.stack([np.interp(t, reference.times_s, ref[:, i]) for i in range(ref.shape[1])],
                         axis=1)
     return np.abs(got - expected) / per_deg
+
+
+def playback_sound(perf: Performance, given: str, force: bool = False) -> tuple[str, list[str]]:
+    """(the sound file to play `perf` with, notes): `given` (``play --audio FILE``), or
+    with ``""`` the one its header names (as written, else beside the recording). An
+    `InputError` names the files: for a recording not timed on a sound and no file given,
+    a missing file, or one whose SHA-256 differs from the header's (unless `force`: then
+    a warning note)."""
+    from driver.sound import read_info
+
+    timed = perf.header.sound
+    notes: list[str] = []
+    if not given:
+        if timed is None:
+            raise InputError(f"{perf.path}: the recording was not timed on a sound (perform "
+                             "--audio); give the sound to play with it: --audio FILE")
+        given = timed.file
+        if not os.path.exists(given):
+            beside = os.path.join(os.path.dirname(perf.path), os.path.basename(given))
+            if not os.path.exists(beside):
+                raise InputError(f"{perf.path}: the sound it was timed on, {given}, is not "
+                                 f"there (nor beside the recording, {beside}); give it: "
+                                 "--audio FILE")
+            given = beside
+    info = read_info(given)  # names the file if it is missing or not a sound
+    if timed is None:
+        notes.append(f"note: {perf.path} was not timed on a sound: {given} plays from its "
+                     "first tick, on the sound's clock")
+    elif info.sha256 != timed.sha256:
+        how = [f"SHA-256 {info.sha256[:12]}… against {timed.sha256[:12]}…"]
+        if abs(info.length_s - timed.length_s) > 0.5 / info.sample_rate_hz:
+            how.append(f"{info.length_s:.3f} s long against {timed.length_s:.3f} s")
+        if info.sample_rate_hz != timed.sample_rate_hz:
+            how.append(f"{info.sample_rate_hz} Hz against {timed.sample_rate_hz} Hz")
+        said = (f"{given} differs from the sound {perf.path} was timed on ({timed.file}): "
+                f"{', '.join(how)}")
+        if not force:
+            raise InputError(f"{said}; give the same file, or --force to play the take with "
+                             "this one")
+        notes.append(f"warning: {said}; playing it anyway (--force)")
+    return given, notes

@@ -77,6 +77,9 @@ def read_info(path: str | os.PathLike) -> SoundInfo:
     import soundfile
 
     name = os.fspath(path)
+    if not os.path.isfile(name):
+        raise InputError(f"{name}: no such sound file; check the path"
+                         if not os.path.exists(name) else f"{name}: not a file; give a sound file")
     try:
         info = soundfile.info(name)
         sha = sound_sha256(name)
@@ -97,10 +100,12 @@ class Sound:
     """A sound file and its clock; `open_sound` makes one. Use as a context manager, or
     `close()` it (idempotent).
 
-    - `start(at_s=None, from_s=0.0)`: play from `from_s` seconds into the sound. `at_s`
-      (monotonic) is the instant the sound is at `from_s`: a past instant skips ahead so
-      the sound is where that says; None: as soon as it can (on a device, the next block,
-      the position held at `from_s` until its first sample is heard).
+    - `cue(from_s)`: hold at `from_s` seconds into the sound, ready to start there (the
+      position says `from_s` from now on).
+    - `start(at_s=None, from_s=None)`: play from `from_s` (None: where it is cued, 0 at
+      first). `at_s` (monotonic) is the instant the sound is at `from_s`: a past instant
+      skips ahead so the sound is where that says; None: as soon as it can (on a device,
+      the next block, the position held at `from_s` until its first sample is heard).
     - `stop()`: silence; the position holds where it was.
     - `position_s(now_s)`: the sound's position at monotonic instant `now_s` (0 before
       `start`); never decreasing for increasing `now_s`.
@@ -134,7 +139,10 @@ class Sound:
     def sha256(self) -> str:
         return self.info.sha256
 
-    def start(self, at_s: float | None = None, from_s: float = 0.0) -> None:
+    def cue(self, from_s: float = 0.0) -> None:
+        raise NotImplementedError
+
+    def start(self, at_s: float | None = None, from_s: float | None = None) -> None:
         raise NotImplementedError
 
     def stop(self) -> None:
@@ -175,8 +183,11 @@ class FileClockSound(Sound):
         self._from_s = 0.0
         self._held_s = 0.0  # the position while stopped
 
-    def start(self, at_s: float | None = None, from_s: float = 0.0) -> None:
-        self._from_s = _check_from(self.info, from_s)
+    def cue(self, from_s: float = 0.0) -> None:
+        self._at_s, self._held_s = None, _check_from(self.info, from_s)
+
+    def start(self, at_s: float | None = None, from_s: float | None = None) -> None:
+        self._from_s = self._held_s if from_s is None else _check_from(self.info, from_s)
         self._at_s = self.clock() if at_s is None else float(at_s)
 
     def stop(self) -> None:
@@ -234,8 +245,14 @@ class DeviceSound(Sound):
             self.latency_s = float(getattr(self._stream, "latency", 0.0) or 0.0)
             self._stream.start()
 
-    def start(self, at_s: float | None = None, from_s: float = 0.0) -> None:
+    def cue(self, from_s: float = 0.0) -> None:
         from_s = _check_from(self.info, from_s)
+        with self._lock:
+            self._plan, self._next_frame, self._anchor = None, None, None
+            self._held_s = self._floor_s = from_s
+
+    def start(self, at_s: float | None = None, from_s: float | None = None) -> None:
+        from_s = self._held_s if from_s is None else _check_from(self.info, from_s)
         with self._lock:
             self._plan = (None if at_s is None else float(at_s),
                           round(from_s * self._rate))
@@ -259,11 +276,18 @@ class DeviceSound(Sound):
         return pos
 
     def _callback(self, outdata, frames: int, time_info, status) -> None:
-        """PortAudio's: fill `outdata` (frames × channels float32) and anchor the clock."""
+        """PortAudio's: fill `outdata` (frames × channels float32) and anchor the clock.
+        When the block's first frame reaches the DAC, on the monotonic clock: now plus
+        PortAudio's own (its clock's) DAC time less its current time, or the stream's
+        latency where the host gives no times."""
         now_s = self.clock()
         current = getattr(time_info, "currentTime", 0.0)
         dac = getattr(time_info, "outputBufferDacTime", 0.0)
-        dac_s = now_s + (dac - current if current and dac else self.latency_s)
+        self._block(outdata, frames, now_s + (dac - current if current and dac
+                                              else self.latency_s))
+
+    def _block(self, outdata, frames: int, dac_s: float) -> None:
+        """One block whose first frame the DAC plays at monotonic `dac_s`."""
         with self._lock:
             plan = self._plan
             if plan is None:
@@ -362,17 +386,20 @@ def _stream_factory(sd, device):
 
 
 class SoundPlays(LoopObserver):
-    """Starts `sound` at the run's first tick (from `from_s`, as soon as it can) and stops
-    it at the stop. Give it first among the observers: the tick's time is asked before
-    the observers are told of it, so the first tick is at the sound's start."""
+    """Cues `sound` at `from_s` as the run starts, starts it at the run's first tick (as
+    soon as it can) and stops it at the stop: the first tick's time is `from_s`. Give it
+    first among the observers, so the others see the sound started."""
 
     def __init__(self, sound: Sound, from_s: float = 0.0):
         self.sound, self.from_s, self.started = sound, from_s, False
 
+    def on_start(self, run) -> None:
+        self.sound.cue(self.from_s)  # the first tick's time is from_s
+
     def on_tick(self, tick: Tick) -> None:
         if not self.started:
             self.started = True
-            self.sound.start(from_s=self.from_s)
+            self.sound.start()
 
     def on_stop(self, stop: Stop) -> None:
         self.sound.stop()

@@ -33,7 +33,13 @@ def register(sub) -> None:
                         "and stop there: no bus is opened and the figure does not move")
     p.add_argument("--and-play", action="store_true",
                    help="with --export: then play the take on the figure as well")
-    p.add_argument("--force", action="store_true", help="let --export replace an existing CSV")
+    p.add_argument("--audio", nargs="?", const="", metavar="FILE",
+                   help="play the sound the take was timed on (perform --audio), or FILE, "
+                        "with it, the take on the sound's clock (give it after the files, "
+                        "or as --audio=FILE)")
+    p.add_argument("--force", action="store_true",
+                   help="let --export replace an existing CSV; let --audio play a sound "
+                        "that differs from the one the take was timed on")
     # What --export alone does now; kept so scripts that say it still run.
     p.add_argument("--no-drive", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--rate", metavar="HZ|max", help="loop rate (default: the recording's)")
@@ -56,7 +62,7 @@ def split_files(files: list[str]) -> tuple[list[str], list[str]]:
 
 def _run(args) -> int:
     from driver import signals
-    from driver.cli.perform import exit_code, legend, parse_rate, phases, summary
+    from driver.cli.perform import exit_code, legend, open_audio, parse_rate, phases, summary
     from driver.input import QuitKey
     from driver.input.sources.recording import check_speed, recording_source
     from driver.live import Layer, LiveLoop, check_timing, make_tick_math
@@ -64,12 +70,14 @@ def _run(args) -> int:
     from driver.play import (
         check_reach,
         export_csv,
+        playback_sound,
         recorded_cursors,
         recording_notes,
         servo_tracks,
     )
     from driver.profile import load_profile
     from driver.session import connected_rig, layer_name, playback_config
+    from driver.sound import SoundPlays, timed_by
     from driver.stage import stay_up, watch
     from driver.status import StatusView
     from spatialkey import KeyframeSet
@@ -89,6 +97,14 @@ def _run(args) -> int:
     for note in recording_notes(profile, keys_paths, sets, recorded):
         print(f"spatialkey play: {note}", file=sys.stderr)
     check_reach(rig, keys_paths, recorded)  # a cursor the keys cannot pose: refused now
+    audio = None
+    if args.audio is not None and plays:
+        if args.speed != 1:
+            raise ValueError(f"--audio plays the sound at its own speed: drop --speed "
+                             f"{args.speed:g}, or --audio")
+        audio, notes = playback_sound(recorded[0][0], args.audio, args.force)
+        for note in notes:
+            print(f"spatialkey play: {note}", file=sys.stderr)
     if args.export:
         t_s, angles = servo_tracks(profile, sets, recorded, args.speed, keys_paths)
         export_csv(args.export, [s.name for s in profile.servos], t_s, angles,
@@ -105,6 +121,8 @@ def _run(args) -> int:
     check_timing(profile, rate_hz, rate_from="--rate" if args.rate else
                  f"{recorded[0][0].path}'s rate_hz")
     with contextlib.ExitStack() as stack:
+        sound = open_audio(stack, audio, "play")
+        from_s = float(recorded[0][0].times_s[0])  # the sound's position at the take's start
         quit_key = stack.enter_context(QuitKey())
         say = phases("play", args.status != "off")
         profile, bus = stack.enter_context(connected_rig(profile, sim=args.sim, say=say))
@@ -114,6 +132,8 @@ def _run(args) -> int:
         for path, kset, (perf, i) in zip(keys_paths, sets, recorded, strict=True):
             names.append(layer_name(path, names))
             source = recording_source(perf, i, config, time.monotonic, args.speed)
+            if sound is not None:
+                source = timed_by(source, sound, from_s)
             if quit_key.active:
                 source = quit_key.wrap(source)
             layers.append(Layer(names[-1], kset, path, source, f"recording:{perf.path}#{i}"))
@@ -123,8 +143,11 @@ def _run(args) -> int:
         watching = watch(args, profile, layers, rate_hz, tracks=lambda: servo_tracks(
             profile, sets, recorded, args.speed, keys_paths))
         stage = watching[0].stage if watching else None
-        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, observers=[panel, *watching],
-                        priority=args.priority, announce=lambda text: say(f"loop at {text}"))
+        plays_sound = [] if sound is None else [SoundPlays(sound, from_s)]  # first
+        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz,
+                        observers=[*plays_sound, panel, *watching], priority=args.priority,
+                        announce=lambda text: say(f"loop at {text}"),
+                        timebase=None if sound is None else sound.position_s)
         result = loop.run()
     with signals.holding():
         signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
@@ -138,7 +161,7 @@ def _run(args) -> int:
 
 
 #: Options that only a playback uses, as argparse leaves them when not given.
-PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto"}
+PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto", "audio": None}
 
 
 def _check_export_options(args) -> bool:
