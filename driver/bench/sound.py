@@ -201,12 +201,12 @@ def _sound_to_wire(wav: Path, duration_s: float) -> dict:
     class Stamps(LoopObserver):
         """Each tick's start and time, and when the sound started (after `SoundPlays`)."""
 
-        def __init__(self):
+        def __init__(self) -> None:
             self.now_s: list[float] = []
             self.t_s: list[float] = []
             self.started_s = math.nan
 
-        def on_tick(self, tick):
+        def on_tick(self, tick) -> None:
             if not self.now_s:
                 self.started_s = sound._at_s
             self.now_s.append(tick.now_s)

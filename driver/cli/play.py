@@ -146,8 +146,7 @@ def _run(args) -> int:
         plays_sound = [] if sound is None else [SoundPlays(sound, from_s)]  # first
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz,
                         observers=[*plays_sound, panel, *watching], priority=args.priority,
-                        announce=lambda text: say(f"loop at {text}"),
-                        timebase=None if sound is None else sound.position_s)
+                        announce=lambda text: say(f"loop at {text}"))
         result = loop.run()
     with signals.holding():
         signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
