@@ -44,7 +44,8 @@ class Tick:
                  command_ticks: np.ndarray, goal_at_read_ticks: np.ndarray, feedback: dict,
                  stats: TickStats):
         self.now_s = 0.0  # the tick's start on the loop's clock
-        self.t_s = 0.0  # since the run's first tick (at the stop: the stop's)
+        self.t_s = 0.0  # the run's time: since its first tick, or the loop's timebase's
+        #                 (a sound's position); at the stop, the last tick's
         self.ticks = 0  # ticks run so far, this one included
         self.cursors = cursors  # (layers, 3), this tick's
         self.buttons = buttons  # one button word per layer

@@ -318,7 +318,7 @@ class DeviceSound(Sound):
         if count:
             got = self._file.read(count, dtype="float32", always_2d=True)
             n = len(got)
-            outdata[lead:lead + n] = got[:, :self._channels]
+            outdata[lead:lead + n] = got[:, :self._channels]  # mono: to every channel
             lead += n
         outdata[lead:].fill(0)
 
@@ -334,20 +334,27 @@ class DeviceSound(Sound):
 
 
 def _output_device(device):
-    """(sounddevice module, the output device's info dict) or (None, why there is none).
-
-    Never raises: no PortAudio (an OSError at import), a PortAudio that finds no output
-    device, or a named device that is not there each give the reason in words."""
+    """(sounddevice module, the output device's info dict) or (None, why there is none)
+    for the default output (`device` None): no PortAudio (an OSError at import), or a
+    PortAudio that finds no output device. A `device` asked for by name or index that is
+    not there is an `InputError` listing those there are."""
     try:
         import sounddevice
     except OSError as exc:  # sounddevice found no PortAudio library
+        if device is not None:
+            raise InputError(f"sound device {device!r}: no PortAudio library ({exc}); "
+                             "install Debian's libportaudio2") from None
         return None, f"no PortAudio library: {exc}; install Debian's libportaudio2"
     try:
-        found = sounddevice.query_devices(device, kind="output") if device is None else \
-            sounddevice.query_devices(device)
+        found = sounddevice.query_devices(device, kind="output")
     except (sounddevice.PortAudioError, ValueError) as exc:
-        return None, ("PortAudio finds no output device" if device is None
-                      else f"no output device {device!r}: {exc}")
+        if device is None:
+            return None, "PortAudio finds no output device"
+        there = [f"{i}: {d['name']}" for i, d in enumerate(sounddevice.query_devices())
+                 if d["max_output_channels"] > 0]
+        raise InputError(f"sound device {device!r}: not an output device here ({exc}); "
+                         + (f"give one of {'; '.join(there)}" if there
+                            else "PortAudio finds none")) from None
     if not found or int(found.get("max_output_channels", 0)) < 1:
         return None, f"{found.get('name', device)!r} has no output channels"
     return sounddevice, found
@@ -355,10 +362,11 @@ def _output_device(device):
 
 def open_sound(path: str | os.PathLike, *, device=None, clock: Callable[[], float] = time.monotonic,
                output: bool = True) -> Sound:
-    """The sound at `path`, ready to `start`: on `device` (None: the default output), or,
-    with no PortAudio, no device or ``output=False``, on the file clock (`Sound.silent`,
-    `Sound.output` says why). `clock` is the monotonic clock `position_s` is asked on
-    (the loop's). A file that is missing or not a sound: `InputError` naming it."""
+    """The sound at `path`, ready to `start`: on `device` (a name or index; None: the
+    default output), or, with no PortAudio, no default output device or
+    ``output=False``, on the file clock (`Sound.silent`, `Sound.output` says why).
+    `clock` is the monotonic clock `position_s` is asked on (the loop's). A file that is
+    missing or not a sound, or a `device` that is not there: `InputError` naming it."""
     info = read_info(path)
     if not output:
         return FileClockSound(info, clock, "asked for none")
@@ -368,7 +376,9 @@ def open_sound(path: str | os.PathLike, *, device=None, clock: Callable[[], floa
     import soundfile
 
     file = soundfile.SoundFile(info.path)
-    channels = min(info.channels, int(found["max_output_channels"]))
+    # A mono sound on both speakers of a stereo device; a sound with more channels than
+    # the device, its first ones.
+    channels = min(max(info.channels, 2), int(found["max_output_channels"]))
     where = f"{found['name']!r}"
     try:
         factory = _stream_factory(sd, device)

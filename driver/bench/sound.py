@@ -97,8 +97,9 @@ class SimulatedDevice:
         return max(0.0, (now_s - start_s) / self.frame_s / self.sound.sample_rate_hz)
 
 
-def device_sound(path, start_s: float, **device):
-    """(a `DeviceSound` of `path` with no stream, its `SimulatedDevice`)."""
+def device_sound(path, start_s: float, channels: int | None = None, **device):
+    """(a `DeviceSound` of `path` with no stream, on `channels` (default: the file's),
+    its `SimulatedDevice`)."""
     import soundfile
 
     from driver.sound import DeviceSound, read_info
@@ -106,7 +107,7 @@ def device_sound(path, start_s: float, **device):
     info = read_info(path)
     clock_box: list = []
     sound = DeviceSound(info, lambda: clock_box[0].clock(), soundfile.SoundFile(info.path),
-                        info.channels, None, "a simulated device")
+                        channels or info.channels, None, "a simulated device")
     sound.latency_s = device.get("latency_s", DEVICE_LATENCY_S)
     dev = SimulatedDevice(sound, start_s, **device)
     clock_box.append(dev)
@@ -207,8 +208,9 @@ def _sound_to_wire(wav: Path, duration_s: float) -> dict:
             self.started_s = math.nan
 
         def on_tick(self, tick) -> None:
-            if not self.now_s:
-                self.started_s = sound._at_s
+            if not self.now_s:  # the file clock: now less its position is its start
+                now_s = time.monotonic()
+                self.started_s = now_s - sound.position_s(now_s)
             self.now_s.append(tick.now_s)
             self.t_s.append(tick.t_s)
 

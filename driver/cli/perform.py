@@ -34,6 +34,7 @@ def register(sub) -> None:
                    help="play a sound (WAV, FLAC, OGG) and time the run on its sample clock "
                         "(t = 0 at its first sample; the recording names it); the run stops "
                         "at its end unless --duration says otherwise")
+    add_audio_device_argument(p)
     p.add_argument("--force", action="store_true",
                    help="let --record/--takes replace an existing recording")
     p.add_argument("--takes", metavar="OUT",
@@ -94,7 +95,7 @@ def _run(args) -> int:
     for path in args.keys:
         names.append(layer_name(path, names))
     with contextlib.ExitStack() as stack:
-        sound = open_audio(stack, args.audio, "perform")  # a bad file fails before anything
+        sound = open_audio(stack, args.audio, "perform", args.audio_device)  # before anything
         # Inputs first: a missing device fails before a bus or simulator is started. Each
         # keeps its cursor in the box of the keys it drives (or the profile's [cursor] box).
         one = len(specs) == 1
@@ -144,14 +145,24 @@ def _run(args) -> int:
     return exit_code(result)
 
 
-def open_audio(stack, path: str | None, command: str, device=None):
-    """The sound of ``--audio PATH`` (`driver.sound.open_sound`, closed with `stack`), or
-    None; with no output device, the one line that says it plays silently."""
+def add_audio_device_argument(p) -> None:
+    p.add_argument("--audio-device", metavar="NAME|N",
+                   help="the sound output for --audio: a device's name (or part of it) or "
+                        "index (default: the system's default output)")
+
+
+def open_audio(stack, path: str | None, command: str, device: str | None = None):
+    """The sound of ``--audio PATH`` (`driver.sound.open_sound`, closed with `stack`) on
+    ``--audio-device`` `device`, or None; with no output device, the one line that says
+    it plays silently."""
     if path is None:
+        if device is not None:
+            raise ValueError(f"--audio-device {device}: is for --audio; give the sound too")
         return None
     from driver.sound import open_sound
 
-    sound = stack.enter_context(open_sound(path, device=device))
+    sound = stack.enter_context(open_sound(path, device=int(device) if device and
+                                           device.isdigit() else device))
     if sound.silent:
         signals.printed(f"spatialkey {command}: note: {sound.output}", file=sys.stderr)
     return sound

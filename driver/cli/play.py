@@ -8,6 +8,7 @@ import sys
 import time
 
 from driver import realtime
+from driver.cli.perform import add_audio_device_argument
 from driver.stage import add_view_arguments
 
 
@@ -37,6 +38,7 @@ def register(sub) -> None:
                    help="play the sound the take was timed on (perform --audio), or FILE, "
                         "with it, the take on the sound's clock (give it after the files, "
                         "or as --audio=FILE)")
+    add_audio_device_argument(p)
     p.add_argument("--force", action="store_true",
                    help="let --export replace an existing CSV; let --audio play a sound "
                         "that differs from the one the take was timed on")
@@ -121,7 +123,7 @@ def _run(args) -> int:
     check_timing(profile, rate_hz, rate_from="--rate" if args.rate else
                  f"{recorded[0][0].path}'s rate_hz")
     with contextlib.ExitStack() as stack:
-        sound = open_audio(stack, audio, "play")
+        sound = open_audio(stack, audio, "play", args.audio_device)
         from_s = float(recorded[0][0].times_s[0])  # the sound's position at the take's start
         quit_key = stack.enter_context(QuitKey())
         say = phases("play", args.status != "off")
@@ -160,7 +162,8 @@ def _run(args) -> int:
 
 
 #: Options that only a playback uses, as argparse leaves them when not given.
-PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto", "audio": None}
+PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto", "audio": None,
+                    "audio_device": None}
 
 
 def _check_export_options(args) -> bool:

@@ -3,6 +3,10 @@ callback driven by a simulated device: no sound device here), and the header's s
 
 import hashlib
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +24,7 @@ from spatialkey.performance import (
 )
 
 RATE = 48_000
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def tone(path, seconds=1.0, rate=RATE, channels=1, fmt=None):
@@ -90,6 +95,33 @@ def test_no_device_here_gives_the_file_clock_and_says_why(tmp_path):
     with open_sound(tone(tmp_path / "a.wav")) as sound:
         assert sound.silent and sound.block_frames is None
         assert sound.output.startswith("no sound output (PortAudio finds no output device)")
+
+
+def test_a_device_asked_for_that_is_not_there_is_an_error(tmp_path):
+    sd = pytest.importorskip("sounddevice")
+    if any(d["max_output_channels"] for d in sd.query_devices()):
+        pytest.skip("this machine has an output device")
+    with pytest.raises(InputError, match=r"sound device 'USB Audio': not an output device "
+                                         r"here \(.*\); PortAudio finds none"):
+        open_sound(tone(tmp_path / "a.wav"), device="USB Audio")
+
+
+def test_no_portaudio_library_gives_the_file_clock_and_says_so(tmp_path):
+    # sounddevice raises OSError at import when it finds no PortAudio library: a module of
+    # that name that does just that, first on the path of a child interpreter.
+    (tmp_path / "sounddevice.py").write_text('raise OSError("PortAudio library not found")\n')
+    wav = tone(tmp_path / "a.wav")
+    code = ("import sys; from driver.sound import open_sound; s = open_sound(sys.argv[1]); "
+            "print(s.silent); print(s.output)")
+    out = subprocess.run([sys.executable, "-c", code, str(wav)], capture_output=True,
+                         text=True, timeout=60, cwd=ROOT,
+                         env={**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ROOT}"})
+    assert out.returncode == 0, out.stderr
+    silent, said = out.stdout.splitlines()
+    assert silent == "True"
+    assert said == (f"no sound output (no PortAudio library: PortAudio library not found; "
+                    f"install Debian's libportaudio2): {wav} runs on its own clock in real "
+                    "time, silently")
 
 
 def test_a_real_device_plays_on_its_own_clock(tmp_path):
@@ -168,10 +200,11 @@ def test_the_device_plays_the_file_s_frames_from_where_start_says(tmp_path):
 def test_a_past_start_skips_ahead_and_the_end_is_silence(tmp_path):
     path = tone(tmp_path / "a.wav", 0.05)  # 2400 frames: under five blocks
     frames = soundfile.read(path, dtype="float32", always_2d=True)[0][:, 0]
-    sound, dev = device_sound(path, 0.0, latency_s=0.0)
+    sound, dev = device_sound(path, 0.0, channels=2, latency_s=0.0)  # mono on stereo
     sound.start(at_s=-0.01, from_s=0.0)  # 480 frames ago
     dev.run_until(0.0)
-    np.testing.assert_array_equal(dev.out[:, 0], frames[480:480 + BLOCK_FRAMES])
+    for channel in (0, 1):
+        np.testing.assert_array_equal(dev.out[:, channel], frames[480:480 + BLOCK_FRAMES])
     dev.run_until(1.0)  # long past the end: silence, and the clock still runs
     assert not dev.out.any() and sound.ended(1.0)
     assert sound.position_s(1.0) == pytest.approx(1.01, abs=1e-4)

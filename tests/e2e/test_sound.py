@@ -55,7 +55,7 @@ def test_a_take_on_a_sound_names_it_and_runs_on_its_clock(take):
     t = perf.times_s
     assert t[0] == 0.0 and np.all(np.diff(t) > 0)
     assert 0.6 - 0.05 < t[-1] <= 0.6 + 0.02
-    assert perf.stop["stop"] == "exit"
+    assert perf.stop["stop"] == "exit" and perf.stop["t"] == t[-1]  # on the sound's clock
     # No device: one line says the sound runs silently on its own clock.
     said = ran.stdout + ran.stderr
     assert said.count(NO_DEVICE) == 1, said
@@ -179,3 +179,10 @@ def test_takes_on_a_sound_keep_its_position_and_play_from_there(tmp_path):
     assert first.times_s[0] < first.stop["t"] < 0.8
     ran = run_cli("play", PROFILE, KEYS, first.path, "--sim", "--status", "off", "--audio")
     assert ran.returncode == 0, ran.stderr
+
+
+def test_an_audio_device_without_a_sound_is_refused(tmp_path):
+    ran = run_cli("perform", PROFILE, KEYS, "--sim", "--input", "figure8", "--audio-device",
+                  "2", "--status", "off")
+    assert ran.returncode == 1
+    assert "--audio-device 2: is for --audio; give the sound too" in ran.stderr
