@@ -103,6 +103,11 @@ def _run(args) -> int:
                                                   else [sets[i]], box=args.box,
                                                   layers=names if one else [names[i]]))
                    for i, s in enumerate(specs)]
+        if sound is not None:  # a scripted path or a take being overdubbed: on the sound
+            from driver.input.base import PathSource
+            from driver.sound import timed_by
+
+            sources = [timed_by(s, sound) if isinstance(s, PathSource) else s for s in sources]
         sources = with_quit_key(stack, sources)
         profile, bus = stack.enter_context(connected_rig(profile, sim=args.sim, say=say))
         layers = []
