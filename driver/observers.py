@@ -2,8 +2,9 @@
 hands its observers (`RunInfo` at the start, a `Tick` each tick, a `Stop` at the end).
 
 An observer is one small class: the recorder and the takes (`driver.recorders`), the
-status panel (`driver.panel`), the stage (`driver.stage.process.LoopPublisher`). The
-loop calls each in the order given, in its own thread, and knows nothing else of them.
+status panel (`driver.panel`), the stage (`driver.stage.process.LoopPublisher`), the
+OSC feedback (`driver.osc_out`). The loop calls each in the order given, in its own
+thread, and knows nothing else of them.
 
 - ``every_tick = True``: `on_tick` right after each tick's goal write and the next
   read's request, in the tick itself. Keep it to copies and appends (a recording's line,
@@ -25,9 +26,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 if TYPE_CHECKING:
+    import numpy as np
+
     from driver.profile import Profile
     from driver.run import Layer, RunResult
     from driver.tickstats import TickStats

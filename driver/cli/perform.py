@@ -8,7 +8,7 @@ import re
 import sys
 from pathlib import Path
 
-from driver import realtime, signals
+from driver import osc_out, realtime, signals
 from driver.input import kinds
 from driver.stage import add_view_arguments
 
@@ -48,6 +48,7 @@ def register(sub) -> None:
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
     realtime.add_argument(p)
     add_view_arguments(p)
+    osc_out.add_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -106,6 +107,7 @@ def _run(args) -> int:
                                 specs[i if len(specs) > 1 else 0] or source.kind))
         observers: list = []
         notes: list = []
+        takes = None
         if args.record:
             writer = PerformanceWriter(args.record, recording_header(profile, layers, rate_hz),
                                        replace=args.force)
@@ -121,6 +123,7 @@ def _run(args) -> int:
         observers.append(StatusPanel(StatusView(args.status), notes=notes,
                                      legend=legend(sources, args.duration, bool(args.takes))))
         observers += watch(args, profile, layers, rate_hz)
+        observers += osc_out.watch(args, takes)
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=args.duration,
                         feedback_every=args.feedback_every, feedback_group=args.feedback_group,
                         observers=observers, priority=args.priority,

@@ -7,7 +7,7 @@ import contextlib
 import sys
 import time
 
-from driver import realtime
+from driver import osc_out, realtime
 from driver.stage import add_view_arguments
 
 
@@ -42,6 +42,7 @@ def register(sub) -> None:
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
     realtime.add_argument(p)
     add_view_arguments(p)
+    osc_out.add_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -123,6 +124,7 @@ def _run(args) -> int:
         watching = watch(args, profile, layers, rate_hz, tracks=lambda: servo_tracks(
             profile, sets, recorded, args.speed, keys_paths))
         stage = watching[0].stage if watching else None
+        watching += osc_out.watch(args)
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, observers=[panel, *watching],
                         priority=args.priority, announce=lambda text: say(f"loop at {text}"))
         result = loop.run()
@@ -138,7 +140,8 @@ def _run(args) -> int:
 
 
 #: Options that only a playback uses, as argparse leaves them when not given.
-PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto"}
+PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto",
+                    "osc_out": None}
 
 
 def _check_export_options(args) -> bool:

@@ -42,12 +42,18 @@ def make(arg: str, config: InputConfig, clock: Callable[[], float], backend) -> 
     return OscSource(settings, clock, host, port, allow, config.layers)
 
 
-def parse_address(arg: str) -> tuple[str, int]:
-    """``""``, ``PORT``, ``HOST:PORT`` or ``[V6HOST]:PORT`` → (host, port)."""
+def split_address(arg: str) -> tuple[str, str]:
+    """``PORT``, ``HOST:PORT`` or ``[V6HOST]:PORT`` → (host, the port's text); no host is
+    DEFAULT_HOST (loopback). Also `driver.osc_out`'s."""
     host, sep, port_text = arg.rpartition(":")
     if not sep:
         host = DEFAULT_HOST
-    host = host.removeprefix("[").removesuffix("]") or DEFAULT_HOST
+    return host.removeprefix("[").removesuffix("]") or DEFAULT_HOST, port_text
+
+
+def parse_address(arg: str) -> tuple[str, int]:
+    """``""``, ``PORT``, ``HOST:PORT`` or ``[V6HOST]:PORT`` → (host, port)."""
+    host, port_text = split_address(arg)
     if not port_text:
         port = DEFAULT_PORT
     elif port_text.isdigit() and int(port_text) < 65536:
