@@ -94,3 +94,33 @@ def test_a_midi_file_drives_a_jaw_layer_end_to_end(tmp_path, capsys):
     assert 19.0 < rows["jaw_deg"].max() < 20.5
     assert np.abs(rows["jaw_deg"] - 20.0 * np.interp(rows["t_s"], t, expected))[
         (rows["t_s"] > 0.15) & (rows["t_s"] < total_s - 0.15)].max() < 4.0
+
+
+def test_teach_captures_a_key_from_a_midi_pad(tmp_path):
+    """A pad (note 36 on channel 10, bound to set_key) captures the pose at the cursor a
+    fader (CC 7) put there, as `teach --input osc` does from an OSC pad."""
+    from spatialkey import KeyframeSet
+    from tests.cli_run import Scripted
+
+    profile = figure_profile(tmp_path, extra=MIDI_TABLE)
+    midi = mido.MidiFile(ticks_per_beat=TICKS_PER_BEAT)  # 120 bpm: a beat is 0.5 s
+    track = mido.MidiTrack()
+    midi.tracks.append(track)
+    track.append(mido.Message("control_change", channel=0, control=7, value=96, time=0))
+    # The fader rests a second and a half (the cursor is there in a tenth), then the pad.
+    track.append(mido.Message("note_on", channel=9, note=36, velocity=100,
+                              time=3 * TICKS_PER_BEAT))
+    track.append(mido.Message("note_off", channel=9, note=36, time=TICKS_PER_BEAT // 4))
+    midi.save(tmp_path / "pad.mid")
+    keys = tmp_path / "taught.json"
+    with Scripted("teach", profile.path, keys, "--sim", "--joints", "neck,jaw",
+                  "--input", f"midi-file:{tmp_path / 'pad.mid'}") as run:
+        captured = run.until("captured").splitlines()[-1]
+        run.send("q")
+        code = run.finish()
+    assert code == 0, run.seen
+    x = -1.0 + 2.0 * 96 / 127  # CC 7's 96 of 0..127 across the box's x
+    assert captured == f"captured key1 at ({x:+.3f}, +0.000, +0.000)", run.seen
+    taught = KeyframeSet.load(keys)
+    assert len(taught.keys) == 1
+    np.testing.assert_allclose(taught.keys[0].cursor, [x, 0.0, 0.0], atol=1e-6)
