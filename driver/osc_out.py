@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import math
 import socket
 import sys
 from collections.abc import Callable
@@ -146,7 +147,7 @@ class OscOut(LoopObserver):
         if target.family == socket.AF_INET:  # a LAN's broadcast address is a target too
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
         self._run: RunInfo | None = None
-        self._due_s = -float("inf")
+        self._due_s = -math.inf  # when the next frame is due (now: the first)
         self._take = 0  # the take being recorded, as last sent (0: none)
 
     def on_start(self, run: RunInfo) -> None:
@@ -174,8 +175,10 @@ class OscOut(LoopObserver):
         if tick.now_s < self._due_s or (tick.budget_s is not None
                                         and tick.budget_s < MIN_BUDGET_S):
             return
-        # On schedule, never two frames closer than half a period (after a late one).
-        self._due_s = max(self._due_s + self.period_s, tick.now_s + self.period_s / 2)
+        # On schedule from the first frame, never two closer than half a period.
+        due_s, period_s = self._due_s, self.period_s
+        self._due_s = (tick.now_s + period_s if due_s == -math.inf
+                       else max(due_s + period_s, tick.now_s + period_s / 2))
         self._frame(tick)
 
     def on_stop(self, stop: Stop) -> None:

@@ -49,7 +49,9 @@ def check_joints(got: list, duration_s: float, rate_hz: float) -> None:
         counts.add(len(angles))
     assert len(counts) == 1  # each frame has every servo
     frames = counts.pop()
-    assert 5 <= frames <= duration_s * rate_hz + 2, (frames, duration_s)
+    # One a period from the first tick, and the last at the stop (play: a tick past its
+    # recording's end, maybe).
+    assert 5 <= frames <= duration_s * rate_hz + 3, (frames, duration_s)
 
 
 def test_a_show_controller_drives_records_stops_and_hears_the_figure(tmp_path):
