@@ -1,12 +1,16 @@
-"""The OSC receiver the ``osc`` sources share: one UDP socket per HOST:PORT, read by its
-own thread, whatever the number of layers it drives.
+"""The OSC receiver the ``osc`` sources share: one UDP socket per HOST:PORT, whatever the
+number of layers it drives, read by the loop's polls and, when they do not, by its own
+thread.
 
-The thread parses each datagram (python-osc's types and messages; bundles walked here,
-for their timetags) and keeps, per source (`Inbox`), the newest target cursor per axis,
-the actions that came since the source last collected them and whether an e-stop came.
-The loop's poll takes those under a lock, after handling what the socket holds itself
-if the thread is not reading (a loaded machine may not have woken it yet): it never
-waits on the socket or on the thread.
+Each datagram is parsed (python-osc's types and messages; bundles walked here, for their
+timetags) into, per source (`Inbox`), the newest target cursor per axis, the actions that
+came since the source last collected them and whether an e-stop came. The loop's poll
+handles what the socket holds itself (at most `POLL_DRAINS`), then takes those under a
+lock: it never waits on the socket or on the thread. While the polls keep the socket
+empty, the thread leaves it to them, so a datagram is taken by the first poll after it
+arrives (a thread that had taken it off the socket could not parse it before the loop
+gave up the interpreter: the tick after); when they stop or fall behind for
+`HANDOFF_S`, the thread reads it, so a backlog never builds up and an e-stop never waits.
 
 Addresses (``<layer>`` is a KEYS file's stem, `driver.session.layer_name`):
 
@@ -53,6 +57,9 @@ MAX_AHEAD_S = 60.0
 MAX_WAITING = 4096
 #: Datagrams a poll handles itself at most (the thread takes the rest).
 POLL_DRAINS = 16
+#: The thread reads the socket only when no poll has emptied it for this long (a loop at
+#: 50 Hz or more keeps it to them).
+HANDOFF_S = 0.025
 #: Actions kept between two polls at most (a flood of presses is not a performer).
 MAX_ACTIONS = 64
 _NUMBER_TAGS = frozenset("ifdh")
@@ -147,11 +154,12 @@ class OscReceiver:
     def collect(self, inbox: Inbox) -> tuple[list[float | None] | None, tuple[str, ...], int]:
         """(the newest target per axis, or None if none came; the actions since the last
         collect; e-stops in all), running the timed messages now due first."""
-        # What came since the thread last read, if it is not reading now: a loaded
-        # machine may not have woken it yet, and the poll must not wait for it.
+        # What came since the last poll, unless the thread is reading (the poll must not
+        # wait for it); emptying the socket keeps the thread off it.
         if self._reading.acquire(blocking=False):
             try:
-                self._drain(POLL_DRAINS)
+                if self._drain(POLL_DRAINS):
+                    self._kept_up_s = time.monotonic()
             finally:
                 self._reading.release()
         with self._lock:
@@ -166,6 +174,7 @@ class OscReceiver:
             return target, actions, self._estops
 
     _estops = 0
+    _kept_up_s = -math.inf  # when a poll last emptied the socket
 
     def close(self) -> None:
         """Stop the thread and close the socket (idempotent)."""
@@ -188,24 +197,34 @@ class OscReceiver:
                 return
             if self._wake_r in ready:
                 return
+            left_s = self._kept_up_s + HANDOFF_S - time.monotonic()
+            if left_s > 0:  # the polls keep up: the next one takes it, in its own tick
+                try:
+                    if select.select([self._wake_r], [], [], left_s)[0]:
+                        return
+                except (OSError, ValueError):
+                    return
+                continue
             with self._reading:
                 self._drain(None)
 
-    def _drain(self, most: int | None) -> None:
-        """Handle the datagrams waiting on the socket (at most `most`); `_reading` held."""
+    def _drain(self, most: int | None) -> bool:
+        """Handle the datagrams waiting on the socket (at most `most`); `_reading` held.
+        Whether it left the socket empty."""
         n = 0
         while most is None or n < most:
             try:
                 data, sender = self._sock.recvfrom(MAX_DATAGRAM + 1)
             except (BlockingIOError, InterruptedError):
-                return
+                return True
             except OSError:  # an ICMP error left on the socket, say: not the show's end
-                return
+                return True
             n += 1
             try:
                 self.handle(data, sender[0])
             except Exception as exc:
                 self._problem("malformed", f"{type(exc).__name__}: {exc}")
+        return False
 
     def handle(self, data: bytes, sender: str) -> None:
         """One datagram from `sender` (an IP address)."""

@@ -364,3 +364,27 @@ def test_ten_thousand_malformed_datagrams_never_move_the_cursor_past_its_limits(
                                                             [0.25, 0.5, 0.75])
         wait_for(src, "reports", reports + 1)
         np.testing.assert_allclose(settle(src, 300).cursor, [0.25, 0.5, 0.75])
+
+def test_while_the_polls_keep_up_the_poll_takes_each_datagram_and_the_thread_stays_off():
+    # The receiver's thread cannot parse while the loop holds the interpreter: one that had
+    # taken a datagram off the socket kept it from the poll, a tick late. While polls empty
+    # the socket, it is theirs; when they stop, the thread reads it again.
+    with osc() as src:
+        client = SimpleUDPClient("127.0.0.1", src.port)
+        checked = 0
+        for k in range(20):
+            settle(src, 1)
+            polled_s = time.monotonic()
+            client.send_message("/spatialkey/cursor", [k / 20, 0.0, 0.5])
+            time.sleep(0.003)  # the tick's bus wait: the thread is free to run
+            before = src.stats["reports"]
+            if time.monotonic() - polled_s < _osc.HANDOFF_S * 0.8:
+                checked += 1
+                assert before == k, "the thread took a datagram a steady poll would have"
+                settle(src, 1)
+                assert src.stats["reports"] == k + 1  # taken by the poll after it
+            else:  # a busy machine kept the test past the handoff: the thread's by now
+                wait_for(src, "reports", k + 1)
+        assert checked >= 10
+        client.send_message("/spatialkey/cursor", [0.0, 0.0, 0.0])  # no poll: the thread's
+        wait_for(src, "reports", 21)
