@@ -1,11 +1,13 @@
-"""``--osc-out HOST:PORT``: the figure sent back over OSC (UDP), an observer of the live
-loop (`driver.observers`) that runs in the loop's slack.
+"""``--osc-out HOST:PORT``: the figure sent back over OSC (UDP): `OscOut`, an observer of
+the live loop (`driver.observers`) that runs in the loop's slack (perform, play), and
+`TeachFeedback`, teach's input with the servos read and sent at each frame.
 
 What it sends, at most `MAX_RATE_HZ` frames a second (``--osc-out-rate`` lower), one
 message a datagram:
 
 - ``/spatialkey/joint/<servo> f``: each servo's goal angle in degrees, as written this
-  tick (inside its limits: the safety clamp's output); ``<servo>`` is the profile's
+  tick (inside its limits: the safety clamp's output); in teach, its present angle as
+  read (a limp servo posed by hand may be past them); ``<servo>`` is the profile's
   servo name, any character OSC keeps out of an address (space ``# * , / ? [ ] { }``)
   sent as ``_``;
 - ``/spatialkey/cursor fff`` (the first layer), ``/spatialkey/<layer>/cursor fff`` (the
@@ -36,6 +38,7 @@ from typing import TYPE_CHECKING
 from driver.observers import LoopObserver, RunInfo, Stop, Tick
 
 if TYPE_CHECKING:
+    from driver.profile import Profile
     from driver.recorders import Takes
 
 PREFIX = "/spatialkey"
@@ -149,20 +152,27 @@ class OscOut(LoopObserver):
         self._run: RunInfo | None = None
         self._due_s = -math.inf  # when the next frame is due (now: the first)
         self._take = 0  # the take being recorded, as last sent (0: none)
+        self._begun = False
 
     def on_start(self, run: RunInfo) -> None:
+        self._run = run
+        self.begin(run.profile, run.names, [layer.name for layer in run.layers])
+
+    def begin(self, profile: Profile, names, layers) -> None:
+        """The figure's servos (`names`, the order of the ticks `frame` is given) and layers;
+        ``running`` goes out."""
         import numpy as np
 
-        self._run = run
-        servos = [run.profile.servo(n) for n in run.names]
+        servos = [profile.servo(n) for n in names]
         # degrees = (ticks - zero) · per_tick, `ServoSpec.ticks_to_angle` for all at once
         self._zero = np.array([s.zero_ticks for s in servos], dtype=float)
         self._per_tick = np.array([1.0 / (s.direction * s.ticks_per_deg) for s in servos])
         self._joints = [_prefix(f"{PREFIX}/joint/{n.translate(_NOT_IN_ADDRESS)}", ",f")
-                        for n in run.names]
+                        for n in names]
         self._cursors = [_prefix(f"{PREFIX}/cursor" if i == 0 else
-                                 f"{PREFIX}/{layer.name.translate(_NOT_IN_ADDRESS)}/cursor",
-                                 ",fff") for i, layer in enumerate(run.layers)]
+                                 f"{PREFIX}/{name.translate(_NOT_IN_ADDRESS)}/cursor",
+                                 ",fff") for i, name in enumerate(layers)]
+        self._begun = True
         self._send(message(f"{PREFIX}/state", "running"))
 
     def on_tick(self, tick: Tick) -> None:
@@ -185,14 +195,21 @@ class OscOut(LoopObserver):
         """Where the figure was left (a last frame, if a tick ran), the take's end, the
         state; then the socket is closed."""
         run = self._run
-        if run is not None:
-            if run.tick.ticks:
-                self._frame(run.tick)
-            if self._take:
-                self._take = 0
-                self._send(message(f"{PREFIX}/take", 0))
-            state = ("stopped" if stop.event in STOPPED and stop.error is None
-                     else "estop" if stop.event == "estop" else "fault")
+        if run is not None and run.tick.ticks:
+            self.frame(run.tick.command_ticks, run.tick.cursors)
+        self.end(stop.event if stop.error is None else "fault")
+
+    def end(self, event: str) -> None:
+        """The take's end, if one is being recorded, and the state `event` (one of
+        `driver.events.EVENTS`) makes; then the socket is closed (idempotent)."""
+        if self._sock.fileno() < 0:
+            return
+        if self._take:
+            self._take = 0
+            self._send(message(f"{PREFIX}/take", 0))
+        if self._begun:  # it said running: it says how it ended
+            state = ("stopped" if event in STOPPED else "estop" if event == "estop"
+                     else "fault")
             self._send(message(f"{PREFIX}/state", state))
         self._sock.close()
         if self.stats["dropped"]:
@@ -200,14 +217,19 @@ class OscOut(LoopObserver):
                      f"{self.stats['sent'] + self.stats['dropped']} datagram(s) not sent")
 
     def _frame(self, tick: Tick) -> None:
+        self.frame(tick.command_ticks, tick.cursors)
+
+    def frame(self, ticks, cursors) -> None:
+        """One frame: each servo's angle at `ticks` (in `begin`'s order), each layer's
+        cursor (`cursors`, (layers, 3))."""
         self.stats["frames"] += 1
-        deg = ((tick.command_ticks - self._zero) * self._per_tick).astype(">f4").tobytes()
+        deg = ((ticks - self._zero) * self._per_tick).astype(">f4").tobytes()
         send = self._send
         for k, prefix in enumerate(self._joints):
             send(prefix + deg[4 * k:4 * k + 4])
-        cursors = tick.cursors.astype(">f4").tobytes()
+        flat = cursors.astype(">f4").tobytes()
         for i, prefix in enumerate(self._cursors):
-            send(prefix + cursors[12 * i:12 * i + 12])
+            send(prefix + flat[12 * i:12 * i + 12])
 
     def _send(self, data: bytes) -> None:
         try:
@@ -221,3 +243,53 @@ class OscOut(LoopObserver):
                          "more are counted, not shown")
         else:
             self.stats["sent"] += 1
+
+
+class TeachFeedback:
+    """Teach's input with the figure sent back (``teach --osc-out``): each poll, when a
+    frame is due, the servos' present angles (a read; one a busy host lets time out is
+    skipped) and the cursor go to `out`. `finish(event)` sends the state at the end."""
+
+    def __init__(self, source, session, out: OscOut):
+        self.source, self.session, self.out = source, session, out
+        self.names = tuple(s.name for s in session.profile.servos)
+        out.begin(session.profile, self.names, [session.path.stem])
+        self._due_s = -math.inf
+
+    def __getattr__(self, name):
+        return getattr(self.source, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def poll(self, now_s: float):
+        import numpy as np
+
+        from driver.errors import ServoTimeoutError
+
+        state = self.source.poll(now_s)
+        if now_s >= self._due_s:
+            self._due_s = max(self._due_s + self.out.period_s, now_s + self.out.period_s / 2)
+            try:
+                present = self.session.bus.read_positions()
+            except ServoTimeoutError:  # teach's own reads (a capture) still say so
+                return state
+            self.out.frame(np.array([present[n] for n in self.names], dtype=float),
+                           np.asarray(state.cursor, dtype=float).reshape(1, 3))
+        return state
+
+    def finish(self, event: str) -> None:
+        self.out.end(event)
+
+    def close(self) -> None:
+        self.source.close()
+
+
+def teach_feedback(args, session, source):
+    """`source` with the figure sent back, when teach has ``--osc-out`` (else itself)."""
+    if getattr(args, "osc_out", None) is None:
+        return source
+    return TeachFeedback(source, session, OscOut(args.osc_out, args.osc_out_rate))

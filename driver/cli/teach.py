@@ -8,7 +8,7 @@ import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from driver import signals
+from driver import osc_out, signals
 from driver.stage import add_view_arguments
 
 if TYPE_CHECKING:
@@ -36,6 +36,7 @@ def register(sub) -> None:
                    help="with --sim: the simulator's control socket path (default: a temporary "
                         "one; `spatialkey sim move SOCKET ...` poses it from another terminal)")
     add_view_arguments(p)
+    osc_out.add_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -83,6 +84,7 @@ def _run(args) -> int:
             poser = Poser(stack.enter_context(SimControl(control)), profile,
                           taught_servos(profile, session))
         source = teach_view(session, source, args, sim_control=control)
+        source = feedback = osc_out.teach_feedback(args, session, source)
         event, stop = "fault", None
         try:
             session.begin()  # inside: a stop while it switches torque still ends by the policy
@@ -103,6 +105,8 @@ def _run(args) -> int:
                 unreached = f"; {unreached}" if unreached else ""
                 signals.printed(f"teach: {event}{said}; {torque_text(action)}{unreached}")
                 signals.printed(session.listing())
+                if isinstance(feedback, osc_out.TeachFeedback):
+                    feedback.finish(event)
     stop = stop or signals.received()
     return signals.exit_status(stop) if stop else 0
 

@@ -105,3 +105,27 @@ def test_a_show_controller_drives_records_stops_and_hears_the_figure(tmp_path):
     assert received(got, "/spatialkey/state") == [("running",), ("stopped",)]
     check_joints(got, perf.ticks[-1].t, 20.0)
     assert received(got, "/spatialkey/take") == []  # play records no takes
+
+
+def test_teach_sends_the_figure_as_it_is_posed(tmp_path):
+    from tests.cli_run import Scripted
+
+    profile = load_profile(FIGURE)
+    with osc_receiver() as (out_port, got):
+        with Scripted("teach", FIGURE, tmp_path / "taught.json", "--sim", "--joints", "neck",
+                      "--input", "figure8", "--osc-out", str(out_port)) as run:
+            run.until("capture")  # the help: teach is running
+            wait_for(got, lambda a, args: a == "/spatialkey/joint/neck_pan")
+            time.sleep(0.5)  # some frames more
+            run.send("q")
+            code = run.finish()
+        wait_for(got, lambda a, args: a == "/spatialkey/state" and args != ("running",))
+        time.sleep(0.2)
+    assert code == 0, run.seen
+    assert received(got, "/spatialkey/state") == [("running",), ("stopped",)]
+    # The present angles, read from the simulated servos: the figure stands at its zero.
+    for spec in profile.servos:
+        angles = np.array(received(got, f"/spatialkey/joint/{spec.name}"))[:, 0]
+        assert len(angles) >= 5 and np.allclose(angles, 0.0, atol=1.0), spec.name
+    cursors = np.array(received(got, "/spatialkey/cursor"))
+    assert np.ptp(cursors[:, 0]) > 0  # the figure-eight moved the cursor
