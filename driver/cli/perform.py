@@ -8,7 +8,7 @@ import re
 import sys
 from pathlib import Path
 
-from driver import realtime, signals
+from driver import osc_out, realtime, signals
 from driver.input import kinds
 from driver.stage import add_view_arguments
 
@@ -53,6 +53,7 @@ def register(sub) -> None:
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
     realtime.add_argument(p)
     add_view_arguments(p)
+    osc_out.add_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -117,6 +118,7 @@ def _run(args) -> int:
                                 specs[i if len(specs) > 1 else 0] or source.kind))
         observers: list = []
         notes: list = []
+        takes = None
         duration_s = args.duration
         if sound is not None:
             from driver.sound import SoundPlays
@@ -139,6 +141,7 @@ def _run(args) -> int:
         observers.append(StatusPanel(StatusView(args.status), notes=notes,
                                      legend=legend(sources, duration_s, bool(args.takes))))
         observers += watch(args, profile, layers, rate_hz)
+        observers += osc_out.watch(args, takes)
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=duration_s,
                         feedback_every=args.feedback_every, feedback_group=args.feedback_group,
                         observers=observers, priority=args.priority,

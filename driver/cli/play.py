@@ -7,7 +7,7 @@ import contextlib
 import sys
 import time
 
-from driver import realtime
+from driver import osc_out, realtime
 from driver.cli.perform import add_audio_device_argument
 from driver.stage import add_view_arguments
 
@@ -50,6 +50,7 @@ def register(sub) -> None:
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
     realtime.add_argument(p)
     add_view_arguments(p)
+    osc_out.add_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -145,6 +146,7 @@ def _run(args) -> int:
         watching = watch(args, profile, layers, rate_hz, tracks=lambda: servo_tracks(
             profile, sets, recorded, args.speed, keys_paths))
         stage = watching[0].stage if watching else None
+        watching += osc_out.watch(args)
         plays_sound = [] if sound is None else [SoundPlays(sound, from_s)]  # first
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz,
                         observers=[*plays_sound, panel, *watching], priority=args.priority,
@@ -163,7 +165,7 @@ def _run(args) -> int:
 
 #: Options that only a playback uses, as argparse leaves them when not given.
 PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto", "audio": None,
-                    "audio_device": None}
+                    "audio_device": None, "osc_out": None}
 
 
 def _check_export_options(args) -> bool:
