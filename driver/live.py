@@ -380,6 +380,10 @@ class LiveLoop:
             actions = {a for inp in inputs for a in inp.actions}
             if "quit" in actions:
                 return "interrupt", QUIT_MESSAGE
+            if "end" in actions:  # a source's own end (the show's): a normal exit
+                src = next(s for s, inp in zip(sources, inputs, strict=True)
+                           if "end" in inp.actions)
+                return "exit", getattr(src, "end_message", "") or f"{src.description} ended"
             for i, k in enumerate(which):
                 self.cursors[i] = inputs[k].cursor
                 buttons[i] = inputs[k].buttons

@@ -37,6 +37,8 @@ IDLE_ACTIONS = {
     "where": "w says where the cursor is in spatialkey teach; here the status line shows it",
     "teach": "t: teaching is spatialkey teach, not here",
     "record": "r records takes only with --takes OUT: nothing recorded",
+    **dict.fromkeys(("go", "back", "stop"), "go, back and stop run a cue list in spatialkey "
+                                            "show, not here"),
     **dict.fromkeys(("pose_prev", "pose_next", "pose_minus", "pose_plus", "pose_minus10",
                      "pose_plus10"), "[ ] , . < > move simulated servos in teach --sim, not here"),
 }

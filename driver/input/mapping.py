@@ -21,7 +21,8 @@ from functools import cached_property
 
 import numpy as np
 
-ACTIONS = ("set_key", "delete_key", "record", "estop", "teach", "recenter", "set_home")
+ACTIONS = ("set_key", "delete_key", "record", "estop", "teach", "recenter", "set_home",
+           "go", "back", "stop")  # the last three: the show's cue list (`driver.show`)
 MODES = ("rate", "position")
 # A stalled loop must not turn into a jump: rate integration covers at most this.
 MAX_STEP_S = 0.1

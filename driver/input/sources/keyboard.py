@@ -182,10 +182,14 @@ class QuitKey:
 
     def pressed(self) -> bool:
         """True if q was pressed since the last call."""
+        return "q" in self.keys()
+
+    def keys(self) -> list[str]:
+        """The keys (`KEY_SEQUENCES`' names, or the character) pressed since the last call."""
         if self._saved is None:
-            return False
+            return []
         keys, self._pending = decode_keys(self._pending + _read_waiting(self._fd))
-        return "q" in keys
+        return keys
 
     def wrap(self, source):
         """`source` with ``quit`` among its actions when q is pressed."""

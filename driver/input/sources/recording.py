@@ -43,6 +43,15 @@ def recording_settings(config):
 
 def recording_source(perf: Performance, layer: int, config, clock, speed: float = 1.0):
     """Layer `layer` of a recording as an input source, ``speed`` times as fast."""
+    path, duration_s = recording_path(perf, layer, speed)
+    return PathSource(recording_settings(config), clock, path, "recording",
+                      f"recording {perf.path} layer {perf.header.layers[layer].name!r}",
+                      duration_s)
+
+
+def recording_path(perf: Performance, layer: int, speed: float = 1.0):
+    """(the cursor and buttons of layer `layer` as a function of seconds from its first
+    tick (`script_path`), its length in seconds), ``speed`` times as fast."""
     check_speed(speed)
     if not 0 <= layer < len(perf.header.layers):
         raise InputError(f"{perf.path}: has {len(perf.header.layers)} layer(s) "
@@ -52,10 +61,8 @@ def recording_source(perf: Performance, layer: int, config, clock, speed: float 
     t = perf.times_s / speed
     t, keep = np.unique(t, return_index=True)  # script_path needs increasing times
     xyz = perf.cursor_path(layer)[keep]
-    buttons = np.array([tk.buttons[layer] for tk in perf.ticks])[keep]
-    return PathSource(recording_settings(config), clock, script_path(t - t[0], xyz, buttons),
-                      "recording", f"recording {perf.path} layer "
-                      f"{perf.header.layers[layer].name!r}", float(t[-1] - t[0]))
+    buttons = perf.buttons_of(layer)[keep]
+    return script_path(t - t[0], xyz, buttons), float(t[-1] - t[0])
 
 
 def parse_recording_spec(arg: str) -> tuple[str, int]:

@@ -1,0 +1,102 @@
+"""``spatialkey show``: run a show file's cue list on the figure, from GO (docs/show.md)."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+
+from driver import realtime
+from driver.input import kinds
+from driver.stage import add_view_arguments
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "show", help="run a show file's cue list from GO: takes, an idle loop, bumpless cues",
+        description="Run a show file (TOML, docs/show.md): its cues play takes through the "
+                    "current keys, each started by GO (space on the terminal, OSC "
+                    "/spatialkey/action/go, a MIDI note bound to go) or after its wait, each "
+                    "ramped bumplessly from where the figure is; the idle take loops between "
+                    "cues. b goes back a cue, s stops the show (the profile's on_exit), e "
+                    "and every input's e-stop stop it (on_fault), q quits. With --check it "
+                    "only checks the show and prints its cue list: nothing opens or moves.")
+    p.add_argument("show", metavar="SHOW.toml", help="the show file")
+    p.add_argument("--check", action="store_true",
+                   help="check the show and print each cue's length and its poses (servo "
+                        "angles) at its start and end; no bus is opened, nothing moves")
+    p.add_argument("--input", action="append", metavar="SPEC", default=[],
+                   help=f"an input whose actions (go, back, stop, estop) drive the show "
+                        f"(repeat): {' | '.join(s for s in kinds.specs(live_only=True))}; "
+                        "its cursor moves nothing")
+    p.add_argument("--record", metavar="OUT.jsonl",
+                   help="log what played when (JSON Lines, flushed line by line)")
+    p.add_argument("--force", action="store_true", help="let --record replace a file")
+    p.add_argument("--status", default="auto", choices=("auto", "rich", "plain", "off"),
+                   help="live status display (auto: rich on a terminal, plain lines otherwise)")
+    p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
+    realtime.add_argument(p)
+    add_view_arguments(p)
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from driver.cli.perform import exit_code, phases, summary
+    from driver.live import Layer, LiveLoop
+    from driver.panel import StatusPanel
+    from driver.session import connected_rig, open_input
+    from driver.show import load_show
+    from driver.show.plan import check_text, plan_show
+    from driver.show.run import ShowKeys, ShowLog, ShowRunner, ShowSource
+    from driver.stage import watch
+    from driver.status import StatusView
+    from spatialkey.files import check_output
+
+    for spec in args.input:
+        if spec.partition(":")[0] == "keyboard":
+            raise ValueError("--input keyboard: the show reads the terminal's keys itself "
+                             "(space GO, b back, s stop, e e-stop, q quit); drop it")
+    show = load_show(args.show)
+    if args.record:
+        check_output(args.record, force=args.force, inputs=[args.show], verb="record")
+    plan = plan_show(show)  # every take rendered, every ramp checked: before anything opens
+    if args.check:
+        print(check_text(plan))
+        return 0
+    if len(plan.figures) > 1:
+        raise ValueError(f"{show.path}: {len(plan.figures)} figures; a show runs one figure "
+                         "per host for now (`show --check` checks them all): give each figure "
+                         "its own show file and run one `spatialkey show` per figure")
+    if any(c.live is not None for c in show.cues):
+        cue = next(c for c in show.cues if c.live is not None)
+        raise ValueError(f"{show.path}, {cue.label}, key 'live': live layers in a cue are "
+                         "not run yet; play a take on that layer (takes = [...])")
+    fig = plan.figures[0]
+    say = phases("show", args.status != "off")
+    with contextlib.ExitStack() as stack:
+        controls = [stack.enter_context(open_input(spec, fig.profile, key_sets=fig.sets,
+                                                   layers=fig.layer_names))
+                    for spec in args.input]
+        keys = stack.enter_context(ShowKeys())
+        log = ShowLog(args.record, plan, replace=args.force) if args.record else None
+        if log is not None:
+            stack.callback(log.close, "fault", "stopped before the show started", 0.0)
+        runner = ShowRunner(plan, log, say=lambda text: print(f"spatialkey show: note: "
+                                                              f"{text}", file=sys.stderr))
+        profile, bus = stack.enter_context(connected_rig(fig.profile, sim=args.sim, say=say))
+        layers = [Layer(name, kset, path, ShowSource(runner, i, controls if i == 0 else (),
+                                                     keys if i == 0 else None), "show")
+                  for i, (name, kset, path) in enumerate(zip(fig.layer_names, fig.sets,
+                                                              fig.keys_paths, strict=True))]
+        legend = ("space GO · b back · s stop · e e-stop · q quit" if keys.active
+                  else "GO from the inputs' go action · Ctrl-C stops")
+        panel = StatusPanel(StatusView(args.status), notes=[runner.status_line],
+                            legend=legend)
+        loop = LiveLoop(profile, bus, layers, rate_hz=show.rate_hz,
+                        observers=[runner, panel, *watch(args, profile, layers, show.rate_hz)],
+                        priority=args.priority, announce=lambda text: say(f"loop at {text}"))
+        result = loop.run()
+    from driver import signals
+
+    with signals.holding():
+        signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
+    return exit_code(result)
