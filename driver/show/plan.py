@@ -290,4 +290,5 @@ def check_text(plan: ShowPlan) -> str:
 
 
 def _angles(names: Sequence[str], angles_deg) -> str:
-    return " ".join(f"{n}={a:.1f}" for n, a in zip(names, angles_deg, strict=True))
+    return " ".join(f"{n}={round(float(a), 1) + 0.0:.1f}"  # + 0.0: no "-0.0"
+                    for n, a in zip(names, angles_deg, strict=True))

@@ -1,0 +1,263 @@
+"""`spatialkey show` on the simulator: a cue list run from GO presses (OSC from python-osc's
+client, a MIDI note), its dry run, its refusals before anything moves, and the bumpless
+ramp into each cue. The takes are recorded here, by `perform --sim`."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import time
+from pathlib import Path
+
+import mido
+import numpy as np
+import pytest
+from pythonosc.udp_client import SimpleUDPClient
+
+from driver.live import Layer, LiveLoop
+from driver.recorders import Recorder
+from driver.safety import MAX_STEP_DT_S, Limits
+from driver.session import open_input, recording_header
+from driver.show import load_show
+from driver.show.plan import plan_show, ramp_s
+from driver.show.run import ShowRunner, ShowSource, read_log
+from spatialkey.performance import PerformanceWriter, read_performance
+from tests.cli_run import Scripted, run_cli
+from tests.driver.input.test_osc import free_port
+from tests.e2e.conftest import figure_profile, keyset, rig_bus, start_sim
+
+MIDI_TABLE = """
+[input.midi]
+x = "cc:1:7"
+"note:10:36" = "go"
+"note:10:37" = "estop"
+"""
+
+SHOW = """\
+name = "window"
+ramp_s = 3.0
+
+[[figure]]
+profile = "figure.toml"
+keys = ["keys.json"]
+
+[idle]
+takes = ["idle.jsonl"]
+
+[[cue]]
+name = "hello"
+takes = ["eight.jsonl"]
+
+[[cue]]
+name = "far"
+takes = ["right.jsonl"]
+
+[[cue]]
+name = "bye"
+takes = ["eight.jsonl"]
+"""
+
+
+@pytest.fixture(scope="module")
+def takes(tmp_path_factory) -> Path:
+    """A folder with the figure, its keys and three short takes: the figure-eight (1 s),
+    the same as an idle take, and a hold at the keys' "right" pose (0.5 s)."""
+    folder = tmp_path_factory.mktemp("show")
+    profile = figure_profile(folder, extra=MIDI_TABLE)
+    keyset(profile).save(folder / "keys.json")
+    script = folder / "right.csv"
+    script.write_text("t,x,y,z\n0,0.8,0,0\n0.5,0.8,0,0\n")
+    for take, spec, extra in (("eight", "figure8", ["--duration", "1"]),
+                              ("right", f"script:{script}", [])):
+        ran = run_cli("perform", profile.path, folder / "keys.json", "--sim", "--input", spec,
+                      *extra, "--record", folder / f"{take}.jsonl", "--status", "off",
+                      "--priority", "normal")
+        assert ran.returncode == 0, ran.stderr
+    shutil.copy(folder / "eight.jsonl", folder / "idle.jsonl")
+    return folder
+
+
+def show_file(takes: Path, tmp_path: Path, text: str = SHOW) -> Path:
+    for name in ("figure.toml", "keys.json", "eight.jsonl", "right.jsonl", "idle.jsonl"):
+        shutil.copy(takes / name, tmp_path / name)
+    path = tmp_path / "show.toml"
+    path.write_text(text)
+    return path
+
+
+def events(log: Path) -> list[tuple[str, str]]:
+    try:
+        return [(line["event"], line["what"]) for line in read_log(log) if "event" in line]
+    except (FileNotFoundError, ValueError):  # not there yet, or a line being written
+        return []
+
+
+def until(log: Path, event: tuple[str, str], after: int = 0, timeout_s: float = 60.0) -> int:
+    """Wait for `event` in the show's log after its first `after` events; its index."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = events(log)
+        if event in got[after:]:
+            return after + got[after:].index(event)
+        time.sleep(0.02)
+    raise AssertionError(f"no {event} after event {after} in {timeout_s} s: {events(log)}")
+
+
+def test_a_three_cue_show_with_an_idle_loop_runs_from_osc_go_presses(takes, tmp_path):
+    path = show_file(takes, tmp_path)
+    log = tmp_path / "log.jsonl"
+    port = free_port()
+    client = SimpleUDPClient("127.0.0.1", port)
+    with Scripted("show", path, "--sim", "--input", f"osc:{port}", "--record", log,
+                  "--status", "off", "--priority", "normal") as run:
+        seen = _idle_started(log, 0)
+        for n, name in ((1, "hello"), (2, "far"), (3, "bye")):
+            client.send_message("/spatialkey/action/go", [])
+            label = f"cue {n} {name!r}"
+            seen = until(log, ("go", label), seen)
+            seen = until(log, ("end", label), seen)
+            seen = _idle_started(log, seen)  # between cues, and after the last
+        client.send_message("/spatialkey/action/stop", [])
+        code = run.finish()
+    assert code == 0, run.seen
+    lines = read_log(log)
+    assert lines[0]["format"] == "spatialkey.show-log/1"
+    assert [c["name"] for c in lines[0]["cues"]] == ["hello", "far", "bye"]
+    assert lines[-1]["stop"] == "exit" and lines[-1]["message"] == "stop pressed"
+    cue_events = [(e, w.split(" (")[0]) for e, w in events(log) if w.startswith("cue ")]
+    expected = []
+    for label in ("cue 1 'hello'", "cue 2 'far'", "cue 3 'bye'"):
+        expected += [("go", label), ("ramp", label), ("start", label), ("end", label)]
+    assert cue_events == expected
+    times = {(line["event"], line["what"].split(" (")[0]): line["t"] for line in lines[1:-1]
+             if line.get("cue")}
+    for label, length_s in (("cue 1 'hello'", 1.0), ("cue 3 'bye'", 1.0), ("cue 2 'far'", 0.5)):
+        # Each cue plays its whole take, on the loop's clock, after its ramp.
+        played_s = times[("end", label)] - times[("start", label)]
+        assert length_s - 0.05 <= played_s <= length_s + 0.5, (label, played_s)
+
+
+def _idle_started(log: Path, after: int) -> int:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        got = events(log)
+        for i, (event, what) in enumerate(got[after:], start=after):
+            if event == "start" and what.startswith("the idle take"):
+                return i + 1
+        time.sleep(0.02)
+    raise AssertionError(f"the idle take did not start after event {after}: {events(log)}")
+
+
+def test_check_prints_the_cue_list_with_lengths_and_poses(takes, tmp_path):
+    path = show_file(takes, tmp_path)
+    ran = run_cli("show", path, "--check")  # the profile's port is no device here: not opened
+    assert ran.returncode == 0, ran.stderr
+    out = ran.stdout
+    assert out.startswith(f"show 'window' ({path}): 3 cue(s), 1 figure(s), ramp_s 3")
+    for n, name, length_s in ((1, "hello", 1.0), (2, "far", 0.5), (3, "bye", 1.0)):
+        said = re.search(rf"^{n}\. {name!r}: (\d+\.\d\d) s, waits for GO, once$", out, re.M)
+        assert said and abs(float(said.group(1)) - length_s) <= 0.02, out
+    assert "idle [dxl_figure] idle.jsonl: 0.99 s, looped" in out
+    far = out.split("2. 'far'")[1].split("3. 'bye'")[0]
+    # The "right" key's pose, at the start and the end of the hold.
+    for line in far.splitlines()[2:4]:
+        assert "neck_pan=30.0" in line and "l_elbow=90.0" in line and "jaw=30.0" in line
+    assert out.count("    start: ") == 4 and out.count("    end:   ") == 4
+    assert "end [dxl_figure]: the idle take, until stopped" in out
+
+
+@pytest.mark.parametrize(("edit", "said"), [
+    (('name = "far"', 'name = "far"\nwiat = 2'),
+     "show.toml, cue 2 'far', key 'wiat': unknown key 'wiat'; did you mean 'wait'?"),
+    (('takes = ["right.jsonl"]', 'takes = ["gone.jsonl"]'),
+     "show.toml, cue 2 'far', key 'takes': no such take: {tmp}/gone.jsonl"),
+    (('takes = ["right.jsonl"]', 'takes = ["keys.json"]'), "show.toml, cue 2 'far', key 'takes': "),
+])
+def test_a_show_with_errors_is_refused_before_anything_moves(takes, tmp_path, edit, said):
+    path = show_file(takes, tmp_path, SHOW.replace(*edit))
+    log = tmp_path / "log.jsonl"
+    ran = run_cli("show", path, "--sim", "--record", log, "--priority", "normal")
+    assert ran.returncode == 1
+    assert said.format(tmp=tmp_path.resolve()) in ran.stderr
+    assert "Traceback" not in ran.stderr
+    assert "starting the simulator" not in ran.stdout and not log.exists()
+
+
+def test_a_cue_the_figure_cannot_reach_within_ramp_s_is_refused(takes, tmp_path):
+    path = show_file(takes, tmp_path, SHOW.replace("ramp_s = 3.0", "ramp_s = 0.2"))
+    for extra in (["--check"], ["--sim"]):
+        ran = run_cli("show", path, *extra, "--priority", "normal")
+        assert ran.returncode == 1 and "starting the simulator" not in ran.stdout
+        assert "cue 2 'far', key 'takes': figure 'dxl_figure' needs " in ran.stderr
+        assert "longer than the show's ramp_s 0.2" in ran.stderr
+    plan = plan_show(load_show(show_file(takes, tmp_path)))
+    into_far = {r.start: r.seconds for r in plan.ramps if r.into == "cue 2 'far'"}
+    assert set(into_far) == {"the end of cue 1 'hello'", "any pose of the idle take"}
+    assert 0.2 < max(into_far.values()) < 3.0
+
+
+def go_presses(path: Path, at_s) -> None:
+    """A MIDI file pressing note 36 on channel 10 (bound to go) at each time of `at_s`."""
+    midi = mido.MidiFile(ticks_per_beat=480)  # 120 bpm: 960 ticks a second
+    track = mido.MidiTrack()
+    midi.tracks.append(track)
+    now = 0
+    for t in at_s:
+        track.append(mido.Message("note_on", channel=9, note=36, velocity=100,
+                                  time=round(t * 960) - now))
+        track.append(mido.Message("note_off", channel=9, note=36, time=48))
+        now = round(t * 960) + 48
+    midi.save(path)
+
+
+def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path):
+    """A MIDI note bound to go starts a cue far from where the figure is: the goals never
+    move faster than the speed limit, and the take's clock starts once the figure is at
+    its first pose."""
+    text = SHOW.replace("[idle]\ntakes = [\"idle.jsonl\"]\n", "").replace(
+        '[[cue]]\nname = "bye"\ntakes = ["eight.jsonl"]\n', "")
+    path = show_file(takes, tmp_path, text)
+    plan = plan_show(load_show(path))
+    fig = plan.figures[0]
+    profile = fig.profile
+    go_presses(tmp_path / "go.mid", [0.3, 2.5])
+    record = tmp_path / "goals.jsonl"
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        control = open_input(f"midi-file:{tmp_path / 'go.mid'}", profile)
+        runner = ShowRunner(plan)
+        layers = [Layer("keys", fig.sets[0], fig.keys_paths[0],
+                        ShowSource(runner, 0, [control]), "show")]
+        loop = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=6.0, priority="normal",
+                        observers=[runner, Recorder(PerformanceWriter(
+                            record, recording_header(profile, layers, 100.0)))])
+        result = loop.run()
+        control.close()
+    assert result.event == "exit", result.message
+    assert result.message == "the show ended: 2 cues played"
+    perf = read_performance(record)
+    keys = [f"body:{s.id}" for s in profile.servos]
+    goals = perf.goal_ticks(keys)
+    t = perf.times_s
+    limits = Limits.from_profile(profile)
+    # The first goal is where the servos were (the loop's bumpless start) ...
+    first_present = np.array([perf.ticks[0].present[k] for k in keys])
+    assert np.all(np.abs(goals[0] - first_present) <= limits.max_speed_ticks_per_s *
+                  MAX_STEP_DT_S + 1)
+    # ... and no tick, ramps and cue changes included, moves faster than the limit.
+    step = np.abs(np.diff(goals, axis=0))
+    allowed = limits.max_speed_ticks_per_s * np.minimum(np.diff(t), MAX_STEP_DT_S)[:, None] + 1
+    assert np.all(step <= allowed)
+    said = {(e, w.split(" (")[0]): ts for ts, e, w in runner.events}
+    for number, label in ((1, "cue 1 'hello'"), (2, "cue 2 'far'")):
+        track = fig.cues[number]
+        row = int(np.searchsorted(t, said[("start", label)]))
+        # The take's clock started with the figure at its first pose ...
+        assert np.abs(goals[row] - track.ticks[0]).max() <= 2
+        # ... after a ramp at the speed limit from where the GO found it.
+        at_go = goals[int(np.searchsorted(t, said[("ramp", label)]))]
+        needed_s, _ = ramp_s(fig, at_go, track.ticks[0])
+        took_s = said[("start", label)] - said[("ramp", label)]
+        assert needed_s * 0.8 - 0.02 <= took_s <= needed_s + 0.5, (label, needed_s, took_s)
+    far_s = said[("start", "cue 2 'far'")] - said[("ramp", "cue 2 'far'")]
+    assert far_s > 0.1  # the far pose is a real ramp, not a step
+    assert ("ramp", "rest") in said and any(e == "rest" for e, _ in said)  # then it ended
