@@ -19,11 +19,16 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from driver.errors import RigError
 from driver.show.showfile import Cue, Show, ShowError, ShowFigure
+
+if TYPE_CHECKING:
+    from driver.input.mapping import MapSettings
+    from driver.profile import Profile
 
 #: The idle take's label in messages (cues are ``cue N 'name'``).
 IDLE = "the idle take"
@@ -37,7 +42,7 @@ class Track:
     paths: tuple[Path, ...]
     recorded: tuple  # ((Performance, layer), ...): one per layer of the figure
     layer_paths: tuple[Callable[[float], tuple[np.ndarray, int]], ...]  # cursor(t_s)
-    settings: object  # the cursor's mapping settings (the box it is clamped to), as play's
+    settings: MapSettings  # the cursor's mapping settings (the box it is clamped to), as play's
     duration_s: float
     t_s: np.ndarray  # (T,)
     angles_deg: np.ndarray  # (T, N) servo angles, as `play` sends them
@@ -54,7 +59,7 @@ class Track:
 @dataclass(frozen=True, eq=False)
 class FigurePlan:
     figure: ShowFigure
-    profile: object  # driver.profile.Profile
+    profile: Profile
     keys_paths: tuple[str, ...]
     sets: tuple  # KeyframeSets, one per layer
     layer_names: tuple[str, ...]
@@ -242,10 +247,10 @@ def check_text(plan: ShowPlan) -> str:
     lines = [f"show {show.name!r} ({show.path}): {len(show.cues)} cue(s), "
              f"{len(show.figures)} figure(s), ramp_s {show.ramp_s:g}"]
     longest: dict[tuple[str, str], Ramp] = {}
-    for r in plan.ramps:
-        k = (r.figure, r.into)
-        if k not in longest or r.seconds > longest[k].seconds:
-            longest[k] = r
+    for each in plan.ramps:
+        k = (each.figure, each.into)
+        if k not in longest or each.seconds > longest[k].seconds:
+            longest[k] = each
 
     def poses(f: FigurePlan, track: Track) -> list[str]:
         names = f.servo_names

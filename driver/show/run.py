@@ -95,6 +95,7 @@ class Player:
         if self.t0_s is None:
             self.t0_s = now_s  # the take's clock starts with its first tick
         track = self.track
+        assert track is not None  # playing has a take
         return mapping.clamp(track.layer_paths[layer](now_s - self.t0_s)[0], track.settings)
 
     def step(self, command_ticks: np.ndarray, now_s: float) -> str | None:
@@ -115,7 +116,9 @@ class Player:
                 self.playing = True
                 return "started"
             return None
-        if self.playing and self.t0_s is not None and now_s - self.t0_s >= self.track.duration_s:
+        track = self.track
+        if (self.playing and track is not None and self.t0_s is not None
+                and now_s - self.t0_s >= track.duration_s):
             return "ended"
         return None
 
@@ -167,7 +170,7 @@ class ShowRunner(LoopObserver):
                 self._back()
             if "go" in actions:
                 self._go(now_s)
-        if self.state == "wait" and now_s >= self.wait_until_s:
+        if self.state == "wait" and self.wait_until_s is not None and now_s >= self.wait_until_s:
             self._start_cue(self.next, now_s)
         event = self.player.step(tick.command_ticks, now_s)
         if event is not None:
@@ -217,6 +220,7 @@ class ShowRunner(LoopObserver):
         self._event("ramp", cue.label)
 
     def _wait(self, cue: Cue, now_s: float) -> None:
+        assert cue.wait_s is not None  # a cue that waits for GO has no timed wait
         self.state, self.wait_until_s = "wait", now_s + cue.wait_s
         self.player.freeze(now_s)
         self._event("wait", f"{cue.label} in {cue.wait_s:g} s")
@@ -234,8 +238,8 @@ class ShowRunner(LoopObserver):
 
     def _on_player(self, event: str, now_s: float) -> None:
         player = self.player
-        what = IDLE if self.state == "idle" else "rest" if self.state == "rest" else \
-            self.current.label
+        cue = self.current
+        what = IDLE if self.state == "idle" or cue is None else cue.label
         if event == "reached":
             self._event("rest", f"reached after {now_s - player.ramp_from_s:.2f} s")
             return self._end(f"the show ended: {len(self.show.cues)} cues played")
@@ -243,10 +247,9 @@ class ShowRunner(LoopObserver):
             self._event("start", f"{what} (ramp {now_s - player.ramp_from_s:.2f} s)")
             return None
         # ended: the take's time is up
-        if self.state == "idle":
+        if self.state == "idle" or cue is None:
             player.ramp_to(player.track, now_s)  # loops, from its end back to its start
             return None
-        cue = self.current
         self.plays += 1
         if cue.loops == 0 or self.plays < cue.loops:
             self._event("loop", f"{cue.label} play {self.plays + 1}")
@@ -284,7 +287,7 @@ class ShowRunner(LoopObserver):
         for cue in self.show.cues:
             text = f"{cue.number} {cue.name!r}"
             if cue is self.current:
-                if player.playing and player.t0_s is not None:
+                if player.playing and player.t0_s is not None and player.track is not None:
                     length = player.track.duration_s
                     text = f">{text} {min(self.now_s - player.t0_s, length):.1f}/{length:.1f} s"
                 elif player.target is not None:

@@ -15,6 +15,7 @@ import pytest
 from pythonosc.udp_client import SimpleUDPClient
 
 from driver.live import Layer, LiveLoop
+from driver.observers import LoopObserver
 from driver.recorders import Recorder
 from driver.safety import MAX_STEP_DT_S, Limits
 from driver.session import open_input, recording_header
@@ -92,13 +93,15 @@ def events(log: Path) -> list[tuple[str, str]]:
         return []
 
 
-def until(log: Path, event: tuple[str, str], after: int = 0, timeout_s: float = 60.0) -> int:
-    """Wait for `event` in the show's log after its first `after` events; its index."""
+def until(log: Path, event: tuple[str, str], after: int = 0, timeout_s: float = 60.0,
+          exact: bool = True) -> int:
+    """Wait for `event` in the show's log after its first `after` events (not `exact`:
+    one whose text starts so); the index after it."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        got = events(log)
-        if event in got[after:]:
-            return after + got[after:].index(event)
+        for i, (e, what) in enumerate(events(log)[after:], start=after):
+            if e == event[0] and (what == event[1] or (not exact and what.startswith(event[1]))):
+                return i + 1
         time.sleep(0.02)
     raise AssertionError(f"no {event} after event {after} in {timeout_s} s: {events(log)}")
 
@@ -117,20 +120,31 @@ def test_a_three_cue_show_with_an_idle_loop_runs_from_osc_go_presses(takes, tmp_
             seen = until(log, ("go", label), seen)
             seen = until(log, ("end", label), seen)
             seen = _idle_started(log, seen)  # between cues, and after the last
+        client.send_message("/spatialkey/action/go", [])  # no cue left: nothing moves
+        seen = until(log, ("go", "no cue left to go"), seen)
+        client.send_message("/spatialkey/action/back", [])  # the last cue again, on GO
+        seen = until(log, ("back", "next: cue 3 'bye'"), seen)
+        client.send_message("/spatialkey/action/go", [])
+        seen = until(log, ("start", "cue 3 'bye' (ramp"), seen, exact=False)
         client.send_message("/spatialkey/action/stop", [])
         code = run.finish()
     assert code == 0, run.seen
     lines = read_log(log)
     assert lines[0]["format"] == "spatialkey.show-log/1"
     assert [c["name"] for c in lines[0]["cues"]] == ["hello", "far", "bye"]
-    assert lines[-1]["stop"] == "exit" and lines[-1]["message"] == "stop pressed"
-    cue_events = [(e, w.split(" (")[0]) for e, w in events(log) if w.startswith("cue ")]
+    assert lines[-1]["stop"] == "exit"
+    assert lines[-1]["message"] == "stop pressed during cue 3 'bye'"
+    cue_events = [(e, w.split(" (")[0]) for e, w in events(log)
+                  if w.startswith("cue ") or e == "ended"]
     expected = []
     for label in ("cue 1 'hello'", "cue 2 'far'", "cue 3 'bye'"):
         expected += [("go", label), ("ramp", label), ("start", label), ("end", label)]
-    assert cue_events == expected
-    times = {(line["event"], line["what"].split(" (")[0]): line["t"] for line in lines[1:-1]
-             if line.get("cue")}
+    expected += [("go", "cue 3 'bye'"), ("ramp", "cue 3 'bye'"), ("start", "cue 3 'bye'"),
+                 ("ended", "stop pressed during cue 3 'bye'")]
+    assert [c for c in cue_events if c[0] != "back"] == expected
+    times: dict = {}  # the first of each
+    for line in lines[1:-1]:
+        times.setdefault((line["event"], line["what"].split(" (")[0]), line["t"])
     for label, length_s in (("cue 1 'hello'", 1.0), ("cue 3 'bye'", 1.0), ("cue 2 'far'", 0.5)):
         # Each cue plays its whole take, on the loop's clock, after its ramp.
         played_s = times[("end", label)] - times[("start", label)]
@@ -227,8 +241,9 @@ def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path):
         runner = ShowRunner(plan)
         layers = [Layer("keys", fig.sets[0], fig.keys_paths[0],
                         ShowSource(runner, 0, [control]), "show")]
+        panel = PanelLines(runner)
         loop = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=6.0, priority="normal",
-                        observers=[runner, Recorder(PerformanceWriter(
+                        observers=[runner, panel, Recorder(PerformanceWriter(
                             record, recording_header(profile, layers, 100.0)))])
         result = loop.run()
         control.close()
@@ -261,3 +276,25 @@ def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path):
     far_s = said[("start", "cue 2 'far'")] - said[("ramp", "cue 2 'far'")]
     assert far_s > 0.1  # the far pose is a real ramp, not a step
     assert ("ramp", "rest") in said and any(e == "rest" for e, _ in said)  # then it ended
+    # The panel's line lists the cues, the current one and its time.
+    lines = panel.lines
+    assert "cues: 1 'hello' · 2 'far' · next GO: 1 'hello'" in lines
+    assert "cues: >1 'hello' ramping · 2 'far' · next GO: 2 'far'" in lines
+    playing = [float(m.group(1)) for line in lines
+               if (m := re.search(r">1 'hello' (\d\.\d)/1\.0 s", line))]
+    assert playing[0] <= 0.1 and max(playing) >= 0.9
+    assert lines[-1] == "cues: 1 'hello' · 2 'far' · ended · no cue left"
+
+
+class PanelLines(LoopObserver):
+    """The show's panel line as the status panel shows it, each tick, in the slack."""
+
+    every_tick = False
+
+    def __init__(self, runner: ShowRunner):
+        self.runner, self.lines = runner, []
+
+    def on_tick(self, tick) -> None:
+        line = self.runner.status_line()
+        if not self.lines or self.lines[-1] != line:
+            self.lines.append(line)
