@@ -62,41 +62,88 @@ def _run(args) -> int:
     if args.check:
         print(check_text(plan))
         return 0
-    if len(plan.figures) > 1:
-        raise ValueError(f"{show.path}: {len(plan.figures)} figures; a show runs one figure "
-                         "per host for now (`show --check` checks them all): give each figure "
-                         "its own show file and run one `spatialkey show` per figure")
     if any(c.live is not None for c in show.cues):
         cue = next(c for c in show.cues if c.live is not None)
         raise ValueError(f"{show.path}, {cue.label}, key 'live': live layers in a cue are "
                          "not run yet; play a take on that layer (takes = [...])")
-    fig = plan.figures[0]
+    figures = plan.figures
     say = phases("show", args.status != "off")
     with contextlib.ExitStack() as stack:
-        controls = [stack.enter_context(open_input(spec, fig.profile, key_sets=fig.sets,
-                                                   layers=fig.layer_names))
+        first = figures[0]
+        controls = [stack.enter_context(open_input(spec, first.profile, key_sets=first.sets,
+                                                   layers=first.layer_names))
                     for spec in args.input]
         keys = stack.enter_context(ShowKeys())
         log = ShowLog(args.record, plan, replace=args.force) if args.record else None
         if log is not None:
-            stack.callback(log.close, "fault", "stopped before the show started", 0.0)
+            stack.callback(log.close)
         runner = ShowRunner(plan, log, say=lambda text: print(f"spatialkey show: note: "
                                                               f"{text}", file=sys.stderr))
-        profile, bus = stack.enter_context(connected_rig(fig.profile, sim=args.sim, say=say))
-        layers = [Layer(name, kset, path, ShowSource(runner, i, controls if i == 0 else (),
-                                                     keys if i == 0 else None), "show")
-                  for i, (name, kset, path) in enumerate(zip(fig.layer_names, fig.sets,
-                                                              fig.keys_paths, strict=True))]
+        rigs = [stack.enter_context(connected_rig(f.profile, sim=args.sim, say=say))
+                for f in figures]
         legend = ("space GO · b back · s stop · e e-stop · q quit" if keys.active
                   else "GO from the inputs' go action · Ctrl-C stops")
-        panel = StatusPanel(StatusView(args.status), notes=[runner.status_line],
-                            legend=legend)
-        loop = LiveLoop(profile, bus, layers, rate_hz=show.rate_hz,
-                        observers=[runner, panel, *watch(args, profile, layers, show.rate_hz)],
-                        priority=args.priority, announce=lambda text: say(f"loop at {text}"))
-        result = loop.run()
+        if len(figures) > 1:
+            legend += f" · the panel shows figure {first.figure.name!r}"
+        loops = []
+        for k, (fig, (profile, bus)) in enumerate(zip(figures, rigs, strict=True)):
+            name = fig.figure.name
+            layers = [Layer(layer, kset, path, ShowSource(
+                runner, name, i, controls if k == 0 and i == 0 else (),
+                keys if k == 0 and i == 0 else None), "show")
+                for i, (layer, kset, path) in enumerate(zip(fig.layer_names, fig.sets,
+                                                             fig.keys_paths, strict=True))]
+            observers: list = [runner.observer(name)]
+            if k == 0:  # the panel and the stage follow the first figure's loop
+                observers += [StatusPanel(StatusView(args.status), notes=[runner.status_line],
+                                          legend=legend),
+                              *watch(args, profile, layers, show.rate_hz)]
+            loops.append(LiveLoop(profile, bus, layers, rate_hz=show.rate_hz,
+                                  observers=observers, priority=args.priority,
+                                  announce=(lambda text: say(f"loop at {text}")) if k == 0
+                                  else None))
+        results = run_loops(loops, runner)
     from driver import signals
 
     with signals.holding():
-        signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
-    return exit_code(result)
+        for fig, result in zip(figures, results, strict=True):
+            signals.printed((f"{fig.figure.name}: " if len(figures) > 1 else "")
+                            + summary(result),
+                            file=sys.stderr if args.status == "off" else sys.stdout)
+    return next((c for c in map(exit_code, results) if c), 0)
+
+
+def run_loops(loops, runner) -> list:
+    """Run each figure's loop, the first in this thread (it takes the stop signals, the
+    terminal and the panel), the others each in a thread of its own; their results. A
+    loop that stops stops the others (`ShowRunner.stopped`), so the figures end together;
+    an error in any is raised once every loop has ended."""
+    import threading
+
+    from driver import signals
+
+    results: list = [None] * len(loops)
+    errors: list = [None] * len(loops)
+
+    def run(k: int) -> None:
+        try:
+            results[k] = loops[k].run()
+        except BaseException as exc:  # raised here once all have ended
+            errors[k] = exc
+
+    threads = [threading.Thread(target=run, args=(k,), name=f"show figure {k + 1}",
+                                daemon=True) for k in range(1, len(loops))]
+    for thread in threads:
+        thread.start()
+    try:
+        run(0)
+    finally:
+        with signals.holding():  # the others are ending: their policy goes out whole
+            if not runner.abort:  # the first never started, or raised before its stop
+                runner.abort = "quit"
+            for thread in threads:
+                thread.join()
+    for error in errors:
+        if error is not None:
+            raise error
+    return results

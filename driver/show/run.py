@@ -1,6 +1,7 @@
 """A show on the live loop: one `ShowSource` per layer, whose cursor the show sets, and
-`ShowRunner`, the loop observer that runs the cue list (the actions ``go``, ``back`` and
-``stop``, which any input may bind).
+`ShowRunner`, which runs the cue list through an observer of each figure's loop
+(`FigureObserver`: the actions ``go``, ``back`` and ``stop``, which any input may bind).
+Several figures share one runner, each on its own loop.
 
 Each tick the runner sees the inputs' actions and the goals the tick wrote. A cue (or the
 idle take, or the way back to rest) begins with a ramp: the layers' cursors held at the
@@ -15,7 +16,7 @@ next GO, or the figure holds the cue's end pose; after the last, the idle take, 
 to rest and the run ends. A cue's sound: `sound_clock` is the seam (the cue runs on the
 loop's clock until `driver.sound` exists).
 
-The runner's work in the tick is a few comparisons; on an event it writes one line to
+The runner's work in the tick is a few comparisons under its lock; on an event it writes one line to
 the show's log (`ShowLog`, ``--record``), flushed as it goes, like a recording.
 """
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 import datetime
 import json
 import os
+import threading
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -31,7 +33,7 @@ import numpy as np
 from driver.input import mapping
 from driver.input.base import InputState
 from driver.input.sources.keyboard import QuitKey
-from driver.observers import LoopObserver, RunInfo, Stop, Tick
+from driver.observers import LoopObserver, Stop, Tick
 from driver.show.plan import IDLE, FigurePlan, ShowPlan, Track
 from driver.show.showfile import Cue
 
@@ -61,124 +63,157 @@ def sound_clock(cue: Cue):
 
 
 class Player:
-    """What one figure's layers are doing: holding cursors (a ramp, a wait) or playing a
-    take from its clock's start `t0_s` (set by the first poll after the ramp)."""
+    """What one figure's layers do: hold cursors (a ramp, a wait), or play a take from
+    its clock's start. `cursor` reads one snapshot (`_now`), replaced whole, so the
+    figure's loop never sees half of a change another figure's loop made."""
 
     def __init__(self, plan: FigurePlan):
         self.plan = plan
-        self.hold = plan.rest_cursors.copy()
-        self.track: Track | None = None
+        self._now: tuple = (plan.rest_cursors.copy(), None, 0.0)  # (hold, track, t0_s)
+        self.track: Track | None = None  # what it ramps to or plays (None: rest)
         self.target: np.ndarray | None = None  # the first pose's ticks, while ramping
+        self.at_pose = False
         self.t0_s: float | None = None
-        self.playing = False
         self._last: np.ndarray | None = None
         self._still = 0
         self.ramp_from_s = 0.0
 
+    @property
+    def playing(self) -> bool:
+        return self._now[1] is not None
+
     def ramp_to(self, track: Track | None, now_s: float) -> None:
         """Hold the cursors at `track`'s first (None: at rest) until the goals get there."""
-        self.track = track
-        self.hold = self.plan.rest_cursors.copy() if track is None else track.cursors_at(0.0)
+        hold = self.plan.rest_cursors.copy() if track is None else track.cursors_at(0.0)
+        self._now = (hold, None, 0.0)
+        self.track, self.t0_s, self.at_pose = track, None, False
         self.target = self.plan.rest_ticks if track is None else track.ticks[0]
-        self.playing, self.t0_s, self._last, self._still = False, None, None, 0
-        self.ramp_from_s = now_s
+        self._last, self._still, self.ramp_from_s = None, 0, now_s
+
+    def play(self, t0_s: float) -> None:
+        """Play the take ramped to, its time 0 at `t0_s` (the cursors held till then)."""
+        self.target, self.t0_s = None, t0_s
+        if self.track is not None:
+            self._now = (self._now[0], self.track, t0_s)
 
     def freeze(self, now_s: float) -> None:
         """Hold the cursors where they are now."""
-        if self.playing and self.track is not None and self.t0_s is not None:
-            self.hold = self.track.cursors_at(now_s - self.t0_s)
-        self.track, self.target, self.playing = None, None, False
+        hold, track, t0_s = self._now
+        if track is not None:
+            hold = track.cursors_at(max(0.0, now_s - t0_s))
+        self._now = (hold, None, 0.0)
+        self.track, self.target, self.at_pose = None, None, False
 
     def cursor(self, layer: int, now_s: float) -> np.ndarray:
-        if not self.playing:
-            return self.hold[layer]
-        if self.t0_s is None:
-            self.t0_s = now_s  # the take's clock starts with its first tick
+        hold, track, t0_s = self._now
+        if track is None:
+            return hold[layer]
+        return mapping.clamp(track.layer_paths[layer](max(0.0, now_s - t0_s))[0],
+                             track.settings)
+
+    def check(self, command_ticks: np.ndarray) -> bool:
+        """While ramping: whether the goals written are at the first pose (within
+        `REACHED_TICKS` on every driven servo) or have settled elsewhere."""
+        if self.target is None or self.at_pose:
+            return self.at_pose
+        off = np.abs(command_ticks - self.target)[self.plan.covered]
+        if self._last is not None and np.array_equal(self._last, command_ticks):
+            self._still += 1
+        else:
+            self._still = 0
+        self._last = command_ticks.copy()
+        self.at_pose = bool(off.size == 0 or off.max() <= REACHED_TICKS
+                            or self._still >= SETTLED_TICKS)
+        return self.at_pose
+
+    def done(self, now_s: float) -> bool:
+        """Its take's time is up (it holds the take's end from there)."""
         track = self.track
-        assert track is not None  # playing has a take
-        return mapping.clamp(track.layer_paths[layer](now_s - self.t0_s)[0], track.settings)
-
-    def step(self, command_ticks: np.ndarray, now_s: float) -> str | None:
-        """"started" when a ramp ends (the take plays from the next tick), "reached" when
-        the ramp to rest ends, "ended" when the take's time is up; else None."""
-        if self.target is not None:
-            covered = self.plan.covered
-            off = np.abs(command_ticks - self.target)[covered]
-            if self._last is not None and np.array_equal(self._last, command_ticks):
-                self._still += 1
-            else:
-                self._still = 0
-            self._last = command_ticks.copy()
-            if off.size == 0 or off.max() <= REACHED_TICKS or self._still >= SETTLED_TICKS:
-                self.target = None
-                if self.track is None:
-                    return "reached"
-                self.playing = True
-                return "started"
-            return None
-        track = self.track
-        if (self.playing and track is not None and self.t0_s is not None
-                and now_s - self.t0_s >= track.duration_s):
-            return "ended"
-        return None
+        return track is None or (self.t0_s is not None
+                                 and now_s - self.t0_s >= track.duration_s)
 
 
-class ShowRunner(LoopObserver):
-    """Runs the cue list of `plan` for its one figure (see the module's docstring). `log`:
-    a `ShowLog` or None; `say(text)`: a one-line note (the sound seam)."""
-
-    every_tick = True
-    actions = frozenset({"go", "back", "stop"})
+class ShowRunner:
+    """Runs the cue list of `plan` (see the module's docstring), for each of its figures'
+    loops: `observer(figure)` is the figure's loop observer, `ShowSource` its layers'
+    cursors. The figures ramp and play together: a take's clock starts when every figure
+    in it is at its first pose, and a cue ends when every figure's take has. The first
+    figure's loop reads the show's inputs. `log`: a `ShowLog` or None; `say(text)`: a
+    one-line note (the sound seam). The loops call in from their threads, under `lock`."""
 
     def __init__(self, plan: ShowPlan, log: ShowLog | None = None,
                  say: Callable[[str], None] | None = None):
-        if len(plan.figures) != 1:
-            raise ValueError("a ShowRunner runs one figure")
         self.plan, self.show = plan, plan.show
-        self.figure = plan.figures[0]
-        self.player = Player(self.figure)
+        self.players = {f.figure.name: Player(f) for f in plan.figures}
+        self.first = plan.figures[0].figure.name  # its loop reads the show's inputs
+        self.period_s = 1.0 / self.show.rate_hz
         self.log, self.say = log, say or (lambda text: None)
+        self.lock = threading.RLock()
         self.next = 0  # the cue the next GO starts (its index)
         self.current: Cue | None = None
-        self.state = "standby"  # standby, cue, idle, wait, rest, ended
+        self.phase = "standby"  # standby, wait, ramp, play, ended
+        self.what = ""  # what ramps or plays: a cue's label, IDLE or "rest"
+        self.active: tuple[Player, ...] = ()  # the players in it
         self.plays = 0
         self.wait_until_s: float | None = None
+        self.abort = ""  # the action every figure's first source says: "end", "estop", "quit"
         self.end_message = ""
         self.started = False
         self.now_s = self.t_s = 0.0
         self.events: list[tuple[float, str, str]] = []  # (t_s, event, what): the log's lines
 
-    # --- the loop's side --------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        """standby, wait, idle (the idle take), cue, rest or ended."""
+        if self.phase in ("ramp", "play"):
+            return {IDLE: "idle", "rest": "rest"}.get(self.what, "cue")
+        return self.phase
 
-    def on_start(self, run: RunInfo) -> None:
-        self.index = {n: i for i, n in enumerate(run.names)}
+    def observer(self, figure: str) -> FigureObserver:
+        return FigureObserver(self, figure)
 
-    def on_tick(self, tick: Tick) -> None:
-        now_s = self.now_s = tick.now_s
-        self.t_s = tick.t_s
-        if not self.started:
-            self.started = True
-            self._begin(now_s)
-        if self.state == "ended":
-            return
-        actions = tick.actions
-        if actions:
-            if "stop" in actions:
-                return self._end("stop pressed" + (f" during {self.current.label}"
-                                                   if self.current is not None else ""))
-            if "back" in actions:
-                self._back()
-            if "go" in actions:
-                self._go(now_s)
-        if self.state == "wait" and self.wait_until_s is not None and now_s >= self.wait_until_s:
-            self._start_cue(self.next, now_s)
-        event = self.player.step(tick.command_ticks, now_s)
-        if event is not None:
-            self._on_player(event, now_s)
+    # --- the loops' side --------------------------------------------------------------
 
-    def on_stop(self, stop: Stop) -> None:
-        if self.log is not None:
-            self.log.close(stop.event, stop.message, stop.t_s)
+    def step(self, figure: str, tick: Tick) -> None:
+        with self.lock:
+            now_s = self.now_s = tick.now_s
+            if figure == self.first:
+                self.t_s = tick.t_s
+            if not self.started:
+                self.started = True
+                self._begin(now_s)
+            if self.phase == "ended":
+                return
+            actions = tick.actions if figure == self.first else ()
+            if actions:
+                if "stop" in actions:
+                    return self._end("stop pressed" + (f" during {self.current.label}"
+                                                       if self.current is not None else ""))
+                if "back" in actions:
+                    self._back()
+                if "go" in actions:
+                    self._go(now_s)
+            if self.phase == "wait" and self.wait_until_s is not None \
+                    and now_s >= self.wait_until_s:
+                self._start_cue(self.next, now_s)
+            player = self.players[figure]
+            if self.phase == "ramp":
+                if player in self.active:
+                    player.check(tick.command_ticks)
+                if all(p.at_pose for p in self.active):
+                    self._at_pose(now_s)
+            elif self.phase == "play" and all(p.done(now_s) for p in self.active):
+                self._played(now_s)
+
+    def stopped(self, figure: str, stop: Stop) -> None:
+        """A figure's loop stopped: the others stop too (an e-stop as an e-stop)."""
+        with self.lock:
+            if self.log is not None:
+                self.log.stop(stop.t_s, figure, stop.event, stop.message)
+            if self.phase != "ended":
+                self.abort = "estop" if stop.event == "estop" else "quit"
+                self.phase, self.end_message = "ended", f"figure {figure!r} stopped"
+                self._event("ended", f"figure {figure!r} stopped: {stop.message}")
 
     # --- the cue list -----------------------------------------------------------------
 
@@ -189,8 +224,11 @@ class ShowRunner(LoopObserver):
         first = self.show.cues[0]
         if first.wait_s is not None:
             self._wait(first, now_s)
-        else:
+        elif any(f.idle is not None for f in self.plan.figures):
             self._standby(now_s)
+        else:
+            self._ramp("rest", [(p, None) for p in self.players.values()], now_s,
+                       ending=False)
 
     def _go(self, now_s: float) -> None:
         if self.next >= len(self.show.cues):
@@ -201,75 +239,96 @@ class ShowRunner(LoopObserver):
 
     def _back(self) -> None:
         self.next = max(0, self.next - 1)
-        if self.state == "wait":  # the operator takes over from the timed wait
-            self.state = "standby"
+        if self.phase == "wait":  # the operator takes over from the timed wait
+            self.phase = "standby"
         self._event("back", f"next: {self.show.cues[self.next].label}")
 
     def _start_cue(self, index: int, now_s: float) -> None:
         cue = self.show.cues[index]
-        self.current, self.next, self.plays, self.state = cue, index + 1, 0, "cue"
+        self.current, self.next, self.plays = cue, index + 1, 0
         if cue.sound is not None and sound_clock(cue) is None:
             self.say(f"{cue.label}: its sound {cue.sound.name} is not played (sound playback "
                      "is not in this build); the cue runs on the loop's clock")
-        track = self.figure.cues.get(cue.number)
-        if track is None:  # nothing for this figure: it holds until the next GO
-            self.player.freeze(now_s)
-            self._event("hold", cue.label)
+        moves = [(self.players[f.figure.name], f.cues[cue.number])
+                 for f in self.plan.figures if cue.number in f.cues]
+        self._ramp(cue.label, moves, now_s)
+
+    def _ramp(self, what: str, moves, now_s: float, ending: bool = True) -> None:
+        """Ramp the players of `moves` ([(Player, Track or None for rest)]) to their
+        takes' first poses; the others hold where they are."""
+        self.phase, self.what = "ramp", what
+        self.active = tuple(p for p, _ in moves)
+        self._ending = ending
+        for player in self.players.values():
+            if player not in self.active:
+                player.freeze(now_s)
+        for player, track in moves:
+            player.ramp_to(track, now_s)
+        self._event("ramp", what)
+
+    def _at_pose(self, now_s: float) -> None:
+        ramp_s = max((now_s - p.ramp_from_s for p in self.active), default=0.0)
+        if self.what == "rest":
+            self._event("rest", f"reached after {ramp_s:.2f} s")
+            if self._ending:
+                self._end(f"the show ended: {len(self.show.cues)} cues played")
+            else:
+                self.phase = "standby"
             return
-        self.player.ramp_to(track, now_s)
-        self._event("ramp", cue.label)
+        t0_s = now_s + self.period_s  # the next tick of every figure's loop
+        for player in self.active:
+            player.play(t0_s)
+        self.phase = "play"
+        self._event("start", f"{self.what} (ramp {ramp_s:.2f} s)")
 
     def _wait(self, cue: Cue, now_s: float) -> None:
         assert cue.wait_s is not None  # a cue that waits for GO has no timed wait
-        self.state, self.wait_until_s = "wait", now_s + cue.wait_s
-        self.player.freeze(now_s)
+        self.phase, self.wait_until_s, self.active = "wait", now_s + cue.wait_s, ()
+        for player in self.players.values():
+            player.freeze(now_s)
         self._event("wait", f"{cue.label} in {cue.wait_s:g} s")
 
     def _standby(self, now_s: float) -> None:
-        """Until the next GO: the idle take, else hold where the figure is."""
-        idle = self.figure.idle
-        if idle is not None:
-            self.state = "idle"
-            self.player.ramp_to(idle, now_s)
-            self._event("ramp", IDLE)
-        else:
-            self.state = "standby"
-            self.player.freeze(now_s)
+        """Until the next GO: the idle take, else hold where the figures are."""
+        moves = [(self.players[f.figure.name], f.idle) for f in self.plan.figures
+                 if f.idle is not None]
+        if moves:
+            return self._ramp(IDLE, moves, now_s)
+        self.phase, self.active = "standby", ()
+        for player in self.players.values():
+            player.freeze(now_s)
+        return None
 
-    def _on_player(self, event: str, now_s: float) -> None:
-        player = self.player
+    def _played(self, now_s: float) -> None:
+        """Every figure's take is over."""
+        moves = [(p, p.track) for p in self.active]
+        if self.what == IDLE:
+            self._ramp(IDLE, moves, now_s)  # loops, from its end back to its start
+            return
         cue = self.current
-        what = IDLE if self.state == "idle" or cue is None else cue.label
-        if event == "reached":
-            self._event("rest", f"reached after {now_s - player.ramp_from_s:.2f} s")
-            return self._end(f"the show ended: {len(self.show.cues)} cues played")
-        if event == "started":
-            self._event("start", f"{what} (ramp {now_s - player.ramp_from_s:.2f} s)")
-            return None
-        # ended: the take's time is up
-        if self.state == "idle" or cue is None:
-            player.ramp_to(player.track, now_s)  # loops, from its end back to its start
-            return None
+        assert cue is not None  # a cue played
         self.plays += 1
         if cue.loops == 0 or self.plays < cue.loops:
             self._event("loop", f"{cue.label} play {self.plays + 1}")
-            player.ramp_to(player.track, now_s)
-            return None
+            self._ramp(cue.label, moves, now_s)
+            return
         self._event("end", cue.label)
         self.current = None
         if self.next < len(self.show.cues):
             nxt = self.show.cues[self.next]
-            return self._wait(nxt, now_s) if nxt.wait_s is not None else self._standby(now_s)
-        if self.figure.idle is not None:
-            return self._standby(now_s)
-        self.state = "rest"
-        player.ramp_to(None, now_s)
-        self._event("ramp", "rest")
-        return None
+            if nxt.wait_s is not None:
+                self._wait(nxt, now_s)
+            else:
+                self._standby(now_s)
+        elif any(f.idle is not None for f in self.plan.figures):
+            self._standby(now_s)
+        else:
+            self._ramp("rest", [(p, None) for p in self.players.values()], now_s)
 
     def _end(self, message: str) -> None:
-        self.state, self.end_message = "ended", message
-        self.player.freeze(self.now_s)
+        self.phase, self.end_message, self.abort = "ended", message, "end"
+        for player in self.players.values():
+            player.freeze(self.now_s)
         self._event("ended", message)
 
     def _event(self, event: str, what: str) -> None:
@@ -283,38 +342,59 @@ class ShowRunner(LoopObserver):
     def status_line(self) -> str:
         """``cues: 1 'hello' · >2 'wave' 0.4/1.0 s · 3 'bye' · next GO: 3 'bye'``."""
         parts = []
-        player = self.player
+        cue_now = self.current
         for cue in self.show.cues:
             text = f"{cue.number} {cue.name!r}"
-            if cue is self.current:
-                if player.playing and player.t0_s is not None and player.track is not None:
-                    length = player.track.duration_s
-                    text = f">{text} {min(self.now_s - player.t0_s, length):.1f}/{length:.1f} s"
-                elif player.target is not None:
-                    text = f">{text} ramping"
+            if cue is cue_now:
+                if self.phase == "play":
+                    t0_s = min(p.t0_s or self.now_s for p in self.active) if self.active \
+                        else self.now_s
+                    length = self.plan.cue_length_s(cue)
+                    at_s = min(max(0.0, self.now_s - t0_s), length)
+                    text = f">{text} {at_s:.1f}/{length:.1f} s"
                 else:
-                    text = f">{text} holding"
+                    text = f">{text} {'ramping' if self.phase == 'ramp' else 'holding'}"
             parts.append(text)
-        state = {"idle": "idle take", "wait": f"auto in {max(0.0, (self.wait_until_s or 0) - self.now_s):.1f} s",
-                 "rest": "to rest", "ended": "ended"}.get(self.state, "")
+        wait_s = max(0.0, (self.wait_until_s or 0.0) - self.now_s)
+        state = {"idle": "idle take", "wait": f"auto in {wait_s:.1f} s", "rest": "to rest",
+                 "ended": "ended"}.get(self.state, "")
         nxt = (f"next GO: {self.show.cues[self.next].number} {self.show.cues[self.next].name!r}"
                if self.next < len(self.show.cues) else "no cue left")
         return "cues: " + " · ".join(parts + [p for p in (state, nxt) if p])
 
 
+class FigureObserver(LoopObserver):
+    """One figure's loop observer: hands each tick (its actions, the goals written) and
+    the stop to the `ShowRunner`."""
+
+    every_tick = True
+    actions = frozenset({"go", "back", "stop"})
+
+    def __init__(self, runner: ShowRunner, figure: str):
+        self.runner, self.figure = runner, figure
+
+    def on_tick(self, tick: Tick) -> None:
+        self.runner.step(self.figure, tick)
+
+    def on_stop(self, stop: Stop) -> None:
+        self.runner.stopped(self.figure, stop)
+
+
 class ShowSource:
-    """One layer's cursor as the show sets it (`driver.input.base.CursorSource`). The
-    first layer's source also polls the show's control inputs (`controls`: input sources
-    whose actions, go, back, stop, the e-stop, count; their cursors move nothing) and the
-    terminal's keys, and says ``end`` when the show has ended."""
+    """One layer's cursor as the show sets it (`driver.input.base.CursorSource`). A
+    figure's first layer's source says the show's end (or another figure's stop) to its
+    loop; the first figure's also polls the show's control inputs (`controls`: input
+    sources whose actions, go, back, stop, the e-stop, count; their cursors move nothing)
+    and the terminal's keys."""
 
     kind = "show"
     quit_key = False
     duration_s = None
 
-    def __init__(self, runner: ShowRunner, layer: int, controls: Sequence = (),
+    def __init__(self, runner: ShowRunner, figure: str, layer: int, controls: Sequence = (),
                  keys: ShowKeys | None = None):
         self.runner, self.layer = runner, layer
+        self.player = runner.players[figure]
         self.controls, self.keys = tuple(controls), keys
         self.quit_key = keys is not None and keys.active
         said = [c.description or c.kind for c in self.controls]
@@ -337,9 +417,9 @@ class ShowSource:
             actions += control.poll(now_s).actions
         if self.keys is not None:
             actions += self.keys.actions()
-        if self.runner.state == "ended" and self.layer == 0:
-            actions += ("end",)
-        return InputState(self.runner.player.cursor(self.layer, now_s), 0, actions)
+        if self.runner.abort and self.layer == 0:
+            actions += (self.runner.abort,)
+        return InputState(self.player.cursor(self.layer, now_s), 0, actions)
 
     def close(self) -> None:
         pass  # the controls are the command's to close
@@ -370,10 +450,13 @@ class ShowLog:
         self._line({"t": round(t_s, 6), "event": event, "what": what}
                    | ({} if cue is None else {"cue": cue}))
 
-    def close(self, stop: str, message: str, t_s: float) -> None:
-        if self._file.closed:
-            return
-        self._line({"t": round(t_s, 6), "stop": stop, "message": message})
+    def stop(self, t_s: float, figure: str, stop: str, message: str) -> None:
+        """A figure's loop stopped (the stop line, as a recording's)."""
+        if not self._file.closed:
+            self._line({"t": round(t_s, 6), "figure": figure, "stop": stop,
+                        "message": message})
+
+    def close(self) -> None:
         self._file.close()
 
 

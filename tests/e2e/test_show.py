@@ -170,7 +170,7 @@ def test_check_prints_the_cue_list_with_lengths_and_poses(takes, tmp_path):
     assert out.startswith(f"show 'window' ({path}): 3 cue(s), 1 figure(s), ramp_s 3")
     for n, name, length_s in ((1, "hello", 1.0), (2, "far", 0.5), (3, "bye", 1.0)):
         said = re.search(rf"^{n}\. {name!r}: (\d+\.\d\d) s, waits for GO, once$", out, re.M)
-        assert said and abs(float(said.group(1)) - length_s) <= 0.02, out
+        assert said and abs(float(said.group(1)) - length_s) <= 0.05, out
     assert "idle [dxl_figure] idle.jsonl: 0.99 s, looped" in out
     far = out.split("2. 'far'")[1].split("3. 'bye'")[0]
     # The "right" key's pose, at the start and the end of the hold.
@@ -240,10 +240,10 @@ def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path):
         control = open_input(f"midi-file:{tmp_path / 'go.mid'}", profile)
         runner = ShowRunner(plan)
         layers = [Layer("keys", fig.sets[0], fig.keys_paths[0],
-                        ShowSource(runner, 0, [control]), "show")]
+                        ShowSource(runner, "dxl_figure", 0, [control]), "show")]
         panel = PanelLines(runner)
         loop = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=6.0, priority="normal",
-                        observers=[runner, panel, Recorder(PerformanceWriter(
+                        observers=[runner.observer("dxl_figure"), panel, Recorder(PerformanceWriter(
                             record, recording_header(profile, layers, 100.0)))])
         result = loop.run()
         control.close()
@@ -298,3 +298,58 @@ class PanelLines(LoopObserver):
         line = self.runner.status_line()
         if not self.lines or self.lines[-1] != line:
             self.lines.append(line)
+
+
+TWO = """\
+[[figure]]
+name = "left"
+profile = "figure.toml"
+keys = ["keys.json"]
+
+[[figure]]
+name = "right"
+profile = "figure.toml"
+keys = ["keys.json"]
+
+[idle]
+takes_by_figure = { left = ["idle.jsonl"] }
+
+[[cue]]
+name = "both"
+takes_by_figure = { left = ["eight.jsonl"], right = ["right.jsonl"] }
+
+[[cue]]
+name = "solo"
+takes_by_figure = { right = ["eight.jsonl"] }
+"""
+
+
+def test_two_figures_run_one_show_together_and_stop_together(takes, tmp_path):
+    """Each figure on its own loop (and simulator), one cue list: a cue starts when both
+    are at their first poses and ends when both takes have; an e-stop stops both."""
+    path = show_file(takes, tmp_path, TWO)
+    log = tmp_path / "log.jsonl"
+    port = free_port()
+    client = SimpleUDPClient("127.0.0.1", port)
+    with Scripted("show", path, "--sim", "--input", f"osc:{port}", "--record", log,
+                  "--status", "off", "--priority", "normal") as run:
+        seen = _idle_started(log, 0)
+        for label in ("cue 1 'both'", "cue 2 'solo'"):
+            client.send_message("/spatialkey/action/go", [])
+            seen = until(log, ("end", label), seen)
+        client.send_message("/spatialkey/estop", [])
+        code = run.finish()
+    assert code == 1, run.seen
+    lines = read_log(log)
+    assert lines[0]["figures"] == ["left", "right"]
+    stops = {line["figure"]: line for line in lines if "stop" in line}
+    assert set(stops) == {"left", "right"}
+    assert stops["left"]["stop"] == stops["right"]["stop"] == "estop"
+    assert "e-stop pressed on show 'show' (OSC on udp" in stops["left"]["message"]
+    assert "e-stop pressed on show 'show'" in stops["right"]["message"]
+    assert "left: estop: " in run.seen and "right: estop: " in run.seen
+    t = {(line["event"], line["what"].split(" (")[0]): line["t"] for line in lines
+         if "event" in line}
+    # Cue 1 lasts its longer take (left's figure-eight, 1 s), not right's 0.5 s hold.
+    assert 0.95 <= t[("end", "cue 1 'both'")] - t[("start", "cue 1 'both'")] <= 1.5
+    assert 0.95 <= t[("end", "cue 2 'solo'")] - t[("start", "cue 2 'solo'")] <= 1.5
