@@ -232,8 +232,14 @@ class ShowRunner:
 
     def _go(self, now_s: float) -> None:
         if self.next >= len(self.show.cues):
+            cue = self.current
+            if cue is not None and cue.loops == 0:  # the last cue loops until this GO
+                self._event("go", f"{cue.label} stops looping")
+                self._event("end", cue.label)
+                self.current = None
+                return self._after_last(now_s)
             self._event("go", "no cue left to go")
-            return
+            return None
         self._event("go", self.show.cues[self.next].label)
         self._start_cue(self.next, now_s)
 
@@ -320,7 +326,12 @@ class ShowRunner:
                 self._wait(nxt, now_s)
             else:
                 self._standby(now_s)
-        elif any(f.idle is not None for f in self.plan.figures):
+        else:
+            self._after_last(now_s)
+
+    def _after_last(self, now_s: float) -> None:
+        """After the last cue: the idle take until stopped, else back to rest and the end."""
+        if any(f.idle is not None for f in self.plan.figures):
             self._standby(now_s)
         else:
             self._ramp("rest", [(p, None) for p in self.players.values()], now_s)

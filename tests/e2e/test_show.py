@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 import shutil
 import time
+import wave
 from pathlib import Path
 
 import mido
@@ -353,3 +354,73 @@ def test_two_figures_run_one_show_together_and_stop_together(takes, tmp_path):
     # Cue 1 lasts its longer take (left's figure-eight, 1 s), not right's 0.5 s hold.
     assert 0.95 <= t[("end", "cue 1 'both'")] - t[("start", "cue 1 'both'")] <= 1.5
     assert 0.95 <= t[("end", "cue 2 'solo'")] - t[("start", "cue 2 'solo'")] <= 1.5
+
+
+LOOPS = """\
+[[figure]]
+profile = "figure.toml"
+keys = ["keys.json"]
+
+[[cue]]
+name = "twice"
+takes = ["right.jsonl"]
+loop = 2
+
+[[cue]]
+name = "after"
+takes = ["eight.jsonl"]
+wait = 0.3
+
+[[cue]]
+name = "forever"
+takes = ["right.jsonl"]
+wait = 0
+loop = true
+sound = "hello.wav"
+"""
+
+
+def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
+    """A cue played twice, the next 0.3 s after it, the last looping until a GO; then,
+    with no idle take, back to rest and the run ends by itself."""
+    path = show_file(takes, tmp_path, LOOPS)
+    with wave.open(str(tmp_path / "hello.wav"), "wb") as sound:  # a tenth of a second
+        sound.setnchannels(1)
+        sound.setsampwidth(2)
+        sound.setframerate(8000)
+        sound.writeframes(b"\0\0" * 800)
+    log = tmp_path / "log.jsonl"
+    port = free_port()
+    client = SimpleUDPClient("127.0.0.1", port)
+    with Scripted("show", path, "--sim", "--input", f"osc:{port}", "--record", log,
+                  "--status", "off", "--priority", "normal") as run:
+        seen = until(log, ("rest", "reached after"), 0, exact=False)  # before the first GO
+        client.send_message("/spatialkey/action/go", [])
+        seen = until(log, ("loop", "cue 3 'forever' play 3"), seen)
+        client.send_message("/spatialkey/action/go", [])
+        code = run.finish()
+    assert code == 0, run.seen
+    assert "cue 3 'forever': its sound hello.wav is not played" in run.seen
+    got = [(e, "reached after" if e == "rest" else w.split(" (")[0]) for e, w in events(log)]
+    assert got[:3] == [("show", "3 cues"), ("ramp", "rest"), ("rest", "reached after")]
+    assert got[3:] == [
+        ("go", "cue 1 'twice'"), ("ramp", "cue 1 'twice'"), ("start", "cue 1 'twice'"),
+        ("loop", "cue 1 'twice' play 2"), ("ramp", "cue 1 'twice'"),
+        ("start", "cue 1 'twice'"), ("end", "cue 1 'twice'"),
+        ("wait", "cue 2 'after' in 0.3 s"), ("ramp", "cue 2 'after'"),
+        ("start", "cue 2 'after'"), ("end", "cue 2 'after'"),
+        ("wait", "cue 3 'forever' in 0 s"), ("ramp", "cue 3 'forever'"),
+        ("start", "cue 3 'forever'"), ("loop", "cue 3 'forever' play 2"),
+        ("ramp", "cue 3 'forever'"), ("start", "cue 3 'forever'"),
+        ("loop", "cue 3 'forever' play 3"), ("ramp", "cue 3 'forever'"),
+        ("start", "cue 3 'forever'"), ("go", "cue 3 'forever' stops looping"),
+        ("end", "cue 3 'forever'"), ("ramp", "rest"), ("rest", "reached after"),
+        ("ended", "the show ended: 3 cues played")]
+    lines = read_log(log)
+    t = {}
+    for line in lines:
+        if "event" in line:
+            t.setdefault((line["event"], line["what"]), line["t"])
+    waited_s = t[("ramp", "cue 2 'after'")] - t[("end", "cue 1 'twice'")]
+    assert 0.29 <= waited_s <= 0.6
+    assert lines[-1]["stop"] == "exit" and lines[-1]["message"] == "the show ended: 3 cues played"
