@@ -46,7 +46,7 @@ def _run(args) -> int:
     from driver.session import connected_rig, open_input
     from driver.show import load_show
     from driver.show.plan import check_text, plan_show
-    from driver.show.run import ShowKeys, ShowLog, ShowRunner, ShowSource
+    from driver.show.run import ShowKeys, ShowLog, ShowRunner, ShowSource, live_inputs
     from driver.stage import watch
     from driver.status import StatusView
     from spatialkey.files import check_output
@@ -56,16 +56,18 @@ def _run(args) -> int:
             raise ValueError("--input keyboard: the show reads the terminal's keys itself "
                              "(space GO, b back, s stop, e e-stop, q quit); drop it")
     show = load_show(args.show)
+    for cue in show.cues:
+        if cue.live is not None and cue.live.input.partition(":")[0] == "keyboard":
+            raise ValueError(f"{show.path}, {cue.label}, key 'live.input': the show reads "
+                             "the terminal's keys itself (space GO, ...), so the keyboard "
+                             "cannot drive a layer here; use another input (midi, osc, "
+                             "spacemouse, ...)")
     if args.record:
         check_output(args.record, force=args.force, inputs=[args.show], verb="record")
     plan = plan_show(show)  # every take rendered, every ramp checked: before anything opens
     if args.check:
         print(check_text(plan))
         return 0
-    if any(c.live is not None for c in show.cues):
-        cue = next(c for c in show.cues if c.live is not None)
-        raise ValueError(f"{show.path}, {cue.label}, key 'live': live layers in a cue are "
-                         "not run yet; play a take on that layer (takes = [...])")
     figures = plan.figures
     say = phases("show", args.status != "off")
     with contextlib.ExitStack() as stack:
@@ -73,6 +75,8 @@ def _run(args) -> int:
         controls = [stack.enter_context(open_input(spec, first.profile, key_sets=first.sets,
                                                    layers=first.layer_names))
                     for spec in args.input]
+        live = live_inputs(plan, lambda spec, fig, i: stack.enter_context(open_input(
+            spec, fig.profile, key_sets=[fig.sets[i]], layers=[fig.layer_names[i]])))
         keys = stack.enter_context(ShowKeys())
         log = ShowLog(args.record, plan, replace=args.force) if args.record else None
         if log is not None:
@@ -90,7 +94,7 @@ def _run(args) -> int:
             name = fig.figure.name
             layers = [Layer(layer, kset, path, ShowSource(
                 runner, name, i, controls if k == 0 and i == 0 else (),
-                keys if k == 0 and i == 0 else None), "show")
+                keys if k == 0 and i == 0 else None, live.get((name, i))), "show")
                 for i, (layer, kset, path) in enumerate(zip(fig.layer_names, fig.sets,
                                                              fig.keys_paths, strict=True))]
             observers: list = [runner.observer(name)]

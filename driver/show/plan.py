@@ -64,6 +64,7 @@ class FigurePlan:
     sets: tuple  # KeyframeSets, one per layer
     layer_names: tuple[str, ...]
     covered: np.ndarray  # (N,) bool: servos some layer drives (the others hold)
+    layer_servos: tuple[np.ndarray, ...]  # (N,) bool per layer: the servos it drives
     speed_dps: np.ndarray  # (N,)
     rest_cursors: np.ndarray  # (layers, 3)
     rest_angles_deg: np.ndarray  # (N,)
@@ -74,6 +75,10 @@ class FigurePlan:
     @property
     def servo_names(self) -> tuple[str, ...]:
         return tuple(s.name for s in self.profile.servos)
+
+    def layer_index(self, stem: str) -> int:
+        """The layer whose keys file has this stem (`driver.show.LiveLayer.layer`)."""
+        return [Path(p).stem for p in self.keys_paths].index(stem)
 
 
 @dataclass(frozen=True)
@@ -137,11 +142,13 @@ def _figure_plan(show: Show, figure: ShowFigure) -> FigurePlan:
     names: list[str] = []
     for p in keys_paths:
         names.append(layer_name(p, names))
-    joints = {j for s in sets for j in s.joints}
-    drives = {n for j in profile.joints if j.name in joints for n in j.servos}
-    if profile.root is not None:
-        drives |= set(profile.root.servos)
-    covered = np.array([s.name in drives for s in profile.servos])
+    layer_servos = []
+    for i, kset in enumerate(sets):
+        drives = {n for j in profile.joints if j.name in kset.joints for n in j.servos}
+        if i == 0 and profile.root is not None:  # the first set drives the root (TickMath)
+            drives |= set(profile.root.servos)
+        layer_servos.append(np.array([s.name in drives for s in profile.servos]))
+    covered = np.logical_or.reduce(layer_servos)
     home = np.asarray(input_config(profile, sets).settings_for("script").home, dtype=float)
     rest_cursors = np.tile(home, (len(sets), 1))
     goals, _ = rig.goal_ticks(rest_cursors, rig.ticks_to_angles(rig.zero_ticks))
@@ -160,6 +167,7 @@ def _figure_plan(show: Show, figure: ShowFigure) -> FigurePlan:
                       None, "idle.takes" if len(show.figures) == 1 else
                       f"idle.takes_by_figure.{figure.name}")
     return FigurePlan(figure, profile, keys_paths, sets, tuple(names), covered,
+                      tuple(layer_servos),
                       profile.servo_arrays.max_speed_dps, rest_cursors,
                       rig.ticks_to_angles(rest_ticks), rest_ticks, tracks, idle)
 

@@ -26,7 +26,7 @@ import datetime
 import json
 import os
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -72,6 +72,7 @@ class Player:
         self._now: tuple = (plan.rest_cursors.copy(), None, 0.0)  # (hold, track, t0_s)
         self.track: Track | None = None  # what it ramps to or plays (None: rest)
         self.target: np.ndarray | None = None  # the first pose's ticks, while ramping
+        self.mask = plan.covered  # the servos the ramp waits for
         self.at_pose = False
         self.t0_s: float | None = None
         self._last: np.ndarray | None = None
@@ -82,8 +83,11 @@ class Player:
     def playing(self) -> bool:
         return self._now[1] is not None
 
-    def ramp_to(self, track: Track | None, now_s: float) -> None:
-        """Hold the cursors at `track`'s first (None: at rest) until the goals get there."""
+    def ramp_to(self, track: Track | None, now_s: float, live: int | None = None) -> None:
+        """Hold the cursors at `track`'s first (None: at rest) until the goals get there;
+        not waiting for the servos of layer `live` (driven live)."""
+        plan = self.plan
+        self.mask = plan.covered if live is None else plan.covered & ~plan.layer_servos[live]
         hold = self.plan.rest_cursors.copy() if track is None else track.cursors_at(0.0)
         self._now = (hold, None, 0.0)
         self.track, self.t0_s, self.at_pose = track, None, False
@@ -116,7 +120,7 @@ class Player:
         `REACHED_TICKS` on every driven servo) or have settled elsewhere."""
         if self.target is None or self.at_pose:
             return self.at_pose
-        off = np.abs(command_ticks - self.target)[self.plan.covered]
+        off = np.abs(command_ticks - self.target)[self.mask]
         if self._last is not None and np.array_equal(self._last, command_ticks):
             self._still += 1
         else:
@@ -165,6 +169,8 @@ class ShowRunner:
     @property
     def state(self) -> str:
         """standby, wait, idle (the idle take), cue, rest or ended."""
+        if self.phase == "live":
+            return "cue"
         if self.phase in ("ramp", "play"):
             return {IDLE: "idle", "rest": "rest"}.get(self.what, "cue")
         return self.phase
@@ -233,8 +239,9 @@ class ShowRunner:
     def _go(self, now_s: float) -> None:
         if self.next >= len(self.show.cues):
             cue = self.current
-            if cue is not None and cue.loops == 0:  # the last cue loops until this GO
-                self._event("go", f"{cue.label} stops looping")
+            if cue is not None and (cue.loops == 0 or self.phase == "live"):  # until a GO
+                self._event("go", f"{cue.label} " + ("ends" if self.phase == "live"
+                                                      else "stops looping"))
                 self._event("end", cue.label)
                 self.current = None
                 return self._after_last(now_s)
@@ -257,20 +264,43 @@ class ShowRunner:
                      "is not in this build); the cue runs on the loop's clock")
         moves = [(self.players[f.figure.name], f.cues[cue.number])
                  for f in self.plan.figures if cue.number in f.cues]
+        if not moves:  # a live layer and no takes: live until the next GO
+            self.phase, self.what, self.active = "live", cue.label, ()
+            for player in self.players.values():
+                player.freeze(now_s)
+            self._event("live", f"{cue.label}: layer {cue.live.layer!r} from "
+                                f"{cue.live.input}" if cue.live else cue.label)
+            return
         self._ramp(cue.label, moves, now_s)
 
     def _ramp(self, what: str, moves, now_s: float, ending: bool = True) -> None:
         """Ramp the players of `moves` ([(Player, Track or None for rest)]) to their
-        takes' first poses; the others hold where they are."""
+        takes' first poses (not waiting for a layer the current cue drives live); the
+        others hold where they are."""
         self.phase, self.what = "ramp", what
         self.active = tuple(p for p, _ in moves)
         self._ending = ending
         for player in self.players.values():
             if player not in self.active:
                 player.freeze(now_s)
+        live = self._live_layer() if what != IDLE and what != "rest" else None
         for player, track in moves:
-            player.ramp_to(track, now_s)
+            mine = live is not None and live[0] is player
+            player.ramp_to(track, now_s, live[1] if mine and live else None)
         self._event("ramp", what)
+
+    def _live_layer(self) -> tuple[Player, int] | None:
+        """(the player, its layer) the current cue drives live, if it does."""
+        cue = self.current
+        if cue is None or cue.live is None:
+            return None
+        player = self.players[cue.live.figure]
+        return player, player.plan.layer_index(cue.live.layer)
+
+    def live_now(self, player: Player, layer: int) -> bool:
+        """Whether `player`'s `layer` follows its live input now (the current cue's)."""
+        live = self._live_layer()
+        return live is not None and live[0] is player and live[1] == layer
 
     def _at_pose(self, now_s: float) -> None:
         ramp_s = max((now_s - p.ramp_from_s for p in self.active), default=0.0)
@@ -364,7 +394,8 @@ class ShowRunner:
                     at_s = min(max(0.0, self.now_s - t0_s), length)
                     text = f">{text} {at_s:.1f}/{length:.1f} s"
                 else:
-                    text = f">{text} {'ramping' if self.phase == 'ramp' else 'holding'}"
+                    text = f">{text} " + {"ramp": "ramping", "live": "live"}.get(self.phase,
+                                                                               "holding")
             parts.append(text)
         wait_s = max(0.0, (self.wait_until_s or 0.0) - self.now_s)
         state = {"idle": "idle take", "wait": f"auto in {wait_s:.1f} s", "rest": "to rest",
@@ -403,10 +434,13 @@ class ShowSource:
     duration_s = None
 
     def __init__(self, runner: ShowRunner, figure: str, layer: int, controls: Sequence = (),
-                 keys: ShowKeys | None = None):
+                 keys: ShowKeys | None = None, live: Mapping | None = None):
         self.runner, self.layer = runner, layer
         self.player = runner.players[figure]
         self.controls, self.keys = tuple(controls), keys
+        # The inputs that drive this layer live in a cue, by cue number (`live_inputs`).
+        self.live = dict(live or {})
+        self._live_sources = tuple({id(s): s for s in self.live.values()}.values())
         self.quit_key = keys is not None and keys.active
         said = [c.description or c.kind for c in self.controls]
         if self.quit_key:
@@ -428,8 +462,20 @@ class ShowSource:
             actions += control.poll(now_s).actions
         if self.keys is not None:
             actions += self.keys.actions()
-        if self.runner.abort and self.layer == 0:
-            actions += (self.runner.abort,)
+        runner = self.runner
+        if runner.abort and self.layer == 0:
+            actions += (runner.abort,)
+        if self._live_sources:
+            # Polled every tick, whoever's cue it is: a live input stays current (and its
+            # e-stop honoured) between its cues.
+            states = {id(s): s.poll(now_s) for s in self._live_sources}
+            for state in states.values():
+                actions += state.actions
+            cue = runner.current
+            if cue is not None and cue.number in self.live and \
+                    runner.live_now(self.player, self.layer):
+                state = states[id(self.live[cue.number])]
+                return InputState(state.cursor, state.buttons, actions)
         return InputState(self.player.cursor(self.layer, now_s), 0, actions)
 
     def close(self) -> None:
@@ -475,3 +521,22 @@ def read_log(path: str | os.PathLike) -> list[dict]:
     """A show log's lines (for tests and tools)."""
     with open(path, encoding="utf-8") as f:
         return [json.loads(line) for line in f if line.strip()]
+
+
+def live_inputs(plan: ShowPlan, open_input: Callable) -> dict[tuple[str, int], dict]:
+    """The inputs of the show's live layers: {(figure, layer): {cue number: source}}, one
+    source per figure, layer and spec, opened by ``open_input(spec, figure_plan, layer)``
+    (the command opens them before any bus, as `perform` opens its inputs)."""
+    out: dict[tuple[str, int], dict] = {}
+    opened: dict[tuple[str, int, str], object] = {}
+    for cue in plan.show.cues:
+        live = cue.live
+        if live is None:
+            continue
+        fig = next(f for f in plan.figures if f.figure.name == live.figure)
+        layer = fig.layer_index(live.layer)
+        key = (live.figure, layer, live.input)
+        if key not in opened:
+            opened[key] = open_input(live.input, fig, layer)
+        out.setdefault((live.figure, layer), {})[cue.number] = opened[key]
+    return out

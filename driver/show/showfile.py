@@ -275,6 +275,21 @@ def _takes(t: _Table, folder: Path, figures: tuple[str, ...], *, required: bool,
     return Takes(MappingProxyType(by))
 
 
+def _input_spec(t: _Table, spec: str, folder: Path) -> str:
+    """An input spec (`driver.input.sources`), its FILE (a script, a recording, a MIDI
+    file) relative to the show file's folder and there."""
+    from driver.input.kinds import kinds, specs, spoken
+
+    name, _, arg = spec.partition(":")
+    kind = kinds().get(name)
+    if kind is None or not kind.accepts(arg):
+        return t.fail("input", f"unknown input {spec!r}; use {spoken(specs())}")
+    if "FILE" not in kind.spec:
+        return spec
+    file, sep, layer = arg.partition("#")
+    return f"{name}:{_file(t, 'input', file, folder, 'input file')}{sep}{layer}"
+
+
 def _cue(t: _Table, number: int, folder: Path, figures: tuple[ShowFigure, ...]) -> Cue:
     names = tuple(f.name for f in figures)
     name = t.get("name", str, default=f"cue {number}")
@@ -291,9 +306,7 @@ def _cue(t: _Table, number: int, folder: Path, figures: tuple[ShowFigure, ...]) 
             stems = ", ".join(p.stem for f in figures for p in f.keys_paths)
             lt.fail("layer", f"no layer named {layer!r}; the layers (keys files' stems) are "
                              f"{stems}")
-        if not spec.strip():
-            lt.fail("input", "give an input spec (midi, osc, keyboard, ...)")
-        live = LiveLayer(layer, spec, owners[0].name)
+        live = LiveLayer(layer, _input_spec(lt, spec, folder), owners[0].name)
     takes = _takes(t, folder, names, required=True, allow_none=live is not None)
     sound = None
     if "sound" in t.data:

@@ -22,7 +22,7 @@ from driver.safety import MAX_STEP_DT_S, Limits
 from driver.session import open_input, recording_header
 from driver.show import load_show
 from driver.show.plan import plan_show, ramp_s
-from driver.show.run import ShowRunner, ShowSource, read_log
+from driver.show.run import ShowRunner, ShowSource, live_inputs, read_log
 from spatialkey.performance import PerformanceWriter, read_performance
 from tests.cli_run import Scripted, run_cli
 from tests.driver.input.test_osc import free_port
@@ -403,6 +403,9 @@ def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
     assert "cue 3 'forever': its sound hello.wav is not played" in run.seen
     got = [(e, "reached after" if e == "rest" else w.split(" (")[0]) for e, w in events(log)]
     assert got[:3] == [("show", "3 cues"), ("ramp", "rest"), ("rest", "reached after")]
+    last = len(got) - 1 - got[::-1].index(("ramp", "cue 3 'forever'"))
+    if got[last + 1] == ("start", "cue 3 'forever'"):
+        del got[last + 1]
     assert got[3:] == [
         ("go", "cue 1 'twice'"), ("ramp", "cue 1 'twice'"), ("start", "cue 1 'twice'"),
         ("loop", "cue 1 'twice' play 2"), ("ramp", "cue 1 'twice'"),
@@ -413,7 +416,8 @@ def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
         ("start", "cue 3 'forever'"), ("loop", "cue 3 'forever' play 2"),
         ("ramp", "cue 3 'forever'"), ("start", "cue 3 'forever'"),
         ("loop", "cue 3 'forever' play 3"), ("ramp", "cue 3 'forever'"),
-        ("start", "cue 3 'forever'"), ("go", "cue 3 'forever' stops looping"),
+        # (its start, unless the GO came in the tick or two the ramp takes)
+        ("go", "cue 3 'forever' stops looping"),
         ("end", "cue 3 'forever'"), ("ramp", "rest"), ("rest", "reached after"),
         ("ended", "the show ended: 3 cues played")]
     lines = read_log(log)
@@ -424,3 +428,64 @@ def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
     waited_s = t[("ramp", "cue 2 'after'")] - t[("end", "cue 1 'twice'")]
     assert 0.29 <= waited_s <= 0.6
     assert lines[-1]["stop"] == "exit" and lines[-1]["message"] == "the show ended: 3 cues played"
+
+
+LIVE = """\
+[[figure]]
+profile = "figure.toml"
+keys = ["keys.json"]
+
+[[cue]]
+name = "hello"
+takes = ["right.jsonl"]
+
+[[cue]]
+name = "puppet"
+live = { layer = "keys", input = "script:up.csv" }
+"""
+
+
+def test_a_cue_drives_a_layer_live_until_the_next_go(takes, tmp_path):
+    """A cue with a live layer and no takes: the layer follows its input (a script
+    holding the "up" key's cursor) from its GO to the next, within the speed limits;
+    then, the last cue over, back to rest."""
+    path = show_file(takes, tmp_path, LIVE)
+    (tmp_path / "up.csv").write_text("t,x,y,z\n0,0,0.8,0\n")
+    plan = plan_show(load_show(path))
+    fig = plan.figures[0]
+    profile = fig.profile
+    go_presses(tmp_path / "go.mid", [0.3, 1.8, 3.3])
+    record = tmp_path / "goals.jsonl"
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        control = open_input(f"midi-file:{tmp_path / 'go.mid'}", profile)
+        live = live_inputs(plan, lambda spec, f, i: open_input(spec, f.profile,
+                                                               key_sets=[f.sets[i]]))
+        runner = ShowRunner(plan)
+        layers = [Layer("keys", fig.sets[0], fig.keys_paths[0], ShowSource(
+            runner, "dxl_figure", 0, [control], None, live[("dxl_figure", 0)]), "show")]
+        loop = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=8.0, priority="normal",
+                        observers=[runner.observer("dxl_figure"), Recorder(PerformanceWriter(
+                            record, recording_header(profile, layers, 100.0)))])
+        result = loop.run()
+        control.close()
+        for sources in live.values():
+            for source in sources.values():
+                source.close()
+    assert result.event == "exit" and result.message == "the show ended: 2 cues played"
+    said = {(e, w.split(":")[0]): ts for ts, e, w in runner.events}
+    assert ("go", "cue 2 'puppet' ends") in said
+    perf = read_performance(record)
+    t = perf.times_s
+    cursors = perf.cursor_path(0)
+    begin, end = said[("live", "cue 2 'puppet'")], said[("go", "cue 2 'puppet' ends")]
+    during = (t > begin + 0.05) & (t < end)
+    assert during.sum() > 50 and np.allclose(cursors[during], [0.0, 0.8, 0.0])
+    keys = [f"body:{s.id}" for s in profile.servos]
+    goals = perf.goal_ticks(keys)
+    row = int(np.searchsorted(t, end)) - 1
+    angles = {s.name: s.ticks_to_angle(goals[row, i]) for i, s in enumerate(profile.servos)}
+    # The "up" key's pose (tests.e2e.conftest.POSES), reached while the layer was live.
+    assert abs(angles["neck_tilt"] - 20.0) < 1.0 and abs(angles["r_elbow"] - 45.0) < 1.0
+    limits = Limits.from_profile(profile)
+    allowed = limits.max_speed_ticks_per_s * np.minimum(np.diff(t), MAX_STEP_DT_S)[:, None] + 1
+    assert np.all(np.abs(np.diff(goals, axis=0)) <= allowed)

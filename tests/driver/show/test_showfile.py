@@ -166,3 +166,15 @@ def test_a_live_layer_names_a_layer_of_a_figure(tmp_path):
     with pytest.raises(ShowError, match="no layer named 'jaw'") as caught:
         load_show(folder(tmp_path, bad))
     assert caught.value.key == "live.layer"
+
+
+def test_a_live_input_file_is_found_beside_the_show_file(tmp_path):
+    (tmp_path / "up.csv").write_text("t,x,y,z\n0,0,0.8,0\n")
+    text = SHOW.replace('takes = ["b.jsonl"]', 'live = { layer = "keys", input = "script:up.csv" }')
+    show = load_show(folder(tmp_path, text))
+    assert show.cues[1].live.input == f"script:{(tmp_path / 'up.csv').resolve()}"
+    for spec, said in (("script:gone.csv", "no such input file: "), ("nothing", "unknown input")):
+        bad = SHOW.replace('takes = ["b.jsonl"]', f'live = {{ layer = "keys", input = "{spec}" }}')
+        with pytest.raises(ShowError, match=said) as caught:
+            load_show(folder(tmp_path, bad))
+        assert caught.value.key == "live.input" and caught.value.cue == "cue 2 'wave'"
