@@ -34,6 +34,9 @@ def register(sub) -> None:
     p.add_argument("--status", default="auto", choices=("auto", "rich", "plain", "off"),
                    help="live status display (auto: rich on a terminal, plain lines otherwise)")
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
+    p.add_argument("--audio-device", metavar="NAME|N",
+                   help="the sound output for the cues' sounds: a device's name (or part of "
+                        "it) or index (default: the system's default output)")
     realtime.add_argument(p)
     add_view_arguments(p)
     p.set_defaults(func=_run)
@@ -77,12 +80,14 @@ def _run(args) -> int:
                     for spec in args.input]
         live = live_inputs(plan, lambda spec, fig, i: stack.enter_context(open_input(
             spec, fig.profile, key_sets=[fig.sets[i]], layers=[fig.layer_names[i]])))
+        sounds = open_sounds(stack, show, args.audio_device)
         keys = stack.enter_context(ShowKeys())
         log = ShowLog(args.record, plan, replace=args.force) if args.record else None
         if log is not None:
             stack.callback(log.close)
         runner = ShowRunner(plan, log, say=lambda text: print(f"spatialkey show: note: "
-                                                              f"{text}", file=sys.stderr))
+                                                              f"{text}", file=sys.stderr),
+                            sounds=sounds)
         rigs = [stack.enter_context(connected_rig(f.profile, sim=args.sim, say=say))
                 for f in figures]
         legend = ("space GO · b back · s stop · e e-stop · q quit" if keys.active
@@ -115,6 +120,25 @@ def _run(args) -> int:
                             + summary(result),
                             file=sys.stderr if args.status == "off" else sys.stdout)
     return next((c for c in map(exit_code, results) if c), 0)
+
+
+def open_sounds(stack, show, device: str | None) -> dict:
+    """The cues' sounds (`driver.sound.open_sound`, closed with `stack`) by path, on
+    ``--audio-device`` `device`; with no output device, one line says they play silently."""
+    from driver import signals
+    from driver.sound import open_sound
+
+    paths = list(dict.fromkeys(c.sound for c in show.cues if c.sound is not None))
+    if device is not None and not paths:
+        raise ValueError(f"--audio-device {device}: no cue of {show.path} has a sound")
+    sounds = {p: stack.enter_context(open_sound(p, device=int(device) if device and
+                                                device.isdigit() else device))
+              for p in paths}
+    silent = [s for s in sounds.values() if s.silent]
+    if silent:
+        more = f" (and {len(silent) - 1} more sound(s))" if len(silent) > 1 else ""
+        signals.printed(f"spatialkey show: note: {silent[0].output}{more}", file=sys.stderr)
+    return sounds
 
 
 def run_loops(loops, runner) -> list:

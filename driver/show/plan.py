@@ -98,18 +98,19 @@ class ShowPlan:
     show: Show
     figures: tuple[FigurePlan, ...]
     ramps: tuple[Ramp, ...]
+    sound_s: dict  # cue number → its sound's length in seconds
 
     def cue_length_s(self, cue: Cue) -> float:
-        """The cue's take length: its longest figure's."""
-        return max((f.cues[cue.number].duration_s for f in self.figures
-                    if cue.number in f.cues), default=0.0)
+        """The cue's length: its longest figure's take, or its sound if that is longer."""
+        return max([f.cues[cue.number].duration_s for f in self.figures
+                    if cue.number in f.cues] + [self.sound_s.get(cue.number, 0.0)])
 
 
 def plan_show(show: Show, *, check_ramps: bool = True) -> ShowPlan:
     """Load and render everything `show` names; refuse (ShowError) a ramp over ramp_s."""
     figures = tuple(_figure_plan(show, f) for f in show.figures)
     found = tuple(r for f in figures for r in ramps(show, f))
-    plan = ShowPlan(show, figures, found)
+    plan = ShowPlan(show, figures, found, _sound_lengths(show))
     if check_ramps:
         for r in found:
             if r.seconds > show.ramp_s:
@@ -122,6 +123,21 @@ def plan_show(show: Show, *, check_ramps: bool = True) -> ShowPlan:
                     key="takes" if r.cue is not None else "idle.takes" if r.into == IDLE
                     else "ramp_s")
     return plan
+
+
+def _sound_lengths(show: Show) -> dict[int, float]:
+    """Each cue's sound's length; a file that is no sound refused naming the cue."""
+    from driver.sound import read_info
+
+    out = {}
+    for cue in show.cues:
+        if cue.sound is not None:
+            try:
+                out[cue.number] = read_info(cue.sound).length_s
+            except (RigError, ValueError) as exc:
+                raise ShowError(f"{exc}", path=str(show.path), cue=cue.label,
+                                key="sound") from None
+    return out
 
 
 def _figure_plan(show: Show, figure: ShowFigure) -> FigurePlan:
@@ -275,7 +291,8 @@ def check_text(plan: ShowPlan) -> str:
     for cue in show.cues:
         wait = "GO" if cue.wait_s is None else f"{cue.wait_s:g} s after the previous"
         loop = {0: "loops until GO", 1: "once"}.get(cue.loops, f"{cue.loops} times")
-        extra = "".join([f", sound {cue.sound.name}" if cue.sound else "",
+        extra = "".join([f", sound {cue.sound.name} ({plan.sound_s[cue.number]:.2f} s)"
+                         if cue.sound else "",
                          f", starts at {cue.start_tc}" if cue.start_tc else "",
                          f", layer {cue.live.layer!r} live from {cue.live.input}"
                          if cue.live else ""])

@@ -13,8 +13,9 @@ cue at once (a running one is left mid-take, bumplessly); ``back`` moves the nex
 one (and cancels a timed wait); ``stop`` ends the run as a normal exit (the profile's
 ``on_exit``); the e-stop and q as everywhere. After a cue the idle take loops until the
 next GO, or the figure holds the cue's end pose; after the last, the idle take, or back
-to rest and the run ends. A cue's sound: `sound_clock` is the seam (the cue runs on the
-loop's clock until `driver.sound` exists).
+to rest and the run ends. A cue's sound (`driver.sound`) starts with its take's clock,
+and the take runs on the sound's sample clock (`Sound.position_s`); the cue ends when
+both its takes and its sound are over; a GO, a stop or the show's end silences it.
 
 The runner's work in the tick is a few comparisons under its lock; on an event it writes one line to
 the show's log (`ShowLog`, ``--record``), flushed as it goes, like a recording.
@@ -55,13 +56,6 @@ class ShowKeys(QuitKey):
         return tuple(SHOW_KEYS[k] for k in self.keys() if k in SHOW_KEYS)
 
 
-def sound_clock(cue: Cue):
-    """The clock a cue with a sound runs on: the seam for `driver.sound` (a player whose
-    position comes from the sound's sample clock). None until it exists: the cue runs on
-    the loop's clock, and `ShowRunner` says so once."""
-    return None
-
-
 class Player:
     """What one figure's layers do: hold cursors (a ramp, a wait), or play a take from
     its clock's start. `cursor` reads one snapshot (`_now`), replaced whole, so the
@@ -69,7 +63,8 @@ class Player:
 
     def __init__(self, plan: FigurePlan):
         self.plan = plan
-        self._now: tuple = (plan.rest_cursors.copy(), None, 0.0)  # (hold, track, t0_s)
+        # (hold, track, t0_s, sound): the take's time is the sound's position, if it has one
+        self._now: tuple = (plan.rest_cursors.copy(), None, 0.0, None)
         self.track: Track | None = None  # what it ramps to or plays (None: rest)
         self.target: np.ndarray | None = None  # the first pose's ticks, while ramping
         self.mask = plan.covered  # the servos the ramp waits for
@@ -89,31 +84,37 @@ class Player:
         plan = self.plan
         self.mask = plan.covered if live is None else plan.covered & ~plan.layer_servos[live]
         hold = self.plan.rest_cursors.copy() if track is None else track.cursors_at(0.0)
-        self._now = (hold, None, 0.0)
-        self.track, self.t0_s, self.at_pose = track, None, False
+        self._now = (hold, None, 0.0, None)
+        self.track, self.t0_s, self.at_pose, self.sound = track, None, False, None
         self.target = self.plan.rest_ticks if track is None else track.ticks[0]
         self._last, self._still, self.ramp_from_s = None, 0, now_s
 
-    def play(self, t0_s: float) -> None:
-        """Play the take ramped to, its time 0 at `t0_s` (the cursors held till then)."""
-        self.target, self.t0_s = None, t0_s
+    def play(self, t0_s: float, sound=None) -> None:
+        """Play the take ramped to, its time 0 at `t0_s` (the cursors held till then), or
+        on `sound`'s clock (`driver.sound.Sound.position_s`), started by the caller."""
+        self.target, self.t0_s, self.sound = None, t0_s, sound
         if self.track is not None:
-            self._now = (self._now[0], self.track, t0_s)
+            self._now = (self._now[0], self.track, t0_s, sound)
+
+    def time_s(self, now_s: float) -> float:
+        """The take's time at `now_s`."""
+        _, _, t0_s, sound = self._now
+        return sound.position_s(now_s) if sound is not None else max(0.0, now_s - t0_s)
 
     def freeze(self, now_s: float) -> None:
         """Hold the cursors where they are now."""
-        hold, track, t0_s = self._now
+        hold, track, _, _ = self._now
         if track is not None:
-            hold = track.cursors_at(max(0.0, now_s - t0_s))
-        self._now = (hold, None, 0.0)
-        self.track, self.target, self.at_pose = None, None, False
+            hold = track.cursors_at(self.time_s(now_s))
+        self._now = (hold, None, 0.0, None)
+        self.track, self.target, self.at_pose, self.sound = None, None, False, None
 
     def cursor(self, layer: int, now_s: float) -> np.ndarray:
-        hold, track, t0_s = self._now
+        hold, track, t0_s, sound = self._now
         if track is None:
             return hold[layer]
-        return mapping.clamp(track.layer_paths[layer](max(0.0, now_s - t0_s))[0],
-                             track.settings)
+        t_s = sound.position_s(now_s) if sound is not None else max(0.0, now_s - t0_s)
+        return mapping.clamp(track.layer_paths[layer](t_s)[0], track.settings)
 
     def check(self, command_ticks: np.ndarray) -> bool:
         """While ramping: whether the goals written are at the first pose (within
@@ -134,7 +135,7 @@ class Player:
         """Its take's time is up (it holds the take's end from there)."""
         track = self.track
         return track is None or (self.t0_s is not None
-                                 and now_s - self.t0_s >= track.duration_s)
+                                 and self.time_s(now_s) >= track.duration_s)
 
 
 class ShowRunner:
@@ -146,8 +147,11 @@ class ShowRunner:
     one-line note (the sound seam). The loops call in from their threads, under `lock`."""
 
     def __init__(self, plan: ShowPlan, log: ShowLog | None = None,
-                 say: Callable[[str], None] | None = None):
+                 say: Callable[[str], None] | None = None, sounds: Mapping | None = None):
         self.plan, self.show = plan, plan.show
+        # The cues' sounds by path (`driver.sound.Sound`s, open; the caller closes them).
+        self.sounds = dict(sounds or {})
+        self.sound = None  # the one playing
         self.players = {f.figure.name: Player(f) for f in plan.figures}
         self.first = plan.figures[0].figure.name  # its loop reads the show's inputs
         self.period_s = 1.0 / self.show.rate_hz
@@ -208,7 +212,8 @@ class ShowRunner:
                     player.check(tick.command_ticks)
                 if all(p.at_pose for p in self.active):
                     self._at_pose(now_s)
-            elif self.phase == "play" and all(p.done(now_s) for p in self.active):
+            elif self.phase == "play" and all(p.done(now_s) for p in self.active) and (
+                    self.sound is None or self.sound.ended(now_s)):
                 self._played(now_s)
 
     def stopped(self, figure: str, stop: Stop) -> None:
@@ -216,6 +221,7 @@ class ShowRunner:
         with self.lock:
             if self.log is not None:
                 self.log.stop(stop.t_s, figure, stop.event, stop.message)
+            self._stop_sound()
             if self.phase != "ended":
                 self.abort = "estop" if stop.event == "estop" else "quit"
                 self.phase, self.end_message = "ended", f"figure {figure!r} stopped"
@@ -259,12 +265,17 @@ class ShowRunner:
     def _start_cue(self, index: int, now_s: float) -> None:
         cue = self.show.cues[index]
         self.current, self.next, self.plays = cue, index + 1, 0
-        if cue.sound is not None and sound_clock(cue) is None:
-            self.say(f"{cue.label}: its sound {cue.sound.name} is not played (sound playback "
-                     "is not in this build); the cue runs on the loop's clock")
+        self._stop_sound()
+        if cue.sound is not None and cue.sound not in self.sounds:
+            self.say(f"{cue.label}: its sound {cue.sound.name} is not played (no sound was "
+                     "opened for it); the cue runs on the loop's clock")
         moves = [(self.players[f.figure.name], f.cues[cue.number])
                  for f in self.plan.figures if cue.number in f.cues]
         if not moves:  # a live layer and no takes: live until the next GO
+            sound = self.sounds.get(cue.sound) if cue.sound is not None else None
+            if sound is not None:
+                sound.start(from_s=0.0)
+                self.sound = sound
             self.phase, self.what, self.active = "live", cue.label, ()
             for player in self.players.values():
                 player.freeze(now_s)
@@ -277,6 +288,7 @@ class ShowRunner:
         """Ramp the players of `moves` ([(Player, Track or None for rest)]) to their
         takes' first poses (not waiting for a layer the current cue drives live); the
         others hold where they are."""
+        self._stop_sound()
         self.phase, self.what = "ramp", what
         self.active = tuple(p for p, _ in moves)
         self._ending = ending
@@ -312,13 +324,27 @@ class ShowRunner:
                 self.phase = "standby"
             return
         t0_s = now_s + self.period_s  # the next tick of every figure's loop
+        cue = self.current
+        sound = None if cue is None or cue.sound is None or self.what == IDLE \
+            else self.sounds.get(cue.sound)
+        if sound is not None:  # the take's clock is the sound's, from its first sample
+            sound.start(from_s=0.0)
+            self.sound = sound
         for player in self.active:
-            player.play(t0_s)
+            player.play(t0_s, sound)
         self.phase = "play"
-        self._event("start", f"{self.what} (ramp {ramp_s:.2f} s)")
+        self._event("start", f"{self.what} (ramp {ramp_s:.2f} s"
+                    + (f", sound {cue.sound.name})" if sound is not None and cue and cue.sound
+                       else ")"))
+
+    def _stop_sound(self) -> None:
+        if self.sound is not None:
+            self.sound.stop()
+            self.sound = None
 
     def _wait(self, cue: Cue, now_s: float) -> None:
         assert cue.wait_s is not None  # a cue that waits for GO has no timed wait
+        self._stop_sound()
         self.phase, self.wait_until_s, self.active = "wait", now_s + cue.wait_s, ()
         for player in self.players.values():
             player.freeze(now_s)
@@ -330,6 +356,7 @@ class ShowRunner:
                  if f.idle is not None]
         if moves:
             return self._ramp(IDLE, moves, now_s)
+        self._stop_sound()
         self.phase, self.active = "standby", ()
         for player in self.players.values():
             player.freeze(now_s)
@@ -367,6 +394,7 @@ class ShowRunner:
             self._ramp("rest", [(p, None) for p in self.players.values()], now_s)
 
     def _end(self, message: str) -> None:
+        self._stop_sound()
         self.phase, self.end_message, self.abort = "ended", message, "end"
         for player in self.players.values():
             player.freeze(self.now_s)
@@ -388,10 +416,9 @@ class ShowRunner:
             text = f"{cue.number} {cue.name!r}"
             if cue is cue_now:
                 if self.phase == "play":
-                    t0_s = min(p.t0_s or self.now_s for p in self.active) if self.active \
-                        else self.now_s
                     length = self.plan.cue_length_s(cue)
-                    at_s = min(max(0.0, self.now_s - t0_s), length)
+                    at_s = min(max((p.time_s(self.now_s) for p in self.active),
+                                   default=0.0), length)
                     text = f">{text} {at_s:.1f}/{length:.1f} s"
                 else:
                     text = f">{text} " + {"ramp": "ramping", "live": "live"}.get(self.phase,

@@ -381,14 +381,15 @@ sound = "hello.wav"
 
 
 def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
-    """A cue played twice, the next 0.3 s after it, the last looping until a GO; then,
-    with no idle take, back to rest and the run ends by itself."""
+    """A cue played twice, the next 0.3 s after it, the last looping until a GO on its
+    sound's clock (a sound longer than its take: each play lasts the sound); then, with
+    no idle take, back to rest and the run ends by itself."""
     path = show_file(takes, tmp_path, LOOPS)
-    with wave.open(str(tmp_path / "hello.wav"), "wb") as sound:  # a tenth of a second
+    with wave.open(str(tmp_path / "hello.wav"), "wb") as sound:  # 1.2 s of silence
         sound.setnchannels(1)
         sound.setsampwidth(2)
         sound.setframerate(8000)
-        sound.writeframes(b"\0\0" * 800)
+        sound.writeframes(b"\0\0" * 9600)
     log = tmp_path / "log.jsonl"
     port = free_port()
     client = SimpleUDPClient("127.0.0.1", port)
@@ -400,7 +401,7 @@ def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
         client.send_message("/spatialkey/action/go", [])
         code = run.finish()
     assert code == 0, run.seen
-    assert "cue 3 'forever': its sound hello.wav is not played" in run.seen
+    assert "Traceback" not in run.seen
     got = [(e, "reached after" if e == "rest" else w.split(" (")[0]) for e, w in events(log)]
     assert got[:3] == [("show", "3 cues"), ("ramp", "rest"), ("rest", "reached after")]
     last = len(got) - 1 - got[::-1].index(("ramp", "cue 3 'forever'"))
@@ -427,6 +428,12 @@ def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
             t.setdefault((line["event"], line["what"]), line["t"])
     waited_s = t[("ramp", "cue 2 'after'")] - t[("end", "cue 1 'twice'")]
     assert 0.29 <= waited_s <= 0.6
+    starts = [line for line in lines if line.get("event") == "start"
+              and line["what"].startswith("cue 3")]
+    assert all(line["what"].endswith(", sound hello.wav)") for line in starts)
+    # A play of cue 3 lasts its 1.2 s sound, not its 0.5 s take.
+    played_s = t[("loop", "cue 3 'forever' play 2")] - starts[0]["t"]
+    assert 1.19 <= played_s <= 1.7
     assert lines[-1]["stop"] == "exit" and lines[-1]["message"] == "the show ended: 3 cues played"
 
 
