@@ -188,7 +188,7 @@ def _figure_plan(show: Show, figure: ShowFigure) -> FigurePlan:
                       rig.ticks_to_angles(rest_ticks), rest_ticks, tracks, idle)
 
 
-def _track(show: Show, profile, sets, keys_paths, rig, label: str, paths, cue: Cue | None,
+def _track(show: Show, profile: Profile, sets, keys_paths, rig, label: str, paths, cue: Cue | None,
            key: str) -> Track:
     from driver.input.sources.recording import recording_path, recording_settings
     from driver.play import check_reach, recorded_cursors, servo_tracks
