@@ -2,7 +2,8 @@
 
 Owns the loop's run: a fixed rate or as fast as the bus allows (paced by
 `driver.pacing`, counted by `driver.tickstats`), the stop conditions (duration,
-end of a scripted input, a source's ``end`` action (the show's end), Ctrl-C, e-stop,
+end of a scripted input, a source's ``end`` action (the show's end: its `end_event`,
+"exit" unless it says), Ctrl-C, e-stop,
 a stall, a servo hardware error, a vanished port or device) and the torque policy applied at the stop
 (`SafetyPolicy.action_for`). The tick math is `driver.tickmath.TickMath` and
 `driver.safety`; the I/O is a `driver.bus.RigBus` and the input sources. What
@@ -387,10 +388,11 @@ class LiveLoop:
             actions = {a for inp in inputs for a in inp.actions}
             if "quit" in actions:
                 return "interrupt", QUIT_MESSAGE
-            if "end" in actions:  # a source's own end (the show's): a normal exit
+            if "end" in actions:  # a source's own end (the show's): its event, else an exit
                 src = next(s for s, inp in zip(sources, inputs, strict=True)
                            if "end" in inp.actions)
-                return "exit", getattr(src, "end_message", "") or f"{src.description} ended"
+                return (getattr(src, "end_event", "exit"),
+                        getattr(src, "end_message", "") or f"{src.description} ended")
             for i, k in enumerate(which):
                 self.cursors[i] = inputs[k].cursor
                 buttons[i] = inputs[k].buttons

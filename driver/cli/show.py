@@ -168,7 +168,8 @@ def run_loops(loops, runner) -> list:
     finally:
         with signals.holding():  # the others are ending: their policy goes out whole
             if not runner.abort:  # the first never started, or raised before its stop
-                runner.abort = "quit"
+                runner.end_event, runner.end_message = "fault", "the first figure's loop failed"
+                runner.abort = "end"
             for thread in threads:
                 thread.join()
     for error in errors:

@@ -164,8 +164,8 @@ class ShowRunner:
         self.active: tuple[Player, ...] = ()  # the players in it
         self.plays = 0
         self.wait_until_s: float | None = None
-        self.abort = ""  # the action every figure's first source says: "end", "estop", "quit"
-        self.end_message = ""
+        self.abort = ""  # the action every figure's first source says: "end" or "estop"
+        self.end_event, self.end_message = "exit", ""  # how "end" ends a loop
         self.started = False
         self.now_s = self.t_s = 0.0
         self.events: list[tuple[float, str, str]] = []  # (t_s, event, what): the log's lines
@@ -222,10 +222,11 @@ class ShowRunner:
             if self.log is not None:
                 self.log.stop(stop.t_s, figure, stop.event, stop.message)
             self._stop_sound()
-            if self.phase != "ended":
-                self.abort = "estop" if stop.event == "estop" else "quit"
-                self.phase, self.end_message = "ended", f"figure {figure!r} stopped"
-                self._event("ended", f"figure {figure!r} stopped: {stop.message}")
+            if self.phase != "ended":  # not the show's end: the others stop as a fault
+                said = f"figure {figure!r} stopped ({stop.event}): {stop.message}"
+                self.abort = "estop" if stop.event == "estop" else "end"
+                self.phase, self.end_event, self.end_message = "ended", "fault", said
+                self._event("ended", said)
 
     # --- the cue list -----------------------------------------------------------------
 
@@ -482,6 +483,10 @@ class ShowSource:
     @property
     def end_message(self) -> str:
         return self.runner.end_message
+
+    @property
+    def end_event(self) -> str:
+        return self.runner.end_event
 
     def poll(self, now_s: float) -> InputState:
         actions: tuple[str, ...] = ()

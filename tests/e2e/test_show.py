@@ -16,7 +16,7 @@ import pytest
 from pythonosc.udp_client import SimpleUDPClient
 
 from driver.live import Layer, LiveLoop
-from driver.observers import LoopObserver
+from driver.observers import LoopObserver, Stop
 from driver.recorders import Recorder
 from driver.safety import MAX_STEP_DT_S, Limits
 from driver.session import open_input, recording_header
@@ -496,3 +496,29 @@ def test_a_cue_drives_a_layer_live_until_the_next_go(takes, tmp_path):
     limits = Limits.from_profile(profile)
     allowed = limits.max_speed_ticks_per_s * np.minimum(np.diff(t), MAX_STEP_DT_S)[:, None] + 1
     assert np.all(np.abs(np.diff(goals, axis=0)) <= allowed)
+
+
+def test_a_figure_that_stops_stops_the_others_as_a_fault(takes, tmp_path):
+    """Another figure's loop stopping (here: told so at 1 s, as its loop's observer would
+    be) ends this figure's loop as a fault naming it, under the profile's on_fault."""
+    plan = plan_show(load_show(show_file(takes, tmp_path, TWO)))
+    left = plan.figures[0]
+    profile = left.profile
+    runner = ShowRunner(plan)
+
+    class OtherStops(LoopObserver):
+        def on_tick(self, tick) -> None:
+            if tick.t_s > 1.0 and not runner.abort:
+                runner.stopped("right", Stop("fault", "bus 'body': the port vanished",
+                                             1.0, None))
+
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        layers = [Layer("keys", left.sets[0], left.keys_paths[0],
+                        ShowSource(runner, "left", 0), "show")]
+        result = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=10.0,
+                          priority="normal", observers=[runner.observer("left"), OtherStops()]
+                          ).run()
+    assert result.event == "fault" and result.action == "hold"  # the profile's on_fault
+    assert result.message.startswith(
+        "figure 'right' stopped (fault): bus 'body': the port vanished")
+    assert 1.0 < result.duration_s < 1.5
