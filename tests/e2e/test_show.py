@@ -522,3 +522,27 @@ def test_a_figure_that_stops_stops_the_others_as_a_fault(takes, tmp_path):
     assert result.message.startswith(
         "figure 'right' stopped (fault): bus 'body': the port vanished")
     assert 1.0 < result.duration_s < 1.5
+
+
+def test_space_on_the_terminal_is_go_and_s_stops_the_show(takes, tmp_path):
+    """The show on a terminal (a pty, a real process on a simulator it did not start):
+    its legend, space runs the next cue, the panel's line follows it, s stops."""
+    from tests.e2e.test_endings import _under_terminal
+    from tests.e2e.test_screens import Screen
+
+    path = show_file(takes, tmp_path, SHOW.replace('[idle]\ntakes = ["idle.jsonl"]\n', ""))
+    profile = figure_profile(tmp_path, extra=MIDI_TABLE)
+    with start_sim(profile) as sim:
+        figure_profile(tmp_path, extra=MIDI_TABLE, port=sim.port)  # show.toml's figure.toml
+        cmd, master = _under_terminal("show", path, "--priority", "normal")
+        screen = Screen(cmd, master)
+        try:
+            screen.wait("space GO · b back · s stop · e e-stop · q quit")
+            screen.wait("next GO: 1 'hello'")
+            screen.press(b" ", ">1 'hello'")
+            screen.wait("next GO: 2 'far'")
+            screen.press(b"s", "exit: stop pressed")
+            code = cmd.finish()
+        finally:
+            cmd.kill()
+    assert code == 0, cmd.stderr
