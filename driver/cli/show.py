@@ -10,6 +10,12 @@ from driver.input import kinds
 from driver.stage import add_view_arguments
 
 
+def control_specs() -> list[str]:
+    """The input kinds that can press the show's buttons (not the terminal's own keys, nor
+    a path with no buttons)."""
+    return [s for s in kinds.specs() if not s.startswith(("keyboard", "figure8", "recording"))]
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "show", help="run a show file's cue list from GO: takes, an idle loop, bumpless cues",
@@ -26,8 +32,7 @@ def register(sub) -> None:
                         "angles) at its start and end; no bus is opened, nothing moves")
     p.add_argument("--input", action="append", metavar="SPEC", default=[],
                    help=f"an input whose actions (go, back, stop, estop) drive the show "
-                        f"(repeat): {' | '.join(s for s in kinds.specs(live_only=True))}; "
-                        "its cursor moves nothing")
+                        f"(repeat): {' | '.join(control_specs())}; its cursor moves nothing")
     p.add_argument("--record", metavar="OUT.jsonl",
                    help="log what played when (JSON Lines, flushed line by line)")
     p.add_argument("--force", action="store_true", help="let --record replace a file")
