@@ -78,15 +78,17 @@ class Player:
     def playing(self) -> bool:
         return self._now[1] is not None
 
-    def ramp_to(self, track: Track | None, now_s: float, live: int | None = None) -> None:
-        """Hold the cursors at `track`'s first (None: at rest) until the goals get there;
-        not waiting for the servos of layer `live` (driven live)."""
+    def ramp_to(self, track: Track | None, now_s: float, live: int | None = None,
+                from_s: float = 0.0) -> None:
+        """Hold the cursors at `track`'s `from_s` seconds in (None: at rest) until the
+        goals get there; not waiting for the servos of layer `live` (driven live)."""
         plan = self.plan
         self.mask = plan.covered if live is None else plan.covered & ~plan.layer_servos[live]
-        hold = self.plan.rest_cursors.copy() if track is None else track.cursors_at(0.0)
+        hold = plan.rest_cursors.copy() if track is None else track.cursors_at(from_s)
         self._now = (hold, None, 0.0, None)
         self.track, self.t0_s, self.at_pose, self.sound = track, None, False, None
-        self.target = self.plan.rest_ticks if track is None else track.ticks[0]
+        self.target = plan.rest_ticks if track is None else track.ticks[
+            min(int(np.searchsorted(track.t_s, from_s)), len(track.t_s) - 1)]
         self._last, self._still, self.ramp_from_s = None, 0, now_s
 
     def play(self, t0_s: float, sound=None) -> None:
@@ -159,7 +161,8 @@ class ShowRunner:
         self.lock = threading.RLock()
         self.next = 0  # the cue the next GO starts (its index)
         self.current: Cue | None = None
-        self.phase = "standby"  # standby, wait, ramp, play, ended
+        self.phase = "standby"  # standby, wait, ramp, play, live, ended
+        self.from_s = 0.0  # where in its take the ramp's take starts (a seek's)
         self.what = ""  # what ramps or plays: a cue's label, IDLE or "rest"
         self.active: tuple[Player, ...] = ()  # the players in it
         self.plays = 0
@@ -263,7 +266,16 @@ class ShowRunner:
             self.phase = "standby"
         self._event("back", f"next: {self.show.cues[self.next].label}")
 
-    def _start_cue(self, index: int, now_s: float) -> None:
+    def start_cue(self, index: int, now_s: float, from_s: float = 0.0) -> None:
+        """Start cue `index` (0-based) now, `from_s` seconds into it (a chase's seek),
+        bumplessly: a ramp to the pose there, then its takes (and sound) from there.
+        For a caller outside the loops (a timecode chase); GO does this too."""
+        with self.lock:
+            if self.phase != "ended":
+                self._event("cue", f"{self.show.cues[index].label} at {from_s:.2f} s")
+                self._start_cue(index, now_s, from_s)
+
+    def _start_cue(self, index: int, now_s: float, from_s: float = 0.0) -> None:
         cue = self.show.cues[index]
         self.current, self.next, self.plays = cue, index + 1, 0
         self._stop_sound()
@@ -283,14 +295,15 @@ class ShowRunner:
             self._event("live", f"{cue.label}: layer {cue.live.layer!r} from "
                                 f"{cue.live.input}" if cue.live else cue.label)
             return
-        self._ramp(cue.label, moves, now_s)
+        self._ramp(cue.label, moves, now_s, from_s=from_s)
 
-    def _ramp(self, what: str, moves, now_s: float, ending: bool = True) -> None:
+    def _ramp(self, what: str, moves, now_s: float, ending: bool = True,
+              from_s: float = 0.0) -> None:
         """Ramp the players of `moves` ([(Player, Track or None for rest)]) to their
         takes' first poses (not waiting for a layer the current cue drives live); the
         others hold where they are."""
         self._stop_sound()
-        self.phase, self.what = "ramp", what
+        self.phase, self.what, self.from_s = "ramp", what, from_s
         self.active = tuple(p for p, _ in moves)
         self._ending = ending
         for player in self.players.values():
@@ -299,7 +312,7 @@ class ShowRunner:
         live = self._live_layer() if what != IDLE and what != "rest" else None
         for player, track in moves:
             mine = live is not None and live[0] is player
-            player.ramp_to(track, now_s, live[1] if mine and live else None)
+            player.ramp_to(track, now_s, live[1] if mine and live else None, from_s)
         self._event("ramp", what)
 
     def _live_layer(self) -> tuple[Player, int] | None:
@@ -324,12 +337,13 @@ class ShowRunner:
             else:
                 self.phase = "standby"
             return
-        t0_s = now_s + self.period_s  # the next tick of every figure's loop
+        # The take's time is from_s at the next tick of every figure's loop.
+        t0_s = now_s + self.period_s - self.from_s
         cue = self.current
         sound = None if cue is None or cue.sound is None or self.what == IDLE \
             else self.sounds.get(cue.sound)
         if sound is not None:  # the take's clock is the sound's, from its first sample
-            sound.start(from_s=0.0)
+            sound.start(from_s=min(self.from_s, sound.length_s))
             self.sound = sound
         for player in self.active:
             player.play(t0_s, sound)

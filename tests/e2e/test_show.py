@@ -546,3 +546,37 @@ def test_space_on_the_terminal_is_go_and_s_stops_the_show(takes, tmp_path):
         finally:
             cmd.kill()
     assert code == 0, cmd.stderr
+
+
+def test_a_cue_started_part_way_in_ramps_to_the_pose_there(takes, tmp_path):
+    """`ShowRunner.start_cue(index, now_s, from_s)` (a timecode chase's seek): the figure
+    ramps to the take's pose `from_s` in, then plays the rest of it from there."""
+    text = SHOW.replace('[idle]\ntakes = ["idle.jsonl"]\n', "")
+    plan = plan_show(load_show(show_file(takes, tmp_path, text)))
+    fig = plan.figures[0]
+    profile = fig.profile
+    runner = ShowRunner(plan)
+    record = tmp_path / "goals.jsonl"
+
+    class Seek(LoopObserver):
+        def on_tick(self, tick) -> None:
+            if tick.t_s > 0.3 and runner.current is None and runner.next == 0:
+                runner.start_cue(0, tick.now_s, from_s=0.6)
+
+    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+        layers = [Layer("keys", fig.sets[0], fig.keys_paths[0],
+                        ShowSource(runner, "dxl_figure", 0), "show")]
+        LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=3.0, priority="normal",
+                 observers=[runner.observer("dxl_figure"), Seek(), Recorder(
+                     PerformanceWriter(record, recording_header(profile, layers, 100.0)))]
+                 ).run()
+    said = {(e, w.split(" (")[0]): ts for ts, e, w in runner.events}
+    assert ("cue", "cue 1 'hello' at 0.60 s") in said
+    track = fig.cues[1]
+    perf = read_performance(record)
+    t, goals = perf.times_s, perf.goal_ticks([f"body:{s.id}" for s in profile.servos])
+    start = said[("start", "cue 1 'hello'")]
+    at = int(np.searchsorted(track.t_s, 0.6))
+    assert np.abs(goals[int(np.searchsorted(t, start))] - track.ticks[at]).max() <= 2
+    played_s = said[("end", "cue 1 'hello'")] - start  # the rest of the take: 0.4 s
+    assert track.duration_s - 0.6 - 0.02 <= played_s <= track.duration_s - 0.6 + 1.0
