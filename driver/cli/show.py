@@ -97,6 +97,9 @@ def _run(args) -> int:
                 for f in figures]
         legend = ("space GO · b back · s stop · e e-stop · q quit" if keys.active
                   else "GO from the inputs' go action · Ctrl-C stops")
+        estops = sorted({c.estop for c in controls if getattr(c, "estop", "")})
+        if estops:
+            legend += f" · e-stop: {' / '.join(estops)}"
         if len(figures) > 1:
             legend += f" · the panel shows figure {first.figure.name!r}"
         loops = []
