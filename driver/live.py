@@ -2,9 +2,9 @@
 
 Owns the loop's run: a fixed rate or as fast as the bus allows (paced by
 `driver.pacing`, counted by `driver.tickstats`), the stop conditions (duration,
-end of a scripted input, a source's ``end`` action (the show's end: its `end_event`,
-"exit" unless it says), Ctrl-C, e-stop,
-a stall, a servo hardware error, a vanished port or device) and the torque policy applied at the stop
+end of a scripted input, a source's ``end`` action (the show's end: the source's
+`end_event`, "exit" unless it says), Ctrl-C, e-stop, a stall, a servo hardware error,
+a vanished port or device) and the torque policy applied at the stop
 (`SafetyPolicy.action_for`). The tick math is `driver.tickmath.TickMath` and
 `driver.safety`; the I/O is a `driver.bus.RigBus` and the input sources. What
 watches the run (the recorder, the takes, the status panel, the stage) is an

@@ -60,9 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: The top-level help's order: perform and teach first, the set-up and file tools after.
-WORKFLOW = ("perform", "teach", "play", "show", "view", "demo", "devices", "scan", "setup", "calibrate",
-            "import-lerobot", "profile", "configure", "keys", "pose", "import-seed", "reboot",
-            "sim")
+WORKFLOW = ("perform", "teach", "play", "show", "view", "demo", "devices", "scan", "setup",
+            "calibrate", "import-lerobot", "profile", "configure", "keys", "pose", "import-seed",
+            "reboot", "sim")
 
 
 def _version() -> str:
