@@ -68,6 +68,7 @@ class Player:
         self.track: Track | None = None  # what it ramps to or plays (None: rest)
         self.target: np.ndarray | None = None  # the first pose's ticks, while ramping
         self.mask = plan.covered  # the servos the ramp waits for
+        self.exact = True  # the ramp ends at the target, not only once the goals settle
         self.at_pose = False
         self.t0_s: float | None = None
         self._last: np.ndarray | None = None
@@ -87,6 +88,9 @@ class Player:
         hold = plan.rest_cursors.copy() if track is None else track.cursors_at(from_s)
         self._now = (hold, None, 0.0, None)
         self.track, self.t0_s, self.at_pose, self.sound = track, None, False, None
+        # Part way in, the pose there is the keys' at that cursor, which the offline track
+        # (speed-clamped) may lag: the ramp ends when the goals settle.
+        self.exact = from_s == 0.0
         self.target = plan.rest_ticks if track is None else track.ticks[
             min(int(np.searchsorted(track.t_s, from_s)), len(track.t_s) - 1)]
         self._last, self._still, self.ramp_from_s = None, 0, now_s
@@ -129,7 +133,7 @@ class Player:
         else:
             self._still = 0
         self._last = command_ticks.copy()
-        self.at_pose = bool(off.size == 0 or off.max() <= REACHED_TICKS
+        self.at_pose = bool(off.size == 0 or (self.exact and off.max() <= REACHED_TICKS)
                             or self._still >= SETTLED_TICKS)
         return self.at_pose
 

@@ -22,7 +22,7 @@ from driver.safety import MAX_STEP_DT_S, Limits
 from driver.session import open_input, recording_header
 from driver.show import load_show
 from driver.show.plan import plan_show, ramp_s
-from driver.show.run import ShowRunner, ShowSource, live_inputs, read_log
+from driver.show.run import SETTLED_TICKS, ShowRunner, ShowSource, live_inputs, read_log
 from spatialkey.performance import PerformanceWriter, read_performance
 from tests.cli_run import Scripted, run_cli
 from tests.driver.input.test_osc import free_port
@@ -211,6 +211,12 @@ def test_a_cue_the_figure_cannot_reach_within_ramp_s_is_refused(takes, tmp_path)
     assert 0.2 < max(into_far.values()) < 3.0
 
 
+def tick_at(t: np.ndarray, t_s: float) -> int:
+    """The recording's row of the tick at `t_s` (a runner's event time): the recording
+    keeps its times to the microsecond."""
+    return int(np.searchsorted(t, t_s - 5e-6))
+
+
 def go_presses(path: Path, at_s) -> None:
     """A MIDI file pressing note 36 on channel 10 (bound to go) at each time of `at_s`."""
     midi = mido.MidiFile(ticks_per_beat=480)  # 120 bpm: 960 ticks a second
@@ -266,11 +272,11 @@ def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path):
     said = {(e, w.split(" (")[0]): ts for ts, e, w in runner.events}
     for number, label in ((1, "cue 1 'hello'"), (2, "cue 2 'far'")):
         track = fig.cues[number]
-        row = int(np.searchsorted(t, said[("start", label)]))
+        row = tick_at(t, said[("start", label)])
         # The take's clock started with the figure at its first pose ...
         assert np.abs(goals[row] - track.ticks[0]).max() <= 2
         # ... after a ramp at the speed limit from where the GO found it.
-        at_go = goals[int(np.searchsorted(t, said[("ramp", label)]))]
+        at_go = goals[tick_at(t, said[("ramp", label)])]
         needed_s, _ = ramp_s(fig, at_go, track.ticks[0])
         took_s = said[("start", label)] - said[("ramp", label)]
         assert needed_s * 0.8 - 0.02 <= took_s <= needed_s + 1.0, (label, needed_s, took_s)
@@ -489,7 +495,7 @@ def test_a_cue_drives_a_layer_live_until_the_next_go(takes, tmp_path):
     assert during.sum() > 50 and np.allclose(cursors[during], [0.0, 0.8, 0.0])
     keys = [f"body:{s.id}" for s in profile.servos]
     goals = perf.goal_ticks(keys)
-    row = int(np.searchsorted(t, end)) - 1
+    row = tick_at(t, end) - 1
     angles = {s.name: s.ticks_to_angle(goals[row, i]) for i, s in enumerate(profile.servos)}
     # The "up" key's pose (tests.e2e.conftest.POSES), reached while the layer was live.
     assert abs(angles["neck_tilt"] - 20.0) < 1.0 and abs(angles["r_elbow"] - 45.0) < 1.0
@@ -577,6 +583,10 @@ def test_a_cue_started_part_way_in_ramps_to_the_pose_there(takes, tmp_path):
     t, goals = perf.times_s, perf.goal_ticks([f"body:{s.id}" for s in profile.servos])
     start = said[("start", "cue 1 'hello'")]
     at = int(np.searchsorted(track.t_s, 0.6))
-    assert np.abs(goals[int(np.searchsorted(t, start))] - track.ticks[at]).max() <= 2
+    row = tick_at(t, start)
+    # The goals had settled at the pose there (the offline track, speed-clamped, may lag
+    # it by a tick or two) before the take's clock started.
+    assert (goals[row - SETTLED_TICKS:row + 1] == goals[row]).all()
+    assert np.abs(goals[row] - track.ticks[at]).max() <= 5
     played_s = said[("end", "cue 1 'hello'")] - start  # the rest of the take: 0.4 s
     assert track.duration_s - 0.6 - 0.02 <= played_s <= track.duration_s - 0.6 + 1.0
