@@ -33,6 +33,13 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="let --record replace a file")
     p.add_argument("--status", default="auto", choices=("auto", "rich", "plain", "off"),
                    help="live status display (auto: rich on a terminal, plain lines otherwise)")
+    p.add_argument("--timecode", metavar="SPEC",
+                   help="chase timecode: ltc[:DEVICE|FILE.wav] (SMPTE LTC, audio) or "
+                        "mtc[:PORT|FILE.mid] (MIDI Time Code); cues with a start run at it "
+                        "(docs/timecode.md)")
+    p.add_argument("--freewheel-frames", type=int, default=10, metavar="N",
+                   help="with --timecode: run on over a dropout of up to N frames, then hold "
+                        "(default 10)")
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
     realtime.add_argument(p)
     add_view_arguments(p)
@@ -80,8 +87,16 @@ def _run(args) -> int:
         log = ShowLog(args.record, plan, replace=args.force) if args.record else None
         if log is not None:
             stack.callback(log.close, "fault", "stopped before the show started", 0.0)
-        runner = ShowRunner(plan, log, say=lambda text: print(f"spatialkey show: note: "
-                                                              f"{text}", file=sys.stderr))
+        def note(text: str) -> None:
+            print(f"spatialkey show: note: {text}", file=sys.stderr)
+
+        runner: ShowRunner
+        if args.timecode:  # the cues' clocks on timecode (driver.timecode.show)
+            from driver.timecode.show import open_runner
+
+            runner = open_runner(stack, args, plan, log, note)
+        else:
+            runner = ShowRunner(plan, log, say=note)
         profile, bus = stack.enter_context(connected_rig(fig.profile, sim=args.sim, say=say))
         layers = [Layer(name, kset, path, ShowSource(runner, i, controls if i == 0 else (),
                                                      keys if i == 0 else None), "show")

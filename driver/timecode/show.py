@@ -1,0 +1,113 @@
+"""A show chasing timecode: `TimecodeRunner`, the show's runner (`driver.show.run`) with
+its cues' clocks on a timecode source (``show --timecode``).
+
+Each tick, before the cue list's own work, the runner polls the source (`poll` never
+waits). A cue with ``start = "HH:MM:SS:FF"`` runs while the position is inside it (from
+its start for its take's length): the timecode reaching it starts it as a GO does, with
+the bumpless ramp, and its take's time is then the position minus its start, so it
+follows the timecode. A jump (a seek, a locate), or the timecode back after it was lost,
+re-cues: the cue the position is in, ramped into at the pose it is at, else the idle
+take (or a hold) until the next cue's start. Lost: the figure holds where it is. GO,
+back and stop work as in any show.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from driver.show.run import ShowRunner
+from driver.timecode.chase import LOST
+from driver.timecode.rates import Rate, parse_timecode, to_seconds
+
+
+class TimecodeRunner(ShowRunner):
+    def __init__(self, plan, source, log=None, say=None):
+        super().__init__(plan, log, say)
+        self.source = source
+        self.reading = None
+        self._rate: Rate | None = None
+        self._spans: list[tuple[int, float, float]] = []  # (cue index, start_s, end_s)
+        self._held = False
+        self._cue_start_s: float | None = None  # the playing cue's start, when chased
+
+    def _spans_at(self, rate: Rate) -> list[tuple[int, float, float]]:
+        if rate != self._rate:
+            self._rate = rate
+            self._spans = [(i, s, s + self.plan.cue_length_s(c))
+                           for i, c in enumerate(self.show.cues) if c.start_tc is not None
+                           for s in [to_seconds(parse_timecode(c.start_tc), rate)]]
+        return self._spans
+
+    def on_tick(self, tick) -> None:
+        now_s = tick.now_s
+        reading = self.reading = self.source.poll(now_s)
+        pos = reading.position_s
+        if self.started and self.state != "ended":
+            if pos is None:
+                if reading.state == LOST and not self._held:
+                    self._held = True
+                    self._cue_start_s = None
+                    self.player.freeze(now_s)
+                    self._event("timecode", "lost: holding")
+            else:
+                spans = self._spans_at(reading.rate)
+                if reading.jumped or self._held:
+                    self._held = False
+                    self._recue(spans, pos, now_s, "jumped" if reading.jumped else "back")
+                else:
+                    for i, start_s, end_s in spans:
+                        if i >= self.next and start_s <= pos < end_s:
+                            self._event("timecode", f"at {self.show.cues[i].start_tc}")
+                            self._chase_cue(i, start_s, pos, now_s)
+                            break
+        super().on_tick(tick)
+        player = self.player
+        if pos is not None and self._cue_start_s is not None:
+            if player.playing and self.current is not None:
+                player.t0_s = now_s - (pos - self._cue_start_s)  # the take on timecode
+            elif self.current is None:
+                self._cue_start_s = None
+
+    def _chase_cue(self, index: int, start_s: float, pos: float, now_s: float) -> None:
+        self._start_cue(index, now_s)
+        self._cue_start_s = start_s
+        offset_s = pos - start_s
+        track = self.player.track
+        if track is not None and offset_s > 1.0 / self.show.rate_hz:
+            # ramp into the pose the take is at now, not its first
+            self.player.hold = track.cursors_at(offset_s)
+            k = int(np.searchsorted(track.t_s, offset_s).clip(0, len(track.t_s) - 1))
+            self.player.target = track.ticks[k]
+
+    def _recue(self, spans, pos: float, now_s: float, why: str) -> None:
+        for i, start_s, end_s in spans:
+            if start_s <= pos < end_s:
+                self._event("timecode", f"{why}: into {self.show.cues[i].label}")
+                self._chase_cue(i, start_s, pos, now_s)
+                return
+        later = [i for i, start_s, _ in spans if start_s > pos]
+        self.next = later[0] if later else len(self.show.cues)
+        self.current, self._cue_start_s = None, None
+        self._event("timecode", f"{why}: between cues")
+        self._standby(now_s)
+
+    def status_line(self) -> str:
+        r = self.reading
+        said = "timecode: —" if r is None else (
+            f"timecode {r.state}" + (f" {r.position_s:.2f} s" if r.position_s is not None else ""))
+        return f"{super().status_line()} · {said}"
+
+
+def open_runner(stack, args, plan, log, say) -> TimecodeRunner:
+    """The runner for ``show --timecode SPEC`` (its source closed by `stack`)."""
+    from driver.timecode.chase import Chase
+    from driver.timecode.sources import open_source
+    from driver.timecode.spec import parse_spec
+
+    if args.freewheel_frames < 0:
+        raise ValueError(f"--freewheel-frames {args.freewheel_frames}: give 0 or more frames")
+    source = open_source(parse_spec(args.timecode), Chase(args.freewheel_frames))
+    stack.callback(source.close)
+    if not any(c.start_tc for c in plan.show.cues):
+        say(f"--timecode: no cue in {plan.show.path} has a start; cues run from GO")
+    return TimecodeRunner(plan, source, log, say)
