@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from driver.errors import InputError
 from driver.show.run import ShowRunner
 from driver.timecode.chase import LOST
-from driver.timecode.rates import Rate, parse_timecode, to_seconds
+from driver.timecode.rates import Rate, check_frame, parse_timecode, to_seconds
 
 
 class TimecodeRunner(ShowRunner):
@@ -33,13 +34,22 @@ class TimecodeRunner(ShowRunner):
     def _spans_at(self, rate: Rate) -> list[tuple[int, float, float]]:
         if rate != self._rate:
             self._rate = rate
-            self._spans = [(i, s, s + self.plan.cue_length_s(c))
-                           for i, c in enumerate(self.show.cues) if c.start_tc is not None
-                           for s in [to_seconds(parse_timecode(c.start_tc), rate)]]
+            self._spans = []
+            for i, cue in enumerate(self.show.cues):
+                if cue.start_tc is None:
+                    continue
+                tc = parse_timecode(cue.start_tc)
+                try:
+                    check_frame(tc, rate)
+                except InputError as exc:
+                    self.say(f"{cue.label}: {exc}; it starts where that label would be")
+                start_s = to_seconds(tc, rate)
+                self._spans.append((i, start_s, start_s + self.plan.cue_length_s(cue)))
         return self._spans
 
     def on_tick(self, tick) -> None:
-        now_s = tick.now_s
+        now_s = self.now_s = tick.now_s
+        self.t_s = tick.t_s  # (the cue list's own work sets them too: for its log's lines)
         reading = self.reading = self.source.poll(now_s)
         pos = reading.position_s
         if self.started and self.state != "ended":

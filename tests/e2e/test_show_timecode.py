@@ -4,63 +4,15 @@ file mido made; the show's log says what started when, and each chase's seek re-
 
 from __future__ import annotations
 
-import shutil
-from pathlib import Path
-
 import pytest
 
 from driver.show.run import read_log
 from driver.timecode.mtc import quarter_frames
 from driver.timecode.rates import RATES, parse_timecode
-from spatialkey.performance import PerformanceWriter, RecordedLayer, file_sha256, new_header
 from tests.cli_run import run_cli
-from tests.driver.timecode._make import ltc_file, mtc_file
+from tests.driver.timecode._make import ltc_file, mtc_file, show_folder
 
 pytestmark = pytest.mark.slow
-
-ROOT = Path(__file__).resolve().parents[2]
-FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
-KEYS = ROOT / "spatialkey" / "examples" / "figure_keys.json"
-SERVOS = [f"body:{i}" for i in range(1, 10)]
-
-SHOW = """\
-name = "chase"
-ramp_s = 3.0
-
-[[figure]]
-profile = "figure.toml"
-keys = ["keys.json"]
-
-[[cue]]
-name = "one"
-takes = ["one.jsonl"]
-start = "01:00:00:10"
-
-[[cue]]
-name = "two"
-takes = ["two.jsonl"]
-start = "01:00:02:00"
-"""
-
-
-def _take(path: Path, x: float) -> None:
-    header = new_header(profile="dxl_figure", rate_hz=100.0, servos=SERVOS,
-                        layers=[RecordedLayer("keys", "keys.json", file_sha256(KEYS),
-                                              ("neck", "jaw", "l_shoulder", "l_elbow",
-                                               "r_shoulder", "r_elbow"), "figure8")])
-    with PerformanceWriter(path, header) as w:
-        for i in range(61):  # 0.6 s, a small move along x
-            w.write_tick(i * 0.01, [[x * i / 60, 0.0, 0.0]], [0], {s: 2048 for s in SERVOS})
-
-
-def show_folder(tmp_path: Path) -> Path:
-    shutil.copy(FIGURE, tmp_path / "figure.toml")
-    shutil.copy(KEYS, tmp_path / "keys.json")
-    _take(tmp_path / "one.jsonl", 0.3)
-    _take(tmp_path / "two.jsonl", -0.3)
-    path = tmp_path / "show.toml"
-    path.write_text(SHOW)
-    return path
 
 
 def _events(log: list[dict], event: str) -> list[dict]:

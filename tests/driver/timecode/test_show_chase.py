@@ -1,0 +1,83 @@
+"""`TimecodeRunner` on a real show plan, ticked by hand at 100 Hz (no bus): a cue starts
+when the timecode reaches its start and its take's time is the timecode's; a seek into
+the middle of a cue ramps into the pose there; lost holds; a start its rate lacks is said."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from driver.show import load_show
+from driver.show.plan import plan_show
+from driver.timecode.rates import RATES
+from driver.timecode.show import TimecodeRunner
+from driver.timecode.sources import LtcFile
+from tests.driver.timecode._make import SHOW, ltc_file, show_folder
+
+T0 = 100.0
+
+
+class _Tick:
+    def __init__(self, n_servos: int):
+        self.now_s = self.t_s = 0.0
+        self.actions = frozenset()
+        self.command_ticks = np.zeros(n_servos)
+
+
+def ticked(tmp_path, segments, seconds, text=SHOW):
+    plan = plan_show(load_show(show_folder(tmp_path, text)))
+    source = LtcFile(ltc_file(tmp_path / "tc.wav", RATES[1], *segments))
+    source.start(T0)
+    notes: list[str] = []
+    runner = TimecodeRunner(plan, source, say=notes.append)
+    tick = _Tick(len(plan.figures[0].rest_ticks))
+    seen = []
+    for k in range(int(seconds * 100)):
+        tick.now_s, tick.t_s = T0 + k * 0.01, k * 0.01
+        runner.on_tick(tick)
+        player = runner.player
+        take_s = tick.now_s - player.t0_s if player.playing and player.t0_s else None
+        seen.append((k * 0.01, runner.reading, runner.current, take_s, player.hold.copy()))
+    source.close()
+    return runner, seen, notes
+
+
+def test_a_cue_starts_at_its_timecode_and_its_take_runs_on_it(tmp_path):
+    runner, seen, _ = ticked(tmp_path, [("01:00:00:00", 40)], 1.4)
+    events = [(t, e, w) for t, e, w in runner.events if e in ("timecode", "start", "end")]
+    assert events[0][1:] == ("timecode", "at 01:00:00:10")
+    assert events[0][0] == pytest.approx(0.4, abs=0.015)
+    playing = [(t, r, take_s) for t, r, cue, take_s, _ in seen
+               if take_s is not None and cue is not None and r.state == "locked"]
+    assert playing, "the cue never played"
+    for _, reading, take_s in playing:  # the take's time is the timecode's, less the start
+        assert take_s == pytest.approx(reading.position_s - (3600 + 0.4), abs=0.011)
+    assert "end" in [e for _, e, _ in events]
+
+
+def test_a_seek_into_a_cue_ramps_into_the_pose_the_take_is_at(tmp_path):
+    # the timecode jumps from 01:00:01:20 (between the cues) to 01:00:00:20, into cue 1
+    runner, seen, _ = ticked(tmp_path, [("01:00:01:10", 10), ("01:00:00:20", 20)], 1.0)
+    said = [w for _, e, w in runner.events if e == "timecode"]
+    assert said[0] == "jumped: into cue 1 'one'", said
+    t_jump = next(t for t, e, w in runner.events if e == "timecode")
+    _, reading, cue, _, hold = next(s for s in seen if s[0] >= t_jump - 1e-9)
+    assert cue.name == "one" and reading.jumped
+    assert 0.4 < t_jump <= 0.4 + 3 / 25  # believed on the new place's second frame
+    track = runner.figure.cues[1]
+    offset_s = reading.position_s - (3600 + 0.4)  # into the cue
+    assert 0.4 <= offset_s < 0.6
+    assert not np.allclose(hold, track.cursors_at(0.0))  # not the take's first pose
+    assert hold == pytest.approx(track.cursors_at(offset_s), abs=0.02)
+
+
+def test_lost_holds_and_a_start_its_rate_lacks_is_said(tmp_path):
+    text = SHOW.replace('start = "01:00:02:00"', 'start = "01:00:02:27"')
+    runner, seen, notes = ticked(tmp_path, [("01:00:00:00", 20)], 1.6, text)
+    said = [w for _, e, w in runner.events if e == "timecode"]
+    assert "lost: holding" in said
+    lost_at = next(t for t, e, w in runner.events if w == "lost: holding")
+    assert lost_at == pytest.approx(19 / 25 + 10 / 25 + 0.04, abs=0.03)
+    holds = [hold for t, _, _, _, hold in seen if t > lost_at]
+    assert all(np.array_equal(h, holds[0]) for h in holds)  # the figure stays put
+    assert any("cue 2 'two'" in n and "frame 27 does not exist at 25 fps" in n for n in notes)
