@@ -4,21 +4,21 @@ A `Sample` says which position was true when (``position_s`` at ``at_s``, monoto
 when it was heard (``heard_s``: the end of an LTC frame, the last of eight MTC quarter
 frames). `Chase.feed` takes samples in order; `Chase.position(now_s)` gives a `Reading`:
 
-- ``searching``: nothing valid yet, or after ``lost``; position None. The second sample
-  that agrees with the first (the next frame, at the right time) locks: locked within
-  two frames of the first valid one.
+- ``searching``: nothing valid yet; position None. The second sample that agrees with
+  the first (its position less its time within `tolerance_frames`, half a frame, of the
+  first's) locks: locked within two frames of the first valid one.
 - ``locked``: position = now + the offset of the least-delayed of the last
-  `window` samples (a sample can arrive late, never early): within a frame of the
-  source's own position, as long as its samples come at play speed.
+  `window` samples that agree with the lock (a sample can arrive late, never early):
+  within a frame of the source's own position, as long as it plays at speed 1.
 - ``freewheel``: a sample is overdue; the position runs on at play speed, for up to
-  `freewheel_frames` frames beyond the one due, then ``lost`` (position None: the show
-  holds under the profile's policy).
+  `freewheel_frames` frames beyond the one due, then ``lost`` (position None until it
+  locks again: the show holds).
 - ``jumped`` (one reading): the position moved (a seek, a locate, a restart elsewhere):
   two agreeing samples away from the lock move it (one alone is a glitch and is dropped);
   a re-lock after ``lost`` jumps unless it goes on from where the timecode stopped.
 
-Play speed is 1: a DAW's transport plays timecode at its rate or stops it. Pure: no
-clock, no thread; a source feeds it (`driver.timecode.sources`).
+A DAW's transport plays timecode at speed 1 or stops it; varispeed and reverse play are
+not chased. Pure: no clock, no thread; a source feeds it (`driver.timecode.sources`).
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ class Reading:
 
 class Chase:
     def __init__(self, freewheel_frames: int = DEFAULT_FREEWHEEL_FRAMES, window: int = 8,
-                 tolerance_frames: float = 1.0):
+                 tolerance_frames: float = 0.5):
         if freewheel_frames < 0:
             raise ValueError(f"freewheel_frames must be 0 or more, not {freewheel_frames}")
         self.freewheel_frames = freewheel_frames

@@ -11,6 +11,7 @@ a deque, with the monotonic time it ran.
 from __future__ import annotations
 
 import collections
+import re
 import time
 from pathlib import Path
 
@@ -208,7 +209,9 @@ class MtcPort(TimecodeSource):
 
         names, problem = midi_ports()
         if problem:
-            raise InputError(f"no MIDI input for MTC: {problem.replace('midi-file:', 'mtc:')}")
+            why = re.split(r",? \(?or play a take", problem)[0]
+            raise InputError(f"no MIDI input for MTC: {why}; or read MTC from a file: "
+                             "--timecode mtc:FILE.mid")
         port = pick_port(names, wanted)
         import rtmidi
 

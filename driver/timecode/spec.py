@@ -46,4 +46,9 @@ def parse_spec(text: str, base_dir: Path | None = None) -> TimecodeSpec:
         if not path.is_file():
             raise InputError(f"--timecode {text!r}: file {str(path)!r} not found")
         return TimecodeSpec(kind, path=path)
+    if "/" in arg or Path(arg).expanduser().is_file():  # a path, not to a file it reads
+        files = "a sound file (.wav, .flac, .ogg, .aiff)" if kind == "ltc" else \
+            "a MIDI file (.mid)"
+        raise InputError(f"--timecode {text!r}: {kind} reads {files}, or a "
+                         f"{'device' if kind == 'ltc' else 'port'} by number or name")
     return TimecodeSpec(kind, arg=arg)

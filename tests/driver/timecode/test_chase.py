@@ -135,3 +135,18 @@ def test_a_restart_after_lost_from_where_it_stopped_is_no_jump_elsewhere_is():
 def test_freewheel_frames_must_not_be_negative():
     with pytest.raises(ValueError, match="freewheel_frames must be 0 or more"):
         Chase(freewheel_frames=-1)
+
+
+def test_a_label_one_frame_off_is_dropped_not_believed():
+    # A bit error in the frame units: the label one frame ahead of its time (and heard 4 ms
+    # late). Believed, it would pull the position most of a frame ahead for the window.
+    rate = RATES[1]
+    f = rate.frame_s
+    chase = Chase()
+    for i in range(12):
+        late_s = 0.004 if i == 8 else 0.0
+        chase.feed(Sample(100.0 + (i + (i == 8)) * f, i * f + late_s, (i + 1) * f + late_s,
+                          rate))
+    reading = chase.position(12 * f)
+    assert reading.state == LOCKED and not reading.jumped
+    assert reading.position_s == pytest.approx(100.0 + 12 * f, abs=1e-9)

@@ -18,6 +18,7 @@ def test_specs_name_a_device_a_port_or_a_file(tmp_path):
     assert parse_spec("ltc:tc.wav", tmp_path).path == tmp_path / "tc.wav"
     assert parse_spec("mtc:tc.mid", tmp_path).path == tmp_path / "tc.mid"
     assert parse_spec("mtc:IAC Bus 1").arg == "IAC Bus 1"
+    assert parse_spec("mtc:Interface 2.0").arg == "Interface 2.0"  # a name, not a file
 
 
 @pytest.mark.parametrize("spec, words", [
@@ -25,6 +26,8 @@ def test_specs_name_a_device_a_port_or_a_file(tmp_path):
     ("ltc:gone.wav", r"file '.*gone.wav' not found"),
     ("mtc:tc.wav", r"mtc does not read a .wav file \(LTC is audio: ltc:FILE.wav\)"),
     ("ltc:tc.mid", r"ltc does not read a .mid file \(MTC is MIDI: mtc:FILE.mid\)"),
+    ("mtc:./show.toml", r"mtc reads a MIDI file \(.mid\), or a port by number or name"),
+    ("ltc:dir/tc.txt", r"ltc reads a sound file \(.wav, .flac, .ogg, .aiff\), or a device"),
 ])
 def test_bad_specs_say_what_to_write(spec, words, tmp_path):
     with pytest.raises(InputError, match=words):
@@ -43,11 +46,14 @@ def test_files_that_are_not_timecode_are_named(tmp_path):
 
 
 def test_no_audio_input_or_midi_port_is_a_clear_error():
-    # This machine has neither a sound device nor an ALSA sequencer.
-    with pytest.raises(InputError, match=r"(no audio input device for LTC|PortAudio)"):
-        LtcInput("")
-    with pytest.raises(InputError, match=r"no MIDI input for MTC"):
-        MtcPort("")
+    # Here: no sound device, no ALSA sequencer; elsewhere: no such device or port.
+    with pytest.raises(InputError, match=r"(no audio input device for LTC \(PortAudio lists "
+                                         r"none\)|needs PortAudio|no audio input matches "
+                                         r"'no such input' for LTC; the inputs are)"):
+        LtcInput("no such input")
+    with pytest.raises(InputError, match=r"(no MIDI input for MTC: |no MIDI input port matches "
+                                         r"'no such port')"):
+        MtcPort("no such port")
 
 
 @pytest.mark.parametrize("text, words", [
