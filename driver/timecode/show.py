@@ -13,25 +13,37 @@ back and stop work as in any show.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from driver.errors import InputError
-from driver.show.run import ShowRunner
-from driver.timecode.chase import LOST
+from driver.show.plan import ShowPlan
+from driver.show.run import ShowLog, ShowRunner
+from driver.show.showfile import Cue
+from driver.timecode.chase import LOST, Reading
 from driver.timecode.rates import Rate, check_frame, parse_timecode, to_seconds
+
+if TYPE_CHECKING:
+    from driver.timecode.sources import TimecodeSource
 
 
 class TimecodeRunner(ShowRunner):
-    def __init__(self, plan, source, log=None, say=None):
+    def __init__(self, plan: ShowPlan, source: TimecodeSource, log: ShowLog | None = None,
+                 say: Callable[[str], None] | None = None):
         super().__init__(plan, log, say)
         self.source = source
-        self.reading = None
+        self.reading: Reading | None = None
         self._rate: Rate | None = None
         self._spans: list[tuple[int, float, float]] = []  # (cue index, start_s, end_s)
         self._held = False
-        self._cue_start_s: float | None = None  # the playing cue's start, when chased
+        self._chased: tuple[Cue, float] | None = None  # the cue the timecode started, its start
 
     def _spans_at(self, rate: Rate) -> list[tuple[int, float, float]]:
+        """Each cue with a start: (its index, its start and its end in seconds at `rate`);
+        a looping cue's end is after its plays (until the next GO: none)."""
         if rate != self._rate:
             self._rate = rate
             self._spans = []
@@ -44,8 +56,14 @@ class TimecodeRunner(ShowRunner):
                 except InputError as exc:
                     self.say(f"{cue.label}: {exc}; it starts where that label would be")
                 start_s = to_seconds(tc, rate)
-                self._spans.append((i, start_s, start_s + self.plan.cue_length_s(cue)))
+                length_s = self.plan.cue_length_s(cue) * (cue.loops or math.inf)
+                self._spans.append((i, start_s, start_s + length_s))
         return self._spans
+
+    def _take_s(self, cue: Cue, start_s: float, pos: float) -> float:
+        """Where `cue`'s take is at position `pos` (a looping cue: in its current play)."""
+        offset_s, length_s = pos - start_s, self.plan.cue_length_s(cue)
+        return offset_s % length_s if cue.loops != 1 and length_s > 0 else offset_s
 
     def on_tick(self, tick) -> None:
         now_s = self.now_s = tick.now_s
@@ -56,10 +74,9 @@ class TimecodeRunner(ShowRunner):
             if pos is None:
                 if reading.state == LOST and not self._held:
                     self._held = True
-                    self._cue_start_s = None
                     self.player.freeze(now_s)
                     self._event("timecode", "lost: holding")
-            else:
+            elif reading.rate is not None:  # (a position always comes with its rate)
                 spans = self._spans_at(reading.rate)
                 if reading.jumped or self._held:
                     self._held = False
@@ -71,22 +88,24 @@ class TimecodeRunner(ShowRunner):
                             self._chase_cue(i, start_s, pos, now_s)
                             break
         super().on_tick(tick)
-        player = self.player
-        if pos is not None and self._cue_start_s is not None:
-            if player.playing and self.current is not None:
-                player.t0_s = now_s - (pos - self._cue_start_s)  # the take on timecode
-            elif self.current is None:
-                self._cue_start_s = None
+        chased, player = self._chased, self.player
+        if chased is not None:
+            cue, start_s = chased
+            if self.current is not cue:  # it ended, or GO (or back) moved on
+                self._chased = None
+            elif pos is not None and player.playing and not self._held:
+                player.t0_s = now_s - self._take_s(cue, start_s, pos)  # the take on timecode
 
     def _chase_cue(self, index: int, start_s: float, pos: float, now_s: float) -> None:
         self._start_cue(index, now_s)
-        self._cue_start_s = start_s
-        offset_s = pos - start_s
+        cue = self.show.cues[index]
+        self._chased = (cue, start_s)
+        take_s = self._take_s(cue, start_s, pos)
         track = self.player.track
-        if track is not None and offset_s > 1.0 / self.show.rate_hz:
+        if track is not None and take_s > 1.0 / self.show.rate_hz:
             # ramp into the pose the take is at now, not its first
-            self.player.hold = track.cursors_at(offset_s)
-            k = int(np.searchsorted(track.t_s, offset_s).clip(0, len(track.t_s) - 1))
+            self.player.hold = track.cursors_at(take_s)
+            k = int(np.searchsorted(track.t_s, take_s).clip(0, len(track.t_s) - 1))
             self.player.target = track.ticks[k]
 
     def _recue(self, spans, pos: float, now_s: float, why: str) -> None:
@@ -97,7 +116,7 @@ class TimecodeRunner(ShowRunner):
                 return
         later = [i for i, start_s, _ in spans if start_s > pos]
         self.next = later[0] if later else len(self.show.cues)
-        self.current, self._cue_start_s = None, None
+        self.current, self._chased = None, None
         self._event("timecode", f"{why}: between cues")
         self._standby(now_s)
 
@@ -108,7 +127,8 @@ class TimecodeRunner(ShowRunner):
         return f"{super().status_line()} · {said}"
 
 
-def open_runner(stack, args, plan, log, say) -> TimecodeRunner:
+def open_runner(stack, args, plan: ShowPlan, log: ShowLog | None,
+                say: Callable[[str], None]) -> TimecodeRunner:
     """The runner for ``show --timecode SPEC`` (its source closed by `stack`)."""
     from driver.timecode.chase import Chase
     from driver.timecode.sources import open_source

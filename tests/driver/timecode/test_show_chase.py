@@ -24,7 +24,7 @@ class _Tick:
         self.command_ticks = np.zeros(n_servos)
 
 
-def ticked(tmp_path, segments, seconds, text=SHOW):
+def ticked(tmp_path, segments, seconds, text=SHOW, go_at_s=()):
     plan = plan_show(load_show(show_folder(tmp_path, text)))
     source = LtcFile(ltc_file(tmp_path / "tc.wav", RATES[1], *segments))
     source.start(T0)
@@ -34,7 +34,10 @@ def ticked(tmp_path, segments, seconds, text=SHOW):
     seen = []
     for k in range(int(seconds * 100)):
         tick.now_s, tick.t_s = T0 + k * 0.01, k * 0.01
-        runner.on_tick(tick)
+        tick.actions = frozenset({"go"}) if k in [round(t * 100) for t in go_at_s] else \
+            frozenset()
+        runner.player.cursor(0, tick.now_s)  # the loop polls its sources (ShowSource), then
+        runner.on_tick(tick)  # hands the tick to its observers
         player = runner.player
         take_s = tick.now_s - player.t0_s if player.playing and player.t0_s else None
         seen.append((k * 0.01, runner.reading, runner.current, take_s, player.hold.copy()))
@@ -81,3 +84,30 @@ def test_lost_holds_and_a_start_its_rate_lacks_is_said(tmp_path):
     holds = [hold for t, _, _, _, hold in seen if t > lost_at]
     assert all(np.array_equal(h, holds[0]) for h in holds)  # the figure stays put
     assert any("cue 2 'two'" in n and "frame 27 does not exist at 25 fps" in n for n in notes)
+
+
+def test_go_during_a_chased_cue_runs_the_next_on_the_loops_clock(tmp_path):
+    runner, _, _ = ticked(tmp_path, [("01:00:00:00", 50)], 1.9, go_at_s=[0.6])
+    starts = [(t, w) for t, e, w in runner.events if e == "start"]
+    assert [w.split(" (")[0] for _, w in starts] == ["cue 1 'one'", "cue 2 'two'"]
+    t_two = starts[1][0]
+    ended = next(t for t, e, w in runner.events if e == "end" and w == "cue 2 'two'")
+    assert ended - t_two == pytest.approx(0.6, abs=0.03)  # its whole take, not cue 1's time
+
+
+def test_a_looping_chased_cue_plays_its_take_round_on_the_timecode(tmp_path):
+    text = SHOW.replace('start = "01:00:00:10"', 'start = "01:00:00:10"\nloop = true')
+    # from 01:00:00:00, then a seek to 01:00:01:15: 1.2 s into the loop, its third play,
+    # until cue 2's start takes over
+    runner, seen, _ = ticked(tmp_path, [("01:00:00:00", 25), ("01:00:01:15", 12)], 1.5,
+                             text)
+    said = [w for _, e, w in runner.events if e == "timecode"]
+    assert said == ["at 01:00:00:10", "jumped: into cue 1 'one'", "at 01:00:02:00"], said
+    plays = [(r.position_s - 3600.4, take_s) for _, r, cue, take_s, _ in seen
+             if take_s is not None and r.state == "locked" and cue.name == "one"]
+    assert max(p for p, _ in plays) > 1.2  # into its third play
+    for offset_s, take_s in plays:
+        # round the 0.6 s take, except right at its seam (the ramp from end to start)
+        want = offset_s % 0.6
+        if 0.03 < want < 0.57:
+            assert take_s == pytest.approx(want, abs=0.011), offset_s
