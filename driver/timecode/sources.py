@@ -5,7 +5,8 @@ from its first sample in real time from the first poll), an LTC audio input
 (sounddevice), an MTC file (its messages at their times, from the first poll) or an MTC
 port (python-rtmidi). `poll(now_s)` takes what has arrived, feeds the chase and returns
 its `Reading`; it never waits. A live input's callback (its own thread) only appends to
-a deque, with the monotonic time it ran.
+a deque, with the monotonic time of what it got (`block_end_s`; a MIDI message's: when
+the callback ran).
 """
 
 from __future__ import annotations
@@ -103,7 +104,9 @@ class LtcInput(TimecodeSource):
         blocks, clock = self._blocks, time.monotonic
 
         def callback(indata, frames, time_info, status):  # PortAudio's thread
-            blocks.append((indata[:, 0].copy(), clock()))
+            blocks.append((indata[:, 0].copy(),
+                           block_end_s(clock(), time_info.currentTime,
+                                       time_info.inputBufferAdcTime, frames, sample_rate)))
 
         try:
             self.stream = sd.InputStream(device=index, channels=1, samplerate=sample_rate,
@@ -125,6 +128,18 @@ class LtcInput(TimecodeSource):
         self.stream.stop()
         self.stream.close()
         self.reader.close()
+
+
+def block_end_s(now_s: float, stream_now_s: float, adc_s: float, frames: int,
+                sample_rate: int) -> float:
+    """When an input block's last sample was heard, on the monotonic clock: PortAudio's
+    capture time of its first sample (on the stream's clock, `adc_s`) moved to `now_s`'s
+    clock, plus the block; where the host gives no such times (0, or not in the last
+    second), the callback's own time, `now_s`, which is later by the input's latency."""
+    latency_s = stream_now_s - adc_s
+    if adc_s > 0 and 0 <= latency_s < 1.0:
+        return now_s - latency_s + frames / sample_rate
+    return now_s
 
 
 def _sounddevice():

@@ -78,3 +78,12 @@ def test_rates_by_name_and_labels_round_trip_every_rate():
     df = RATES[2]
     assert to_frames(parse_timecode("00:10:00;00"), df) == 17982  # ten minutes, no drop
     assert to_frames(parse_timecode("01:00:00;00"), df) == 107892  # an hour at 29.97
+
+
+def test_an_input_block_is_timed_by_its_capture_where_the_host_says_it():
+    from driver.timecode.sources import block_end_s
+
+    # captured 12 ms before the callback ran; 256 samples at 48 kHz after its first
+    assert block_end_s(50.0, 7.012, 7.0, 256, 48000) == pytest.approx(50.0 - 0.012 + 256 / 48000)
+    assert block_end_s(50.0, 0.0, 0.0, 256, 48000) == 50.0  # no times: the callback's
+    assert block_end_s(50.0, 9.0, 2.0, 256, 48000) == 50.0  # nonsense: the callback's
