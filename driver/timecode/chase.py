@@ -34,6 +34,8 @@ DEFAULT_FREEWHEEL_FRAMES = 10
 
 @dataclass(frozen=True)
 class Sample:
+    """One decoded timecode (an LTC frame, a run of MTC quarter frames) and its times."""
+
     position_s: float  # the timecode position true at `at_s`
     at_s: float  # monotonic
     heard_s: float  # monotonic, >= at_s: when the sample was complete
@@ -44,6 +46,8 @@ class Sample:
 
 @dataclass(frozen=True)
 class Reading:
+    """The chase at one moment: None unless locked or freewheeling; `jumped` once."""
+
     position_s: float | None
     state: str
     jumped: bool = False
@@ -51,6 +55,8 @@ class Reading:
 
 
 class Chase:
+    """Samples in (`feed`, in order), readings out (`position`); see the module."""
+
     def __init__(self, freewheel_frames: int = DEFAULT_FREEWHEEL_FRAMES, window: int = 8,
                  tolerance_frames: float = 0.5):
         if freewheel_frames < 0:
@@ -83,7 +89,9 @@ class Chase:
         offset = sample.position_s - sample.at_s
         if self._locked:
             if abs(offset - self._offset_s) <= tol:
-                self._candidate = None
+                if self._candidate is not None:  # it was a lone one: a glitch
+                    self.glitches += 1
+                    self._candidate = None
                 self._believe(sample)
                 return
             cand = self._candidate

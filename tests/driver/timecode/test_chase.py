@@ -110,7 +110,7 @@ def test_one_stray_frame_is_a_glitch_not_a_seek():
     reading = chase.position(10 * frame_s)
     assert reading.state == LOCKED and not reading.jumped
     assert reading.position_s == pytest.approx(100.0 + 10 * frame_s)
-    assert chase.glitches == 0 and chase.jumps == 0  # dropped, the next one agreed
+    assert chase.glitches == 1 and chase.jumps == 0  # dropped: the next one agreed
 
 
 def test_a_restart_after_lost_from_where_it_stopped_is_no_jump_elsewhere_is():
