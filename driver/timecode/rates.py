@@ -53,6 +53,8 @@ def rate_named(name: str) -> Rate:
 
 @dataclass(frozen=True, order=True)
 class Timecode:
+    """A label, HH:MM:SS:FF; which frame it is depends on the rate (`to_frames`)."""
+
     hours: int
     mins: int
     secs: int
