@@ -1,13 +1,13 @@
 """A show chasing timecode: `TimecodeRunner`, the show's runner (`driver.show.run`) with
 its cues' clocks on a timecode source (``show --timecode``).
 
-Each tick, before the cue list's own work, the runner polls the source (`poll` never
-waits). A cue with ``start = "HH:MM:SS:FF"`` runs while the position is inside it (from
+Each tick of the first figure's loop, before the cue list's own work, the runner polls
+the source (`poll` never waits), under the runner's lock. A cue with ``start = "HH:MM:SS:FF"`` runs while the position is inside it (from
 its start for its take's length): the timecode reaching it starts it as a GO does, with
 the bumpless ramp, and its take's time is then the position minus its start, so it
 follows the timecode. A jump (a seek, a locate), or the timecode back after it was lost,
 re-cues: the cue the position is in, ramped into at the pose it is at, else the idle
-take (or a hold) until the next cue's start. Lost: the figure holds where it is. GO,
+take (or a hold) until the next cue's start. Lost: every figure holds where it is. GO,
 back and stop work as in any show.
 """
 
@@ -17,9 +17,8 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from driver.errors import InputError
+from driver.observers import Tick
 from driver.show.plan import ShowPlan
 from driver.show.run import ShowLog, ShowRunner
 from driver.show.showfile import Cue
@@ -65,48 +64,61 @@ class TimecodeRunner(ShowRunner):
         offset_s, length_s = pos - start_s, self.plan.cue_length_s(cue)
         return offset_s % length_s if cue.loops != 1 and length_s > 0 else offset_s
 
-    def on_tick(self, tick) -> None:
-        now_s = self.now_s = tick.now_s
-        self.t_s = tick.t_s  # (the cue list's own work sets them too: for its log's lines)
-        reading = self.reading = self.source.poll(now_s)
-        pos = reading.position_s
-        if self.started and self.state != "ended":
-            if pos is None:
-                if reading.state == LOST and not self._held:
-                    self._held = True
-                    self.player.freeze(now_s)
-                    self._event("timecode", "lost: holding")
-            elif reading.rate is not None:  # (a position always comes with its rate)
-                spans = self._spans_at(reading.rate)
-                if reading.jumped or self._held:
-                    self._held = False
-                    self._recue(spans, pos, now_s, "jumped" if reading.jumped else "back")
-                else:
-                    for i, start_s, end_s in spans:
-                        if i >= self.next and start_s <= pos < end_s:
-                            self._event("timecode", f"at {self.show.cues[i].start_tc}")
-                            self._chase_cue(i, start_s, pos, now_s)
-                            break
-        super().on_tick(tick)
-        chased, player = self._chased, self.player
-        if chased is not None:
-            cue, start_s = chased
-            if self.current is not cue:  # it ended, or GO (or back) moved on
-                self._chased = None
-            elif pos is not None and player.playing and not self._held:
-                player.t0_s = now_s - self._take_s(cue, start_s, pos)  # the take on timecode
+    def step(self, figure: str, tick: Tick) -> None:
+        if figure != self.first:  # the first figure's loop polls the timecode
+            return super().step(figure, tick)
+        with self.lock:
+            now_s = self.now_s = tick.now_s
+            self.t_s = tick.t_s  # (step sets them too: here, for the log's lines)
+            reading = self.reading = self.source.poll(now_s)
+            pos = reading.position_s
+            if self.started and self.phase != "ended":
+                if pos is None:
+                    if reading.state == LOST and not self._held:
+                        self._held = True
+                        self._hold(now_s)
+                        self._event("timecode", "lost: holding")
+                elif reading.rate is not None:  # (a position always comes with its rate)
+                    self._follow(reading, pos, now_s)
+            super().step(figure, tick)
+            chased = self._chased
+            if chased is not None:
+                cue, start_s = chased
+                if self.current is not cue:  # it ended, or GO (or back) moved on
+                    self._chased = None
+                elif pos is not None and self.phase == "play" and not self._held:
+                    t0_s = now_s - self._take_s(cue, start_s, pos)  # the take on timecode
+                    for player in self.active:
+                        player.play(t0_s)
+        return None
+
+    def _follow(self, reading: Reading, pos: float, now_s: float) -> None:
+        assert reading.rate is not None
+        spans = self._spans_at(reading.rate)
+        if reading.jumped or self._held:
+            self._held = False
+            self._recue(spans, pos, now_s, "jumped" if reading.jumped else "back")
+            return
+        for i, start_s, end_s in spans:
+            if i >= self.next and start_s <= pos < end_s:
+                self._event("timecode", f"at {self.show.cues[i].start_tc}")
+                self._chase_cue(i, start_s, pos, now_s)
+                return
+
+    def _hold(self, now_s: float) -> None:
+        """Every figure holds where it is (the cue stays current) until the timecode is back."""
+        self.phase, self.active = "standby", ()
+        for player in self.players.values():
+            player.freeze(now_s)
 
     def _chase_cue(self, index: int, start_s: float, pos: float, now_s: float) -> None:
         self._start_cue(index, now_s)
         cue = self.show.cues[index]
         self._chased = (cue, start_s)
         take_s = self._take_s(cue, start_s, pos)
-        track = self.player.track
-        if track is not None and take_s > 1.0 / self.show.rate_hz:
-            # ramp into the pose the take is at now, not its first
-            self.player.hold = track.cursors_at(take_s)
-            k = int(np.searchsorted(track.t_s, take_s).clip(0, len(track.t_s) - 1))
-            self.player.target = track.ticks[k]
+        if take_s > self.period_s:  # ramp into the pose the take is at now, not its first
+            for player in self.active:
+                player.ramp_to(player.track, now_s, at_s=take_s)
 
     def _recue(self, spans, pos: float, now_s: float, why: str) -> None:
         for i, start_s, end_s in spans:

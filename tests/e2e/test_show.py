@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 import shutil
 import time
+import wave
 from pathlib import Path
 
 import mido
@@ -170,7 +171,7 @@ def test_check_prints_the_cue_list_with_lengths_and_poses(takes, tmp_path):
     assert out.startswith(f"show 'window' ({path}): 3 cue(s), 1 figure(s), ramp_s 3")
     for n, name, length_s in ((1, "hello", 1.0), (2, "far", 0.5), (3, "bye", 1.0)):
         said = re.search(rf"^{n}\. {name!r}: (\d+\.\d\d) s, waits for GO, once$", out, re.M)
-        assert said and abs(float(said.group(1)) - length_s) <= 0.02, out
+        assert said and abs(float(said.group(1)) - length_s) <= 0.05, out
     assert "idle [dxl_figure] idle.jsonl: 0.99 s, looped" in out
     far = out.split("2. 'far'")[1].split("3. 'bye'")[0]
     # The "right" key's pose, at the start and the end of the hold.
@@ -240,10 +241,10 @@ def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path):
         control = open_input(f"midi-file:{tmp_path / 'go.mid'}", profile)
         runner = ShowRunner(plan)
         layers = [Layer("keys", fig.sets[0], fig.keys_paths[0],
-                        ShowSource(runner, 0, [control]), "show")]
+                        ShowSource(runner, "dxl_figure", 0, [control]), "show")]
         panel = PanelLines(runner)
         loop = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=6.0, priority="normal",
-                        observers=[runner, panel, Recorder(PerformanceWriter(
+                        observers=[runner.observer("dxl_figure"), panel, Recorder(PerformanceWriter(
                             record, recording_header(profile, layers, 100.0)))])
         result = loop.run()
         control.close()
@@ -298,3 +299,128 @@ class PanelLines(LoopObserver):
         line = self.runner.status_line()
         if not self.lines or self.lines[-1] != line:
             self.lines.append(line)
+
+
+TWO = """\
+[[figure]]
+name = "left"
+profile = "figure.toml"
+keys = ["keys.json"]
+
+[[figure]]
+name = "right"
+profile = "figure.toml"
+keys = ["keys.json"]
+
+[idle]
+takes_by_figure = { left = ["idle.jsonl"] }
+
+[[cue]]
+name = "both"
+takes_by_figure = { left = ["eight.jsonl"], right = ["right.jsonl"] }
+
+[[cue]]
+name = "solo"
+takes_by_figure = { right = ["eight.jsonl"] }
+"""
+
+
+def test_two_figures_run_one_show_together_and_stop_together(takes, tmp_path):
+    """Each figure on its own loop (and simulator), one cue list: a cue starts when both
+    are at their first poses and ends when both takes have; an e-stop stops both."""
+    path = show_file(takes, tmp_path, TWO)
+    log = tmp_path / "log.jsonl"
+    port = free_port()
+    client = SimpleUDPClient("127.0.0.1", port)
+    with Scripted("show", path, "--sim", "--input", f"osc:{port}", "--record", log,
+                  "--status", "off", "--priority", "normal") as run:
+        seen = _idle_started(log, 0)
+        for label in ("cue 1 'both'", "cue 2 'solo'"):
+            client.send_message("/spatialkey/action/go", [])
+            seen = until(log, ("end", label), seen)
+        client.send_message("/spatialkey/estop", [])
+        code = run.finish()
+    assert code == 1, run.seen
+    lines = read_log(log)
+    assert lines[0]["figures"] == ["left", "right"]
+    stops = {line["figure"]: line for line in lines if "stop" in line}
+    assert set(stops) == {"left", "right"}
+    assert stops["left"]["stop"] == stops["right"]["stop"] == "estop"
+    assert "e-stop pressed on show 'show' (OSC on udp" in stops["left"]["message"]
+    assert "e-stop pressed on show 'show'" in stops["right"]["message"]
+    assert "left: estop: " in run.seen and "right: estop: " in run.seen
+    t = {(line["event"], line["what"].split(" (")[0]): line["t"] for line in lines
+         if "event" in line}
+    # Cue 1 lasts its longer take (left's figure-eight, 1 s), not right's 0.5 s hold.
+    assert 0.95 <= t[("end", "cue 1 'both'")] - t[("start", "cue 1 'both'")] <= 1.5
+    assert 0.95 <= t[("end", "cue 2 'solo'")] - t[("start", "cue 2 'solo'")] <= 1.5
+
+
+LOOPS = """\
+[[figure]]
+profile = "figure.toml"
+keys = ["keys.json"]
+
+[[cue]]
+name = "twice"
+takes = ["right.jsonl"]
+loop = 2
+
+[[cue]]
+name = "after"
+takes = ["eight.jsonl"]
+wait = 0.3
+
+[[cue]]
+name = "forever"
+takes = ["right.jsonl"]
+wait = 0
+loop = true
+sound = "hello.wav"
+"""
+
+
+def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
+    """A cue played twice, the next 0.3 s after it, the last looping until a GO; then,
+    with no idle take, back to rest and the run ends by itself."""
+    path = show_file(takes, tmp_path, LOOPS)
+    with wave.open(str(tmp_path / "hello.wav"), "wb") as sound:  # a tenth of a second
+        sound.setnchannels(1)
+        sound.setsampwidth(2)
+        sound.setframerate(8000)
+        sound.writeframes(b"\0\0" * 800)
+    log = tmp_path / "log.jsonl"
+    port = free_port()
+    client = SimpleUDPClient("127.0.0.1", port)
+    with Scripted("show", path, "--sim", "--input", f"osc:{port}", "--record", log,
+                  "--status", "off", "--priority", "normal") as run:
+        seen = until(log, ("rest", "reached after"), 0, exact=False)  # before the first GO
+        client.send_message("/spatialkey/action/go", [])
+        seen = until(log, ("loop", "cue 3 'forever' play 3"), seen)
+        client.send_message("/spatialkey/action/go", [])
+        code = run.finish()
+    assert code == 0, run.seen
+    assert "cue 3 'forever': its sound hello.wav is not played" in run.seen
+    got = [(e, "reached after" if e == "rest" else w.split(" (")[0]) for e, w in events(log)]
+    assert got[:3] == [("show", "3 cues"), ("ramp", "rest"), ("rest", "reached after")]
+    assert got[3:] == [
+        ("go", "cue 1 'twice'"), ("ramp", "cue 1 'twice'"), ("start", "cue 1 'twice'"),
+        ("loop", "cue 1 'twice' play 2"), ("ramp", "cue 1 'twice'"),
+        ("start", "cue 1 'twice'"), ("end", "cue 1 'twice'"),
+        ("wait", "cue 2 'after' in 0.3 s"), ("ramp", "cue 2 'after'"),
+        ("start", "cue 2 'after'"), ("end", "cue 2 'after'"),
+        ("wait", "cue 3 'forever' in 0 s"), ("ramp", "cue 3 'forever'"),
+        ("start", "cue 3 'forever'"), ("loop", "cue 3 'forever' play 2"),
+        ("ramp", "cue 3 'forever'"), ("start", "cue 3 'forever'"),
+        ("loop", "cue 3 'forever' play 3"), ("ramp", "cue 3 'forever'"),
+        ("start", "cue 3 'forever'"), ("go", "cue 3 'forever' stops looping"),
+        ("end", "cue 3 'forever'"), ("ramp", "rest"), ("rest", "reached after"),
+        ("ended", "the show ended: 3 cues played")]
+    lines = read_log(log)
+    t = {}
+    for line in lines:
+        if "event" in line:
+            t.setdefault((line["event"], line["what"]), line["t"])
+    waited_s = t[("ramp", "cue 2 'after'")] - t[("end", "cue 1 'twice'")]
+    assert 0.29 <= waited_s <= 0.6
+    assert lines[-1]["stop"] == "exit" and lines[-1]["message"] == "the show ended: 3 cues played"

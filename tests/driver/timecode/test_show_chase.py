@@ -36,11 +36,11 @@ def ticked(tmp_path, segments, seconds, text=SHOW, go_at_s=()):
         tick.now_s, tick.t_s = T0 + k * 0.01, k * 0.01
         tick.actions = frozenset({"go"}) if k in [round(t * 100) for t in go_at_s] else \
             frozenset()
-        runner.player.cursor(0, tick.now_s)  # the loop polls its sources (ShowSource), then
-        runner.on_tick(tick)  # hands the tick to its observers
-        player = runner.player
+        player = runner.players[runner.first]
+        cursor = player.cursor(0, tick.now_s)  # the loop polls its sources (ShowSource),
+        runner.step(runner.first, tick)  # then hands the tick to its observers
         take_s = tick.now_s - player.t0_s if player.playing and player.t0_s else None
-        seen.append((k * 0.01, runner.reading, runner.current, take_s, player.hold.copy()))
+        seen.append((k * 0.01, runner.reading, runner.current, take_s, cursor.copy()))
     source.close()
     return runner, seen, notes
 
@@ -65,14 +65,16 @@ def test_a_seek_into_a_cue_ramps_into_the_pose_the_take_is_at(tmp_path):
     said = [w for _, e, w in runner.events if e == "timecode"]
     assert said[0] == "jumped: into cue 1 'one'", said
     t_jump = next(t for t, e, w in runner.events if e == "timecode")
-    _, reading, cue, _, hold = next(s for s in seen if s[0] >= t_jump - 1e-9)
+    j = next(i for i, s in enumerate(seen) if s[0] >= t_jump - 1e-9)
+    _, reading, cue, _, _ = seen[j]
+    hold = seen[j + 1][4]  # the cursor the next tick's poll gives: the ramp's hold
     assert cue.name == "one" and reading.jumped
     assert 0.4 < t_jump <= 0.4 + 3 / 25  # believed on the new place's second frame
-    track = runner.figure.cues[1]
+    track = runner.plan.figures[0].cues[1]
     offset_s = reading.position_s - (3600 + 0.4)  # into the cue
     assert 0.4 <= offset_s < 0.6
-    assert not np.allclose(hold, track.cursors_at(0.0))  # not the take's first pose
-    assert hold == pytest.approx(track.cursors_at(offset_s), abs=0.02)
+    assert not np.allclose(hold, track.cursors_at(0.0)[0])  # not the take's first pose
+    assert hold == pytest.approx(track.cursors_at(offset_s)[0], abs=0.02)
 
 
 def test_lost_holds_and_a_start_its_rate_lacks_is_said(tmp_path):
