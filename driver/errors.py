@@ -29,6 +29,11 @@ class InputError(RigError, ValueError):
     """An input device, descriptor, report or cursor script is unusable."""
 
 
+class ExportRefused(RigError, ValueError):
+    """A show or profile an exported player cannot run (too big for the board, a feature
+    the player lacks); the message says why and what to do."""
+
+
 class BusError(RigError, OSError):
     """Communication with a bus or one servo on it failed."""
 

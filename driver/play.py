@@ -7,7 +7,7 @@ time-scaled by ``speed``, is `driver.input.sources.recording` (also the
 recorded over a first); this owns `recorded_cursors` (the layers of several
 recordings, matched to the key sets given), `recording_notes` (a recording
 made on another profile, layers given in the wrong order, edited keys),
-`servo_tracks` / `export_csv`
+`servo_ticks` / `servo_tracks` / `export_csv`
 (the per-servo angle tracks the current keys give, offline, for other tools),
 and the comparisons a recording allows: tracking error (goal vs present) and
 how closely one recording's goals follow another's.
@@ -120,9 +120,22 @@ def check_reach(rig: TickMath, keys_paths: Sequence[str], recorded) -> None:
 
 def servo_tracks(profile: Profile, keyframe_sets, recorded, speed: float = 1.0,
                  keys_paths: Sequence[str] | None = None):
-    """(t (T,), angles_deg (T, N)) the current keys give along the recorded cursors,
-    limited and speed-clamped as the live loop would, starting at the first pose.
+    """(t (T,), angles_deg (T, N)): `servo_ticks`' positions in degrees, on the recording's
+    own ticks."""
+    t, _, angles = servo_ticks(profile, keyframe_sets, recorded, speed, keys_paths)
+    return t, angles
+
+
+def servo_ticks(profile: Profile, keyframe_sets, recorded, speed: float = 1.0,
+                keys_paths: Sequence[str] | None = None, rate_hz: float | None = None):
+    """(t (T,), command_ticks (T, N) int, angles_deg (T, N)) the current keys give along
+    the recorded cursors, limited and speed-clamped as the live loop would, starting at
+    the first pose.
     `keys_paths`, the sets' files, name the set in a refusal (a cursor out of its reach).
+    `command_ticks` are what goes on the wire each tick (rounded, within the limits);
+    the angles are of the unrounded ramp position. `rate_hz`: ticks at k / rate_hz of
+    playing time over the take, as a loop at that rate polls it (default: the
+    recording's own ticks).
 
     The cursors are kept in the cursor box the live `play` keeps them in, by the same
     code: `driver.input.mapping.clamp` with the settings of the live playback's own
@@ -137,6 +150,9 @@ def servo_tracks(profile: Profile, keyframe_sets, recorded, speed: float = 1.0,
     # Every layer on the first recording's ticks, each from its own start, as the live
     # loop polls each layer's source from its own first poll on its one clock.
     t = recorded[0][0].times_s
+    if rate_hz is not None:  # the loop's own ticks, in recording time (speed scales it)
+        t = t[0] + np.arange(int(np.floor((t[-1] - t[0]) * rate_hz / speed + 1e-9)) + 1
+                             ) * speed / rate_hz
     paths = []
     for perf, i in recorded:
         at = perf.times_s - perf.times_s[0]
@@ -149,10 +165,12 @@ def servo_tracks(profile: Profile, keyframe_sets, recorded, speed: float = 1.0,
     ticker = Ticker(rig, safety.start(limits, np.clip(goals, limits.low_ticks,
                                                       limits.high_ticks)), previous)
     angles = np.empty((len(t), len(rig.servo_names)))
+    commands = np.empty((len(t), len(rig.servo_names)), dtype=np.int64)
     for k in range(len(t)):
         state = ticker.step(cursors[k], (t[k] - t[k - 1]) / speed if k else 0.0)
         angles[k] = rig.ticks_to_angles(state.position_ticks)
-    return (t - t[0]) / speed, angles
+        commands[k] = state.command_ticks
+    return (t - t[0]) / speed, commands, angles
 
 
 def export_csv(path: str | os.PathLike, servo_names: Sequence[str], t_s: np.ndarray,

@@ -381,6 +381,11 @@ def atomic_write_text(path: str | Path, text: str, *, replace: bool = True) -> N
     The file keeps the mode it had; a new one gets the mode a plain ``open()`` gives
     (0666 less the umask). With ``replace=False`` an existing `path` is left as it is
     (`FileExistsError`, as `check_output` words it), however late it appeared."""
+    atomic_write_bytes(path, text.encode("utf-8"), replace=replace)
+
+
+def atomic_write_bytes(path: str | Path, data: bytes, *, replace: bool = True) -> None:
+    """`atomic_write_text` for bytes."""
     path = Path(path)
     folder = path.parent
     # Checked first, so the error names the target, not the temp file.
@@ -399,8 +404,8 @@ def atomic_write_text(path: str | Path, text: str, *, replace: bool = True) -> N
     try:
         if mode is not None:
             os.fchmod(fd, mode)
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
         if replace:
