@@ -1,0 +1,317 @@
+"""The exported player, built for Linux with g++ from the package's own C++ sources, run
+against the simulator over its pty: the goals on the wire against `play`'s, the tick
+timing, the limits on every tick, STOP, a servo fault, every protocol, and a show.
+
+The build is made once per session. The wire is read from the player's trace (every write
+to the port, as the Linux shim logs it), parsed by the simulator's own codecs; the
+simulator's registers and packet counters confirm what it received.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from driver.cli import main
+from driver.export.sketch import CORE, PLAYER_DIR
+from driver.play import recorded_cursors, servo_ticks
+from driver.profile import load_profile
+from sim.protocols import PROTOCOLS as SIM_PROTOCOLS
+from spatialkey import KeyframeSet
+from spatialkey.performance import (
+    PerformanceWriter,
+    RecordedLayer,
+    file_sha256,
+    new_header,
+    servo_key,
+)
+from tests.e2e.conftest import figure_profile, keyset, start_sim
+
+SYNC_WRITE = 0x83
+RATE_HZ = 100.0
+
+
+@pytest.fixture(scope="session")
+def player_linux(tmp_path_factory) -> Path:
+    """The player core and the Linux shim, built once per session."""
+    gxx = shutil.which("g++")
+    if gxx is None:
+        pytest.skip("g++ is not installed: the Linux build of the player cannot be tested")
+    out = tmp_path_factory.mktemp("player") / "player_linux"
+    linux = PLAYER_DIR / "linux"
+    subprocess.run([gxx, "-O2", "-std=c++17", "-Wall", "-Wextra", "-Werror", f"-I{linux}",
+                    f"-I{PLAYER_DIR}", str(linux / "main.cpp"), str(linux / "arduino_shim.cpp"),
+                    str(PLAYER_DIR / "sk_player.cpp"), "-o", str(out)], check=True)
+    return out
+
+
+def write_take(path: Path, profile, keys_path: Path, kset, duration_s: float, cursor) -> Path:
+    """A recording at RATE_HZ whose cursor follows `cursor(t)`."""
+    header = new_header(profile=profile.name, rate_hz=RATE_HZ,
+                        servos=[servo_key(s.bus, s.id) for s in profile.servos],
+                        layers=[RecordedLayer("keys", str(keys_path), file_sha256(keys_path),
+                                              kset.joints, "script")])
+    goals = {servo_key(s.bus, s.id): s.zero_ticks for s in profile.servos}
+    with PerformanceWriter(path, header) as w:
+        for k in range(round(duration_s * RATE_HZ) + 1):
+            w.write_tick(k / RATE_HZ, [cursor(k / RATE_HZ)], [0], goals)
+    return path
+
+
+def wave(a: float, b: float, c: float):
+    return lambda t: [0.8 * np.sin(a * t), 0.6 * np.sin(b * t), 0.5 * np.cos(c * t) - 0.2]
+
+
+def plays_ticks(profile, keys_path: Path, take: Path) -> np.ndarray:
+    """What `play PROFILE KEYS TAKE` sends each tick at RATE_HZ (the oracle)."""
+    sets = [KeyframeSet.load(keys_path)]
+    _, ticks, _ = servo_ticks(profile, sets, recorded_cursors([str(take)], 1), 1.0,
+                              [str(keys_path)], rate_hz=RATE_HZ)
+    return ticks
+
+
+class Run:
+    """One run of the player against a simulator: its trace, parsed."""
+
+    def __init__(self, profile, trace: Path, code: int, stderr: str):
+        self.profile, self.code, self.stderr = profile, code, stderr
+        protocol = profile.buses[0].protocol
+        parser = SIM_PROTOCOLS[protocol].codec().parser()
+        self.writes: list[tuple[float, object]] = []  # (t_s, Request)
+        self.events: list[tuple[int, str]] = []  # (tick, text)
+        for line in trace.read_text().splitlines():
+            kind, t_us, rest = line.split(" ", 2)
+            if kind == "W":
+                for req in parser.feed(bytes.fromhex(rest), int(t_us) / 1e6):
+                    assert req.checksum_ok, f"a bad checksum on the wire: {rest}"
+                    self.writes.append((int(t_us) / 1e6, req))
+            else:
+                m = re.match(r"tick (\d+): (.*)", rest)
+                if m:
+                    self.events.append((int(m.group(1)), m.group(2)))
+        from driver.protocols import get_protocol
+
+        table = get_protocol(protocol).table
+        self.framing2 = protocol == "dynamixel2"
+        self.goal_address = table["goal_position"].address
+        self.torque_address = table["torque_enable"].address
+        self.big = table.big_endian
+        self.ids = [s.id for s in profile.servos]
+
+    def sync_writes(self, address: int) -> list[tuple[float, dict[int, int]]]:
+        out = []
+        for t, req in self.writes:
+            if req.instruction != SYNC_WRITE:
+                continue
+            p = req.params
+            at, size, body = ((p[0] | p[1] << 8, p[2] | p[3] << 8, p[4:]) if self.framing2
+                              else (p[0], p[1], p[2:]))
+            if at != address:
+                continue
+            blocks = {body[k]: int.from_bytes(body[k + 1:k + 1 + size],
+                                              "big" if self.big else "little")
+                      for k in range(0, len(body), size + 1)}
+            out.append((t, blocks))
+        return out
+
+    def goals(self) -> tuple[np.ndarray, np.ndarray]:
+        """(t_s (K,), goals (K, N)) of every tick; [0] is goal := present before torque on."""
+        writes = self.sync_writes(self.goal_address)
+        return (np.array([t for t, _ in writes]),
+                np.array([[g[i] for i in self.ids] for _, g in writes]))
+
+    def tick_of(self, text: str, nth: int = 0) -> int:
+        return [k for k, e in self.events if e.startswith(text)][nth]
+
+
+def run_player(player: Path, profile, show_bin: Path, tmp_path: Path, during=None,
+               timeout_s: float = 60.0) -> Run:
+    """Run the player on a fresh simulator of `profile`; `during(proc, sim, trace)` acts
+    while it plays. The simulator's state after the run is `Run.after`."""
+    trace = tmp_path / "trace.txt"
+    with start_sim(profile) as sim:
+        proc = subprocess.Popen([str(player), sim.port, str(show_bin), str(trace)],
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            if during is not None:
+                during(proc, sim, trace)
+            _, stderr = proc.communicate(timeout=timeout_s)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        run = Run(profile, trace, proc.returncode, stderr)
+        run.after = {s.id: {f: sim.peek(s.id, f) for f in ("torque_enable", "goal_position")}
+                     for s in profile.servos}
+        run.stats = sim.stats()
+    return run
+
+
+def wait_for(trace: Path, text: str, timeout_s: float = 30.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if trace.exists() and text in trace.read_text():
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"the player never said {text!r}")
+
+
+def export_take(profile_path: Path, keys: Path, take: Path, out: Path, *extra: str) -> Path:
+    assert main(["export", str(profile_path), str(keys), str(take), "-o", str(out),
+                 *extra]) == 0
+    return out / "show.bin"
+
+
+@pytest.fixture
+def figure(tmp_path):
+    profile = figure_profile(tmp_path)
+    kset = keyset(profile)
+    keys = tmp_path / "keys.json"
+    kset.save(keys)
+    return profile, kset, keys
+
+
+def check_limits(profile, goals: np.ndarray) -> None:
+    """Every goal inside the servo's limits, each step within its speed clamp per tick."""
+    for i, s in enumerate(profile.servos):
+        low, high = s.tick_limits
+        assert goals[:, i].min() >= low and goals[:, i].max() <= high, s.name
+        most = s.max_speed_dps * s.ticks_per_deg / RATE_HZ + 1
+        assert np.abs(np.diff(goals[:, i])).max() <= most, s.name
+
+
+def test_the_players_goals_are_plays_within_a_tick_on_time_and_limited(player_linux, figure,
+                                                                       tmp_path, capsys):
+    profile, kset, keys = figure
+    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 3.0, wave(2.0, 3.0, 1.0))
+    show = export_take(profile.path, keys, take, tmp_path / "sketch")
+    assert "bytes per servo-second" in capsys.readouterr().out
+    for name in CORE:  # the sketch's core is the one built and run here
+        assert (show.parent / name).read_bytes() == (PLAYER_DIR / name).read_bytes()
+    run = run_player(player_linux, profile, show, tmp_path)
+    assert run.code == 0, run.stderr
+    assert "the show is over" in run.stderr
+    t, goals = run.goals()
+    expected = plays_ticks(profile, keys, take)
+    start = 1 + run.tick_of("cue starts")
+    got = goals[start:start + len(expected)]
+    assert got.shape == expected.shape
+    assert np.abs(got - expected).max() <= 1
+    # The start ramp from the present pose, and the take: limits and speed on every tick.
+    check_limits(profile, goals[1:])
+    # Every tick on its time: the schedule is the first tick's plus k periods.
+    late = (t[1:] - t[1] - np.arange(len(t) - 1) / RATE_HZ) * 1000
+    assert np.percentile(np.abs(late), 95) < 1.0, f"late (ms): {np.percentile(late, [50, 95, 100])}"
+    # The simulator got it all: no bad packet, the last goal, torque off at the end (on_exit).
+    assert run.stats["checksum_errors"] == 0 and run.stats["garbage_bytes"] == 0
+    assert [run.after[s.id]["goal_position"] for s in profile.servos] == list(goals[-1])
+    assert all(v["torque_enable"] == 0 for v in run.after.values())
+
+
+@pytest.mark.parametrize("on_exit", ["torque_off", "hold"])
+def test_stop_applies_the_stop_policy(player_linux, tmp_path, on_exit):
+    profile = figure_profile(tmp_path, on_exit=on_exit)
+    kset = keyset(profile)
+    keys = tmp_path / "keys.json"
+    kset.save(keys)
+    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 2.0, wave(1.0, 2.0, 1.5))
+    show = export_take(profile.path, keys, take, tmp_path / "sketch", "--loop", "0")
+
+    def stop(proc, sim, trace):
+        wait_for(trace, "cue starts")
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGUSR2)
+
+    run = run_player(player_linux, profile, show, tmp_path, stop)
+    assert run.code == 0, run.stderr
+    assert "STOP" in run.stderr
+    torque = {v["torque_enable"] for v in run.after.values()}
+    assert torque == ({0} if on_exit == "torque_off" else {1})
+    # After STOP no goal goes out: the last one on the wire is where the servos were told.
+    _, goals = run.goals()
+    assert [run.after[s.id]["goal_position"] for s in profile.servos] == list(goals[-1])
+
+
+@pytest.mark.parametrize("on_fault", ["hold", "torque_off"])
+def test_a_servo_fault_is_handled_as_the_profile_says(player_linux, tmp_path, on_fault):
+    profile = figure_profile(tmp_path, on_fault=on_fault)
+    kset = keyset(profile)
+    keys = tmp_path / "keys.json"
+    kset.save(keys)
+    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 2.0, wave(1.0, 2.0, 1.5))
+    show = export_take(profile.path, keys, take, tmp_path / "sketch", "--loop", "0")
+
+    def overheat(proc, sim, trace):
+        wait_for(trace, "cue starts")
+        sim.inject("overheating", 3)
+
+    run = run_player(player_linux, profile, show, tmp_path, overheat)
+    assert run.code == 2, run.stderr
+    assert "servo id 3 reported a hardware error (fault)" in run.stderr
+    # The player switched the faulty servo off itself (a SYNC WRITE of its torque alone).
+    torques = run.sync_writes(run.torque_address)
+    assert {3: 0} in [blocks for _, blocks in torques]
+    assert run.after[3]["torque_enable"] == 0
+    others = {v["torque_enable"] for i, v in run.after.items() if i != 3}
+    assert others == ({1} if on_fault == "hold" else {0})
+
+
+#: A model per protocol, and its zero (the middle of its range).
+MODELS = {"dynamixel1": ("MX-28", 2048), "feetech-sts": ("STS3215", 2048),
+          "feetech-scs": ("SCS0009", 512)}
+
+
+def protocol_figure(tmp_path: Path, protocol: str):
+    """The shipped figure on one bus of `protocol`: every servo of its model, each within
+    the model's speed."""
+    from driver.protocols import MODELS as ALL_MODELS
+
+    model, zero = MODELS[protocol]
+    text = figure_profile(tmp_path).path.read_text()
+    text = text.replace('protocol = "dynamixel2"', f'protocol = "{protocol}"')
+    text = re.sub(r'model = "[^"]+"', f'model = "{model}"', text)
+    text = re.sub(r"zero = \d+", f"zero = {zero}", text)
+    most = ALL_MODELS[model].no_load_speed_dps
+    text = re.sub(r"max_speed_dps = ([\d.]+)",
+                  lambda m: f"max_speed_dps = {min(float(m.group(1)), most):g}", text)
+    path = tmp_path / f"{protocol}.toml"
+    path.write_text(text)
+    return load_profile(path)
+
+
+@pytest.mark.parametrize("protocol", list(MODELS))
+def test_every_protocol_plays_plays_goals(player_linux, tmp_path, protocol):
+    profile = protocol_figure(tmp_path, protocol)
+    kset = keyset(profile)
+    keys = tmp_path / "keys.json"
+    kset.save(keys)
+    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 1.5, wave(2.0, 3.0, 1.0))
+    show = export_take(profile.path, keys, take, tmp_path / "sketch")
+    run = run_player(player_linux, profile, show, tmp_path)
+    assert run.code == 0, run.stderr
+    _, goals = run.goals()
+    expected = plays_ticks(profile, keys, take)
+    start = 1 + run.tick_of("cue starts")
+    assert np.abs(goals[start:start + len(expected)] - expected).max() <= 1
+    check_limits(profile, goals[1:])
+    assert run.stats["checksum_errors"] == 0 and run.stats["garbage_bytes"] == 0
+    # Its feedback reads were answered (a silent servo would have been a fault).
+    assert run.stats["packets_out"] >= len(goals) - 2
+    assert [run.after[s.id]["goal_position"] for s in profile.servos] == list(goals[-1])
+    assert all(v["torque_enable"] == 0 for v in run.after.values())
+
+
+def test_the_ram_estimate_covers_the_built_players_state(player_linux):
+    from driver.export import state_bytes
+
+    out = subprocess.run([str(player_linux), "--state-bytes"], capture_output=True, text=True,
+                         check=True).stdout
+    # The build keeps state for 32 servos (its default SK_MAX_SERVOS); a sketch for its show's.
+    assert state_bytes(32) >= int(out) > state_bytes(32) - 16
