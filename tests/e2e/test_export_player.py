@@ -132,11 +132,14 @@ class Run:
 
 
 def run_player(player: Path, profile, show_bin: Path, tmp_path: Path, during=None,
-               timeout_s: float = 60.0) -> Run:
-    """Run the player on a fresh simulator of `profile`; `during(proc, sim, trace)` acts
-    while it plays. The simulator's state after the run is `Run.after`."""
+               timeout_s: float = 60.0, before=None) -> Run:
+    """Run the player on a fresh simulator of `profile`; `before(sim)` acts before it
+    starts, `during(proc, sim, trace)` while it plays. The simulator's state after the
+    run is `Run.after`."""
     trace = tmp_path / "trace.txt"
     with start_sim(profile) as sim:
+        if before is not None:
+            before(sim)
         proc = subprocess.Popen([str(player), sim.port, str(show_bin), str(trace)],
                                 stderr=subprocess.PIPE, text=True)
         try:
@@ -195,10 +198,14 @@ def test_the_players_goals_are_plays_within_a_tick_on_time_and_limited(player_li
     assert "bytes per servo-second" in capsys.readouterr().out
     for name in CORE:  # the sketch's core is the one built and run here
         assert (show.parent / name).read_bytes() == (PLAYER_DIR / name).read_bytes()
-    run = run_player(player_linux, profile, show, tmp_path)
+    # The figure was left in another pose: the player starts from it (bumpless).
+    moved = {s.id: (s.tick_limits[0] + s.tick_limits[1]) // 2 for s in profile.servos}
+    run = run_player(player_linux, profile, show, tmp_path,
+                     before=lambda sim: [sim.move(i, v) for i, v in moved.items()])
     assert run.code == 0, run.stderr
     assert "the show is over" in run.stderr
     t, goals = run.goals()
+    assert np.abs(goals[0] - [moved[s.id] for s in profile.servos]).max() <= 2
     expected = plays_ticks(profile, keys, take)
     start = 1 + run.tick_of("cue starts")
     got = goals[start:start + len(expected)]
@@ -315,3 +322,139 @@ def test_the_ram_estimate_covers_the_built_players_state(player_linux):
                          check=True).stdout
     # The build keeps state for 32 servos (its default SK_MAX_SERVOS); a sketch for its show's.
     assert state_bytes(32) >= int(out) > state_bytes(32) - 16
+
+
+SHOW = """name = "window"
+rate_hz = 100
+
+[[figure]]
+name = "head"
+profile = "figure.toml"
+keys = ["keys.json"]
+
+[idle]
+takes = ["idle.jsonl"]
+
+[[cue]]
+name = "hello"
+takes = ["hello.jsonl"]
+
+[[cue]]
+name = "wave"
+takes = ["wave.jsonl"]
+wait = 0.5
+loop = 2
+
+[[cue]]
+name = "bye"
+takes = ["bye.jsonl"]
+loop = true
+"""
+
+
+def segments(run: Run) -> list[tuple[str, int, int, int]]:
+    """(kind, index, first tick, end tick) of every take played: from its "starts" event
+    (the tick its first pose goes out) to the next event that changes what plays."""
+    out = []
+    changes = [(k, e) for k, e in run.events if not e.startswith("GO ignored")]
+    for j, (k, e) in enumerate(changes):
+        m = re.match(r"(cue|idle) starts (\d+)", e)
+        if m:
+            end = next((k2 for k2, _ in changes[j + 1:] if k2 > k), None)
+            out.append((m.group(1), int(m.group(2)), k, end))
+    return out
+
+
+def test_a_three_cue_show_with_an_idle_loop_plays_plays_goals(player_linux, figure,
+                                                              tmp_path, capsys):
+    profile, kset, keys = figure
+    takes = {"idle": (1.0, wave(0.5, 0.7, 0.3)), "hello": (1.5, wave(2.0, 3.0, 1.0)),
+             "wave": (1.0, wave(3.0, 1.0, 2.0)), "bye": (1.0, wave(1.0, 2.5, 1.5))}
+    for name, (seconds, cursor) in takes.items():
+        write_take(tmp_path / f"{name}.jsonl", profile, keys, kset, seconds, cursor)
+    (tmp_path / "show.toml").write_text(SHOW)
+    assert main(["export", str(profile.path), str(tmp_path / "show.toml"), "-o",
+                 str(tmp_path / "window"), "--target", "esp32"]) == 0
+    said = capsys.readouterr().out
+    assert "3 cue(s), 4 take(s) with an idle loop" in said
+    ino = (tmp_path / "window" / "window.ino").read_text()
+    assert "esp32" in ino and "SK_SHOW_DATA" in ino
+    assert "#define SK_BUS Serial2" in (tmp_path / "window" / "sk_board.h").read_text()
+
+    def operate(proc, sim, trace):
+        wait_for(trace, "idle starts")
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGUSR1)  # GO: hello; wave follows by itself, 0.5 s after
+        wait_for(trace, "cue ends 1")
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGUSR1)  # GO: bye, looping until ...
+        wait_for(trace, "cue starts 2")
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGUSR1)  # ... this GO, which ends the show
+
+    run = run_player(player_linux, profile, tmp_path / "window" / "show.bin", tmp_path, operate)
+    assert run.code == 0, run.stderr
+    assert "the show is over" in run.stderr
+    _, goals = run.goals()
+    expected = [plays_ticks(profile, keys, tmp_path / f"{n}.jsonl")
+                for n in ("hello", "wave", "bye", "idle")]
+    played = segments(run)
+    kinds = [(kind, i) for kind, i, _, _ in played]
+    # Idle first, hello, idle while the 0.5 s pass, wave twice, idle until GO, bye looped.
+    assert kinds[:3] == [("idle", 3), ("cue", 0), ("idle", 3)]
+    assert kinds.count(("cue", 1)) == 2 and kinds.count(("cue", 2)) >= 2
+    whole = 0
+    for kind, i, first, end in played:
+        take = expected[i]
+        sent = goals[1 + first:1 + min(end, first + len(take))]
+        assert np.abs(sent - take[:len(sent)]).max() <= 1, (kind, i, first)
+        whole += kind == "cue" and len(sent) == len(take)
+    assert whole >= 4  # hello, wave twice, bye at least once: played through, tick for tick
+    check_limits(profile, goals[1:])
+    # The wait: wave starts 0.5 s (+ its ramp) after hello ends.
+    ended = run.tick_of("cue ends 0")
+    assert run.tick_of("cue called 1") - ended == 51
+    assert all(v["torque_enable"] == 0 for v in run.after.values())  # on_exit: torque_off
+
+
+def test_what_the_player_cannot_run_is_refused_with_the_reason(figure, tmp_path, capsys):
+    profile, kset, keys = figure
+    write_take(tmp_path / "hello.jsonl", profile, keys, kset, 120.0, wave(2.0, 3.0, 1.0))
+    # Too long for the Mega's 32 KB: refused, nothing written.
+    out = tmp_path / "mega"
+    assert main(["export", str(profile.path), str(keys), str(tmp_path / "hello.jsonl"), "-o",
+                 str(out), "--target", "arduino"]) != 0
+    err = capsys.readouterr().err
+    assert "the arduino cannot play it" in err and "Nothing was written" in err
+    assert not out.exists()
+    # A cue with a sound: the player has no sound output.
+    (tmp_path / "show.toml").write_text(SHOW.split("[idle]")[0] + '[[cue]]\nname = "hello"\n'
+                                        'takes = ["hello.jsonl"]\nsound = "hello.wav"\n')
+    (tmp_path / "hello.wav").write_bytes(b"")
+    assert main(["export", str(profile.path), str(tmp_path / "show.toml"), "-o",
+                 str(tmp_path / "s")]) != 0
+    err = capsys.readouterr().err
+    assert "cue 1 'hello', key 'sound': the player has no sound output" in err
+    # A profile that is not one of the show's figures.
+    other = tmp_path / "other.toml"
+    other.write_text(profile.path.read_text())
+    assert main(["export", str(other), str(tmp_path / "show.toml"), "-o",
+                 str(tmp_path / "s")]) != 0
+    assert "no figure of the show has the profile" in capsys.readouterr().err
+
+
+def test_the_arduino_build_is_checked_where_a_toolchain_is_installed(figure, tmp_path):
+    cli, pio = shutil.which("arduino-cli"), shutil.which("pio")
+    if cli is None and pio is None:
+        pytest.skip("neither arduino-cli nor PlatformIO is installed: the sketch's Arduino "
+                    "build is not checked here (nothing is downloaded at test time)")
+    profile, kset, keys = figure
+    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 1.0, wave(2.0, 3.0, 1.0))
+    sketch = export_take(profile.path, keys, take, tmp_path / "sketch").parent
+    if cli is not None:
+        cores = subprocess.run([cli, "core", "list"], capture_output=True, text=True).stdout
+        if "esp32:esp32" not in cores:
+            pytest.skip("arduino-cli has no esp32 core installed; not downloaded at test time")
+        subprocess.run([cli, "compile", "--fqbn", "esp32:esp32:esp32", str(sketch)], check=True)
+    else:
+        pytest.skip("PlatformIO would download the esp32 platform; not at test time")
