@@ -34,7 +34,7 @@ TARGETS = MappingProxyType({t.name: t for t in (
     # 4 MB flash with the "Huge APP (3MB No OTA/1MB SPIFFS)" partition scheme: 3 MB for the
     # app, of which the player and the ESP32 core take ~0.3 MB.
     Target("esp32", "ESP32 (4 MB flash); Tools > Partition Scheme: Huge APP (3MB No OTA)",
-           2_800_000, 320_000, 5_000_000, 32, "Serial2", "Serial2.setPins(16, 17)",
+           2_800_000, 320_000, 5_000_000, 32, "Serial2", "",  # its own pins: RX 16, TX 17
            dir_pin=4, go_pin=32, stop_pin=33, reply_slack_us=3000),
     # Raspberry Pi Pico: 2 MB flash (the core and player ~0.1 MB), UART0 on GP0/GP1.
     Target("rp2040", "Raspberry Pi Pico (RP2040, 2 MB flash), arduino-pico core",

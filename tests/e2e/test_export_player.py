@@ -458,3 +458,35 @@ def test_the_arduino_build_is_checked_where_a_toolchain_is_installed(figure, tmp
         subprocess.run([cli, "compile", "--fqbn", "esp32:esp32:esp32", str(sketch)], check=True)
     else:
         pytest.skip("PlatformIO would download the esp32 platform; not at test time")
+
+
+#: Enough of <Arduino.h> for the sketch's own glue (the .ino, the board file, the data) to
+#: compile on Linux: the shim, a log port, and each target's bus UART.
+ARDUINO_H = """#pragma once
+#include "arduino_shim.h"
+struct LogPort { void begin(unsigned long) {} void println(const char*) {} };
+struct PicoUart : HardwareSerial {
+  PicoUart() : HardwareSerial("") {}
+  void setTX(int) {}
+  void setRX(int) {}
+};
+extern LogPort Serial;
+extern HardwareSerial Serial2;
+extern PicoUart Serial1;
+"""
+
+
+@pytest.mark.parametrize("target", ["esp32", "rp2040", "arduino"])
+def test_each_targets_sketch_compiles_against_the_arduino_api(player_linux, figure, tmp_path,
+                                                             target):
+    profile, kset, keys = figure
+    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 0.5, wave(2.0, 3.0, 1.0))
+    sketch = export_take(profile.path, keys, take, tmp_path / "sketch", "--target",
+                         target).parent
+    (tmp_path / "api").mkdir()
+    (tmp_path / "api" / "Arduino.h").write_text(ARDUINO_H)
+    ino = sketch / "sketch.ino"
+    assert f"#define SK_MAX_SERVOS {len(profile.servos)}" in (sketch / "sk_board.h").read_text()
+    subprocess.run([shutil.which("g++"), "-std=c++11", "-fsyntax-only", "-Wall", "-Werror",
+                    "-DARDUINO=10819", f"-I{tmp_path / 'api'}", f"-I{PLAYER_DIR / 'linux'}",
+                    f"-I{sketch}", "-x", "c++", str(ino)], check=True)

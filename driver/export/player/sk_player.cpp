@@ -161,7 +161,8 @@ bool SkPlayer::start(HardwareSerial& bus) {
       mode_ = DONE;
       return false;
     }
-    uint32_t p = big_endian_ ? ((uint32_t)data[0] << 8 | data[1]) : (uint32_t)data[0] | (uint32_t)data[1] << 8;
+    uint32_t p = big_endian_ ? ((uint32_t)data[0] << 8 | data[1])
+                             : ((uint32_t)data[0] | (uint32_t)data[1] << 8);
     if (present_size_ == 4) p |= (uint32_t)data[2] << 16 | (uint32_t)data[3] << 24;
     if (p + s.tolerance < s.low || p > (uint32_t)s.high + s.tolerance) {
       snprintf(message_, sizeof message_, "servo id %u is at tick %lu, outside %u..%u",
@@ -336,9 +337,9 @@ int16_t SkPlayer::delta() {
     zeros_ = x + 1u;
     return 0;
   }
-  uint16_t wide = (uint16_t)nibble() << 8;
-  wide |= (uint16_t)nibble() << 4;
-  wide |= nibble();
+  uint16_t wide = (uint16_t)(nibble() << 8);
+  wide = (uint16_t)(wide | nibble() << 4);
+  wide = (uint16_t)(wide | nibble());
   return unzigzag(wide);
 }
 
@@ -350,7 +351,7 @@ void SkPlayer::send_goals() {
     int32_t want = s.data;
     if (want < s.low) want = s.low;
     if (want > s.high) want = s.high;
-    int32_t most = (s.step_q4 + 15) / 16 + 1;  // the clamp plus the rounding to whole ticks
+    int32_t most = ((int32_t)s.step_q4 + 15) / 16 + 1;  // the clamp, and rounding to ticks
     if (want > (int32_t)s.command + most) want = s.command + most;
     if (want < (int32_t)s.command - most) want = s.command - most;
     s.command = (uint16_t)want;

@@ -60,7 +60,8 @@ class SkPlayer {
   };
 
   uint8_t u8(uint32_t at) const { return SK_BYTE(show_ + at); }
-  uint16_t u16(uint32_t at) const { return u8(at) | (uint16_t)u8(at + 1) << 8; }
+  // Unsigned arithmetic throughout: an AVR's int is 16 bits.
+  uint16_t u16(uint32_t at) const { return (uint16_t)(u8(at) | (unsigned)u8(at + 1) << 8); }
   uint32_t u32(uint32_t at) const { return u16(at) | (uint32_t)u16(at + 2) << 16; }
 
   // Sequencing.
