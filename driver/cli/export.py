@@ -34,6 +34,7 @@ def register(sub) -> None:
 def _run(args) -> int:
     from pathlib import Path
 
+    from driver.cli.play import split_files
     from driver.export import export, state_bytes
     from driver.export.sketch import WRITTEN
     from driver.profile import load_profile
@@ -47,8 +48,16 @@ def _run(args) -> int:
     if out.is_dir() and any((out / n).exists() for n in WRITTEN) and not args.force:
         raise FileExistsError(f"{out} already holds a sketch; export to a new folder, or give "
                               "--force to replace it")
+    keys: list[str] = []
+    takes: list[str] = []
+    show: str | None = None
+    if len(args.files) == 1 and args.files[0].endswith(".toml"):
+        show = args.files[0]
+    else:
+        show, (keys, takes) = None, split_files(args.files)
     profile = load_profile(args.profile)
-    done = export(profile, args.files, out, args.target, rate_hz=args.rate, loops=args.loop)
+    done = export(profile, out, args.target, show_path=show, keys=keys, takes=takes,
+                  rate_hz=args.rate, loops=args.loop)
     image = done.image
     print(f"wrote {out}/: {len(image.cues)} cue(s), {len(image.takes)} take(s)"
           + (" with an idle loop" if image.idle is not None else "")

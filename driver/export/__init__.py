@@ -11,6 +11,7 @@ file, the show as a header and as a file. Format and player: docs/export.md.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -40,34 +41,35 @@ class Exported:
         return len(self.data) / self.servo_seconds if self.servo_seconds else 0.0
 
 
-def render_files(profile: Profile, files: list[str], *, rate_hz: float | None = None,
-           loops: int = 1) -> tuple[ShowImage, str]:
-    """(the image, its title) for ``SHOW.toml`` alone or ``KEYS... TAKE.jsonl...``."""
+def render_files(profile: Profile, show_path: str | None, keys: list[str], takes: list[str],
+                 *, rate_hz: float | None = None, loops: int = 1) -> tuple[ShowImage, str]:
+    """(the image, its title) for a show file, or else for ``KEYS... TAKE.jsonl...``."""
     from driver.export.render import show_image, take_image
 
-    if len(files) == 1 and files[0].endswith(".toml"):
+    if show_path is not None:
         from driver.show import load_show
 
-        show = load_show(files[0])
+        show = load_show(show_path)
         if rate_hz is not None:
-            raise ValueError(f"{files[0]}: a show plays at its own rate_hz ({show.rate_hz:g}); "
+            raise ValueError(f"{show_path}: a show plays at its own rate_hz ({show.rate_hz:g}); "
                              "drop --rate, or change rate_hz in the show file")
         return show_image(profile, show), show.name
-    from driver.cli.play import split_files
-
-    keys, takes = split_files(files)
     return take_image(profile, keys, takes, rate_hz, loops), Path(takes[0]).stem
 
 
-def export(profile: Profile, files: list[str], outdir: str | Path, target_name: str = "esp32",
-           *, rate_hz: float | None = None, loops: int = 1) -> Exported:
+def export(profile: Profile, outdir: str | Path, target_name: str = "esp32", *,
+           show_path: str | None = None, keys: Sequence[str] = (), takes: Sequence[str] = (),
+           rate_hz: float | None = None, loops: int = 1) -> Exported:
+    """Render a show (`show_path`) or a take (`keys`, `takes`, as `play`), refuse what the
+    target cannot run, and write the sketch into `outdir`."""
     from driver.errors import ExportRefused
     from driver.export.binary import encode
     from driver.export.sketch import write_sketch
     from driver.export.targets import get_target, refusals
 
     target = get_target(target_name)
-    image, title = render_files(profile, files, rate_hz=rate_hz, loops=loops)
+    image, title = render_files(profile, show_path, list(keys), list(takes), rate_hz=rate_hz,
+                                loops=loops)
     data = encode(image)
     ticks = sum(len(t.goal_ticks) for t in image.takes)
     seconds = ticks * image.period_us / 1e6
