@@ -187,7 +187,28 @@ def _image(profile: Profile, rate_hz: float, takes, cues, idle) -> ShowImage:
         stall_us=round(profile.safety.stall_timeout_s * 1e6), registers=registers(profile),
         policies=policies(profile), servos=servos, takes=takes, cues=cues, idle=idle)
     check_guard(image)
+    check_wire_time(profile, image)
     return image
+
+
+def check_wire_time(profile: Profile, image: ShowImage) -> None:
+    """Refuse a tick whose packets (the goals' SYNC WRITE, one servo's feedback READ and its
+    reply) take longer on the wire than 80 % of the period: the player would run late."""
+    from driver.bus.base import BITS_PER_BYTE
+    from driver.protocols import get_protocol
+
+    (bus,) = one_bus(profile)
+    r = image.registers
+    read = (14 + 11 + r.feedback_bytes) if r.framing == 2 else (8 + 6 + r.feedback_bytes)
+    wire_bytes = get_protocol(bus.protocol).sync_write_bytes(len(image.servos)) + read
+    wire_s = wire_bytes * BITS_PER_BYTE / image.baudrate
+    period_s = image.period_us / 1e6
+    if wire_s > 0.8 * period_s:
+        raise ExportRefused(
+            f"{profile.path}, bus {bus.name!r}: a tick's packets ({wire_bytes} bytes) take "
+            f"{wire_s * 1000:.2f} ms on the wire at {bus.baudrate:,} bps, more than 80 % of "
+            f"the {period_s * 1000:g} ms tick at {1 / period_s:g} Hz; raise the bus's baud "
+            "rate (configure the servos and the profile) or lower the rate")
 
 
 def check_guard(image: ShowImage) -> None:

@@ -427,6 +427,12 @@ def test_what_the_player_cannot_run_is_refused_with_the_reason(figure, tmp_path,
     err = capsys.readouterr().err
     assert "the arduino cannot play it" in err and "Nothing was written" in err
     assert not out.exists()
+    # At 57 600 bps a tick's packets for 9 servos outlast the 10 ms tick.
+    slow = tmp_path / "slow.toml"
+    slow.write_text(profile.path.read_text().replace("baudrate = 1000000", "baudrate = 57600"))
+    assert main(["export", str(slow), str(keys), str(tmp_path / "hello.jsonl"), "-o",
+                 str(tmp_path / "slow")]) != 0
+    assert "more than 80 % of the 10 ms tick" in capsys.readouterr().err
     # A cue with a sound: the player has no sound output.
     (tmp_path / "show.toml").write_text(SHOW.split("[idle]")[0] + '[[cue]]\nname = "hello"\n'
                                         'takes = ["hello.jsonl"]\nsound = "hello.wav"\n')
