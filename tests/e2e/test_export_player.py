@@ -213,11 +213,13 @@ def test_the_players_goals_are_plays_within_a_tick_on_time_and_limited(player_li
     assert np.abs(got - expected).max() <= 1
     # The start ramp from the present pose, and the take: limits and speed on every tick.
     check_limits(profile, goals[1:])
-    # Every tick on its time: the schedule is the first tick's plus k periods. (Without
-    # real-time scheduling a busy host wakes the player late now and then: the median then.)
-    late = np.abs(t[1:] - t[1] - np.arange(len(t) - 1) / RATE_HZ) * 1000
+    # Every tick on its time: a period after the one before. (Without real-time scheduling
+    # a busy host wakes the player late now and then: the median is held to it then.)
+    off = np.abs(np.diff(t[1:]) - 1 / RATE_HZ) * 1000
     share = 50 if "no real-time scheduling" in run.stderr else 95
-    assert np.percentile(late, share) < 1.0, f"late (ms): {np.percentile(late, [50, 95, 100])}"
+    assert np.percentile(off, share) < 1.0, f"off (ms): {np.percentile(off, [50, 95, 100])}"
+    # Never much sooner than a period after the tick before (a late tick never catches up).
+    assert np.diff(t[1:]).min() > 0.85 / RATE_HZ
     # The simulator got it all: no bad packet, the last goal, torque off at the end (on_exit).
     assert run.stats["checksum_errors"] == 0 and run.stats["garbage_bytes"] == 0
     assert [run.after[s.id]["goal_position"] for s in profile.servos] == list(goals[-1])

@@ -199,8 +199,11 @@ bool SkPlayer::step() {
     if (wait <= 0) break;
     if (wait > 300) delayMicroseconds(wait - 200);
   }
-  uint32_t late = micros() - next_us_;
-  next_us_ += period_us_;
+  uint32_t now = micros(), late = now - next_us_;
+  // On the schedule, but a tick later than a tenth of a period moves the schedule: catching
+  // up (the next step sooner than 0.9 periods after this one) would outrun the speed clamp
+  // in real time. A late tick slows the take down by its lateness instead.
+  next_us_ = late <= period_us_ / 10 ? next_us_ + period_us_ : now + period_us_;
   if (late > stall_us_) {
     say("tick late by us", (long)late);
     end(on_stall_, "stall: a tick was later than stall_timeout");
