@@ -32,6 +32,7 @@ def register(sub) -> None:
 
 
 def _run(args) -> int:
+    import sys
     from pathlib import Path
 
     from driver.cli.play import split_files
@@ -59,6 +60,8 @@ def _run(args) -> int:
     done = export(profile, out, args.target, show_path=show, keys=keys, takes=takes,
                   rate_hz=args.rate, loops=args.loop)
     image = done.image
+    for note in done.notes:
+        print(f"spatialkey export: {note}", file=sys.stderr)
     print(f"wrote {out}/: {len(image.cues)} cue(s), {len(image.takes)} take(s)"
           + (" with an idle loop" if image.idle is not None else "")
           + f", {len(image.servos)} servos at {1e6 / image.period_us:g} Hz, "

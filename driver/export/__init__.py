@@ -35,6 +35,7 @@ class Exported:
     written: tuple[Path, ...]
     seconds: float  # of takes (each once)
     servo_seconds: float
+    notes: tuple[str, ...] = ()  # what `play` would say of the recordings
 
     @property
     def bytes_per_servo_second(self) -> float:
@@ -42,8 +43,10 @@ class Exported:
 
 
 def render_files(profile: Profile, show_path: str | None, keys: list[str], takes: list[str],
-                 *, rate_hz: float | None = None, loops: int = 1) -> tuple[ShowImage, str]:
-    """(the image, its title) for a show file, or else for ``KEYS... TAKE.jsonl...``."""
+                 *, rate_hz: float | None = None, loops: int = 1,
+                 notes: list[str] | None = None) -> tuple[ShowImage, str]:
+    """(the image, its title) for a show file, or else for ``KEYS... TAKE.jsonl...``;
+    what `play` would say of the recordings goes to `notes`."""
     from driver.export.render import show_image, take_image
 
     if show_path is not None:
@@ -53,8 +56,8 @@ def render_files(profile: Profile, show_path: str | None, keys: list[str], takes
         if rate_hz is not None:
             raise ValueError(f"{show_path}: a show plays at its own rate_hz ({show.rate_hz:g}); "
                              "drop --rate, or change rate_hz in the show file")
-        return show_image(profile, show), show.name
-    return take_image(profile, keys, takes, rate_hz, loops), Path(takes[0]).stem
+        return show_image(profile, show, notes), show.name
+    return take_image(profile, keys, takes, rate_hz, loops, notes), Path(takes[0]).stem
 
 
 def export(profile: Profile, outdir: str | Path, target_name: str = "esp32", *,
@@ -68,8 +71,9 @@ def export(profile: Profile, outdir: str | Path, target_name: str = "esp32", *,
     from driver.export.targets import get_target, refusals
 
     target = get_target(target_name)
+    notes: list[str] = []
     image, title = render_files(profile, show_path, list(keys), list(takes), rate_hz=rate_hz,
-                                loops=loops)
+                                loops=loops, notes=notes)
     data = encode(image)
     ticks = sum(len(t.goal_ticks) for t in image.takes)
     seconds = ticks * image.period_us / 1e6
@@ -79,7 +83,8 @@ def export(profile: Profile, outdir: str | Path, target_name: str = "esp32", *,
         raise ExportRefused(f"{title}: the {target.name} cannot play it: " + "; ".join(why)
                             + ". Nothing was written")
     written = write_sketch(Path(outdir), image, data, target, title)
-    return Exported(image, data, tuple(written), seconds, seconds * len(image.servos))
+    return Exported(image, data, tuple(written), seconds, seconds * len(image.servos),
+                    tuple(dict.fromkeys(notes)))
 
 
 def state_bytes(n_servos: int) -> int:

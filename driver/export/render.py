@@ -96,11 +96,12 @@ def policies(profile: Profile) -> Policies:
 
 def render_take(profile: Profile, keys_paths: Sequence[str | Path],
                 recordings: Sequence[str | Path], rate_hz: float | None = None,
-                name: str = "") -> tuple[TakeEntry, float]:
+                name: str = "", notes: list[str] | None = None) -> tuple[TakeEntry, float]:
     """(the take, its rate): the command ticks `play PROFILE KEYS... RECORDINGS...` sends,
-    at `rate_hz` (default: the recording's own rate)."""
+    at `rate_hz` (default: the recording's own rate). What `play` would say of the
+    recordings (`recording_notes`) is added to `notes`."""
     from driver.live import make_tick_math
-    from driver.play import check_reach, recorded_cursors, servo_ticks
+    from driver.play import check_reach, recorded_cursors, recording_notes, servo_ticks
     from spatialkey import KeyframeSet
 
     keys = [str(k) for k in keys_paths]
@@ -111,21 +112,23 @@ def render_take(profile: Profile, keys_paths: Sequence[str | Path],
     if not rate:
         raise ExportRefused(f"{recordings[0]}: the recording ran as fast as the bus allowed "
                             "(no rate_hz); give --rate HZ for the player's fixed tick")
+    if notes is not None:
+        notes += recording_notes(profile, keys, sets, recorded)
     check_reach(rig, keys, recorded)
     _, ticks, _ = servo_ticks(profile, sets, recorded, 1.0, keys, rate_hz=rate)
     return TakeEntry(name or Path(recordings[0]).stem, ticks), float(rate)
 
 
 def take_image(profile: Profile, keys_paths, recordings, rate_hz: float | None = None,
-               loops: int = 1) -> ShowImage:
+               loops: int = 1, notes: list[str] | None = None) -> ShowImage:
     """A take alone: one cue, started at once (after the bumpless ramp), played `loops`
     times (0: until GO), then the show is over."""
-    take, rate = render_take(profile, keys_paths, recordings, rate_hz)
+    take, rate = render_take(profile, keys_paths, recordings, rate_hz, notes=notes)
     cue = CueEntry(take.name, 0, loops, wait_go=False, wait_ms=0)
     return _image(profile, rate, (take,), (cue,), None)
 
 
-def show_image(profile: Profile, show: Show) -> ShowImage:
+def show_image(profile: Profile, show: Show, notes: list[str] | None = None) -> ShowImage:
     """The show's cues and idle take for the figure whose profile is `profile`."""
     figure = figure_of(profile, show)
     refuse = _refuser(show)
@@ -145,14 +148,14 @@ def show_image(profile: Profile, show: Show) -> ShowImage:
         if not paths:
             refuse(cue.label, "takes", f"gives figure {figure.name!r} no take; the player "
                                        "plays a take in every cue")
-        take, _ = render_take(profile, keys, paths, show.rate_hz, name=cue.name)
+        take, _ = render_take(profile, keys, paths, show.rate_hz, name=cue.name, notes=notes)
         cues.append(CueEntry(cue.name, len(takes), cue.loops, wait_go=cue.wait_s is None,
                              wait_ms=round((cue.wait_s or 0.0) * 1000)))
         takes.append(take)
     idle = None
     if show.idle is not None and show.idle.of(figure.name):
         take, _ = render_take(profile, keys, show.idle.of(figure.name), show.rate_hz,
-                              name="idle")
+                              name="idle", notes=notes)
         idle = len(takes)
         takes.append(take)
     return _image(profile, show.rate_hz, tuple(takes), tuple(cues), idle)

@@ -424,6 +424,13 @@ def test_a_three_cue_show_with_an_idle_loop_plays_plays_goals(player_linux, figu
 def test_what_the_player_cannot_run_is_refused_with_the_reason(figure, tmp_path, capsys):
     profile, kset, keys = figure
     write_take(tmp_path / "hello.jsonl", profile, keys, kset, 120.0, wave(2.0, 3.0, 1.0))
+    # A take made on another profile: said as play says it (and exported).
+    other_take = tmp_path / "other.jsonl"
+    other_take.write_text((tmp_path / "hello.jsonl").read_text().replace(
+        '"profile":"dxl_figure"', '"profile":"another_figure"', 1))
+    assert main(["export", str(profile.path), str(keys), str(other_take), "-o",
+                 str(tmp_path / "other")]) == 0
+    assert "warning: " in capsys.readouterr().err
     # Too long for the Mega's 32 KB: refused, nothing written.
     out = tmp_path / "mega"
     assert main(["export", str(profile.path), str(keys), str(tmp_path / "hello.jsonl"), "-o",
