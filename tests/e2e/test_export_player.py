@@ -200,7 +200,15 @@ def test_the_players_goals_are_plays_within_a_tick_on_time_and_limited(player_li
         assert (show.parent / name).read_bytes() == (PLAYER_DIR / name).read_bytes()
     # The figure was left in another pose: the player starts from it (bumpless).
     moved = {s.id: (s.tick_limits[0] + s.tick_limits[1]) // 2 for s in profile.servos}
-    run = run_player(player_linux, profile, show, tmp_path,
+    seen: list[int] = []  # the simulator's goal register of servo 1, sampled as it plays
+
+    def sample(proc, sim, trace):
+        wait_for(trace, "cue starts")
+        for _ in range(10):
+            seen.append(sim.peek(1, "goal_position"))
+            time.sleep(0.1)
+
+    run = run_player(player_linux, profile, show, tmp_path, sample,
                      before=lambda sim: [sim.move(i, v) for i, v in moved.items()])
     assert run.code == 0, run.stderr
     assert "the show is over" in run.stderr
@@ -223,6 +231,7 @@ def test_the_players_goals_are_plays_within_a_tick_on_time_and_limited(player_li
     # The simulator got it all: no bad packet, the last goal, torque off at the end (on_exit).
     assert run.stats["checksum_errors"] == 0 and run.stats["garbage_bytes"] == 0
     assert [run.after[s.id]["goal_position"] for s in profile.servos] == list(goals[-1])
+    assert set(seen) <= set(goals[:, 0]) and len(set(seen)) > 3  # it took the goals as sent
     assert all(v["torque_enable"] == 0 for v in run.after.values())
 
 
