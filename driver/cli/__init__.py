@@ -38,7 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="spatialkey",
         description="Puppeteer a servo figure live with spatial keyframing.",
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    parser.add_argument("--version", action=_Version, nargs=0,
+                        help="show the program's version number and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
@@ -63,6 +64,14 @@ def build_parser() -> argparse.ArgumentParser:
 WORKFLOW = ("perform", "teach", "play", "show", "view", "demo", "devices", "scan", "setup",
             "calibrate", "import-lerobot", "profile", "configure", "keys", "pose", "import-seed",
             "reboot", "sim")
+
+
+class _Version(argparse.Action):
+    """--version, the version looked up only when asked for (importlib.metadata is a fair
+    share of --help's time)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.exit(message=f"{parser.prog} {_version()}\n")
 
 
 def _version() -> str:

@@ -26,19 +26,21 @@ _HIDDEN = ("headlines", "verdict")
 
 def section_titles() -> dict[str, str]:
     """{section name: title} of every bench section, read from the modules' source (not
-    imported: --help stays quick)."""
+    imported, and only the assignments parsed: --help stays quick)."""
     import ast
-    import contextlib
+    import re
     from pathlib import Path
 
+    # `NAME = ...` / `TITLE = ...` at the start of a line, up to the next top-level line.
+    assignment = re.compile(r"^(NAME|TITLE) = (.*?)(?=^\S)", re.M | re.S)
     titles = {}
     for path in sorted((Path(__file__).resolve().parents[1] / "bench").glob("[!_]*.py")):
         values = {}
-        for node in ast.parse(path.read_text(encoding="utf-8")).body:
-            if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(
-                    node.targets[0], ast.Name) and node.targets[0].id in ("NAME", "TITLE"):
-                with contextlib.suppress(ValueError):
-                    values[node.targets[0].id] = ast.literal_eval(node.value)
+        for key, text in assignment.findall(path.read_text(encoding="utf-8")):
+            try:
+                values[key] = ast.literal_eval(text.strip())
+            except (ValueError, SyntaxError):
+                continue
         if "NAME" in values:
             titles[values["NAME"]] = values.get("TITLE", "")
     return titles
