@@ -29,6 +29,10 @@ class InputError(RigError, ValueError):
     """An input device, descriptor, report or cursor script is unusable."""
 
 
+class HostsError(RigError, ValueError):
+    """A Zenoh config is unusable, or a session cannot open: names the file and what to do."""
+
+
 class BusError(RigError, OSError):
     """Communication with a bus or one servo on it failed."""
 

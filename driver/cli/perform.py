@@ -11,6 +11,7 @@ from pathlib import Path
 from driver import realtime, signals
 from driver.input import kinds
 from driver.stage import add_view_arguments
+from driver.zenoh.run import add_arguments as zenoh_arguments
 
 
 def register(sub) -> None:
@@ -48,6 +49,7 @@ def register(sub) -> None:
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
     realtime.add_argument(p)
     add_view_arguments(p)
+    zenoh_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -73,6 +75,7 @@ def _run(args) -> int:
     from driver.session import connected_rig, layer_name, open_input, recording_header
     from driver.stage import watch
     from driver.status import StatusView
+    from driver.zenoh.run import hosts_for, loop_sleep
     from spatialkey import KeyframeSet
     from spatialkey.performance import PerformanceWriter
 
@@ -90,6 +93,7 @@ def _run(args) -> int:
     for path in args.keys:
         names.append(layer_name(path, names))
     with contextlib.ExitStack() as stack:
+        hosts = hosts_for(stack, args, profile.name)  # before the inputs: --input zenoh
         # Inputs first: a missing device fails before a bus or simulator is started. Each
         # keeps its cursor in the box of the keys it drives (or the profile's [cursor] box).
         one = len(specs) == 1
@@ -98,6 +102,8 @@ def _run(args) -> int:
                                                   layers=names if one else [names[i]]))
                    for i, s in enumerate(specs)]
         sources = with_quit_key(stack, sources)
+        if hosts is not None:
+            sources = hosts.wrap(sources)
         profile, bus = stack.enter_context(connected_rig(profile, sim=args.sim, say=say))
         layers = []
         for i, (path, kset) in enumerate(zip(args.keys, sets, strict=True)):
@@ -121,9 +127,10 @@ def _run(args) -> int:
         observers.append(StatusPanel(StatusView(args.status), notes=notes,
                                      legend=legend(sources, args.duration, bool(args.takes))))
         observers += watch(args, profile, layers, rate_hz)
+        observers += hosts.observers() if hosts is not None else []
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=args.duration,
                         feedback_every=args.feedback_every, feedback_group=args.feedback_group,
-                        observers=observers, priority=args.priority,
+                        observers=observers, priority=args.priority, sleep=loop_sleep(hosts),
                         announce=lambda text: say(f"loop at {text}"))
         result = loop.run()
     with signals.holding():
