@@ -60,7 +60,7 @@ class ZenohPublisher(LoopObserver):
         self._run = run
         index = {n: i for i, n in enumerate(run.names)}
         self._joints = [(j.name, j.servos) for j in run.profile.joints]
-        self._arrays = run.profile.servo_arrays()
+        self._arrays = run.profile.servo_arrays
         self._perm = [index[n] for n in self._arrays.names]
         self._state = "running"
         self._status(run.tick, None)

@@ -3,7 +3,12 @@ own over loopback: what it warns about, what it publishes, the e-stops it takes.
 
 from __future__ import annotations
 
+import json
+import threading
+import time
+
 from tests.cli_run import run_cli
+from tests.driver.zenoh.loopback import config_file, free_port, session
 from tests.e2e.conftest import ROOT
 
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
@@ -21,4 +26,85 @@ def test_perform_warns_of_a_listener_off_loopback_without_tls_or_password(tmp_pa
     assert ("spatialkey perform: warning: Zenoh listens on tcp/192.0.2.1:7447 with neither "
             "TLS nor a user and password") in out.stderr
     assert f"spatialkey perform: error: {path}: cannot open a Zenoh session" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+class Heard:
+    """Every sample under spatialkey/** a peer of the test's own hears, decoded."""
+
+    def __init__(self, peer):
+        self.samples: list[tuple[str, dict]] = []
+        self.first_joints = threading.Event()
+        self._sub = peer.declare_subscriber("spatialkey/**", self._on)
+
+    def _on(self, sample) -> None:
+        key = str(sample.key_expr)
+        self.samples.append((key, json.loads(sample.payload.to_bytes())))
+        if key.endswith("/joints"):
+            self.first_joints.set()
+
+    def on(self, suffix: str) -> list[dict]:
+        return [p for k, p in self.samples if k == f"spatialkey/dxl_figure/{suffix}"]
+
+
+def test_perform_publishes_joints_status_and_events(tmp_path):
+    hub = free_port()
+    peer = session(hub)
+    try:
+        heard = Heard(peer)
+        path = config_file(tmp_path, "figure", None, (hub,))
+        out = run_cli("perform", FIGURE, KEYS, "--sim", "--input", "figure8", "--duration",
+                      "1.5", "--rate", "100", "--status", "off", "--zenoh", path)
+        time.sleep(0.3)  # the last samples on their way
+    finally:
+        peer.close()
+    assert out.returncode == 0, out.stderr
+    assert "warning" not in out.stderr
+    joints, status, events = heard.on("joints"), heard.on("status"), heard.on("events")
+    assert len(joints) > 50  # ~150 ticks; a busy machine may drop a few
+    last = joints[-1]
+    assert set(last["joints"]) >= {"neck", "jaw"} and len(last["cursors"]) == 1
+    assert all(len(v) in (1, 2, 3) for v in last["joints"].values())
+    assert len(last["goal"]) == 9 and all(":" in k for k in last["goal"])
+    assert any(j["present"] for j in joints)
+    cursors = [j["cursors"][0] for j in joints]
+    assert max(c[0] for c in cursors) - min(c[0] for c in cursors) > 0.1  # it moved
+    assert status[0]["state"] == "running" and status[-1]["state"] == "stopped"
+    assert status[-1]["stop"] == "exit" and status[-1]["inputs"] == ["figure8"]
+    assert events[-1]["event"] == "stop" and events[-1]["stop"] == "exit"
+
+
+def test_perform_publishes_the_joints_at_a_set_lower_rate(tmp_path):
+    hub = free_port()
+    peer = session(hub)
+    try:
+        heard = Heard(peer)
+        path = config_file(tmp_path, "figure", None, (hub,))
+        out = run_cli("perform", FIGURE, KEYS, "--sim", "--input", "figure8", "--duration",
+                      "1.5", "--rate", "100", "--status", "off", "--zenoh", path,
+                      "--zenoh-rate", "10")
+        time.sleep(0.3)
+    finally:
+        peer.close()
+    assert out.returncode == 0, out.stderr
+    assert 5 <= len(heard.on("joints")) <= 17
+
+
+def test_an_estop_from_any_host_stops_a_run_whatever_its_input(tmp_path):
+    hub = free_port()
+    peer = session(hub)
+    try:
+        heard = Heard(peer)
+
+        def stop_when_running():
+            if heard.first_joints.wait(120):
+                peer.put("spatialkey/estop", b"{}")
+        threading.Thread(target=stop_when_running, daemon=True).start()
+        path = config_file(tmp_path, "figure", None, (hub,))
+        out = run_cli("perform", FIGURE, KEYS, "--sim", "--input", "figure8", "--status",
+                      "off", "--zenoh", path, "--duration", "60")
+    finally:
+        peer.close()
+    assert out.returncode == 1, out.stderr
+    assert "estop: e-stop pressed on Zenoh spatialkey/estop" in out.stderr
     assert "Traceback" not in out.stderr
