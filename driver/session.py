@@ -11,6 +11,7 @@ import contextlib
 import time
 import warnings
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -109,8 +110,8 @@ def input_config(profile: Profile, key_sets: Sequence = (), box: str = "profile"
     """The profile's [input] settings, with the cursor box of `cursor_box`."""
     from driver.input.config import parse_input_config
 
-    return parse_input_config(profile.input, profile.path).with_box(
-        cursor_box(profile, key_sets, box))
+    config = parse_input_config(profile.input, profile.path)
+    return replace(config, figure=profile.name).with_box(cursor_box(profile, key_sets, box))
 
 
 def open_input(spec: str | None, profile: Profile, clock=time.monotonic, key_sets: Sequence = (),

@@ -9,9 +9,9 @@ import sys
 from pathlib import Path
 
 from driver import realtime, signals
+from driver.hosts.run import add_arguments as zenoh_arguments
 from driver.input import kinds
 from driver.stage import add_view_arguments
-from driver.zenoh.run import add_arguments as zenoh_arguments
 
 
 def register(sub) -> None:
@@ -68,6 +68,7 @@ def parse_rate(text: str) -> float | None:
 def _run(args) -> int:
     say = phases("perform", args.status != "off")
     say("loading the profile and keys")
+    from driver.hosts.run import hosts_for, loop_sleep
     from driver.live import Layer, LiveLoop, check_timing, make_tick_math
     from driver.panel import StatusPanel
     from driver.profile import load_profile
@@ -75,7 +76,6 @@ def _run(args) -> int:
     from driver.session import connected_rig, layer_name, open_input, recording_header
     from driver.stage import watch
     from driver.status import StatusView
-    from driver.zenoh.run import hosts_for, loop_sleep
     from spatialkey import KeyframeSet
     from spatialkey.performance import PerformanceWriter
 

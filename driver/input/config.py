@@ -116,6 +116,9 @@ DEFAULTS: Mapping[str, DeviceDefaults] = MappingProxyType({
     # a remote control sends where the cursor goes; it slews there at most this fast
     "osc": DeviceDefaults("rate", 0.0, 0.0, 2.0, 1.0, MappingProxyType(
         {a: ((a,), False) for a in CURSOR_AXES}), MappingProxyType({})),
+    # a performer's host sends its cursor, already shaped there; a silent one goes stale
+    "zenoh": DeviceDefaults("rate", 0.0, 0.0, 4.0, 1.0, MappingProxyType(
+        {a: ((a,), False) for a in CURSOR_AXES}), MappingProxyType({}), stale_after_s=0.5),
 })
 
 
@@ -151,6 +154,9 @@ class InputConfig:
     # The layers (KEYS files' stems) the input drives, the run's first of them first; a
     # source that is addressed by layer (osc) needs them. Empty: not told.
     layers: tuple[str, ...] = ()
+    # The figure (the profile's name) the input drives: a source addressed by figure
+    # (zenoh) needs it. Empty: not told.
+    figure: str = ""
 
     def with_layers(self, names: Iterable[str]) -> InputConfig:
         """A copy for an input that drives the layers `names`."""

@@ -18,11 +18,12 @@ from driver.zenoh import wire
 
 
 class EstopWatch:
-    """Subscribed to the e-stops of `figure` on `session` until `close`."""
+    """Subscribed to the e-stops of `figure` (None: the one for every figure) on `session`
+    until `close`."""
 
-    def __init__(self, session, figure: str):
+    def __init__(self, session, figure: str | None):
         self.event = threading.Event()
-        self.keys = (wire.ALL_ESTOP, wire.key(figure, wire.ESTOP))
+        self.keys = (wire.ALL_ESTOP, *([wire.key(figure, wire.ESTOP)] if figure else ()))
         self.origin = ""  # the key the first e-stop came on
         self._subs = [session.declare_subscriber(k, self._on_sample) for k in self.keys]
 

@@ -124,6 +124,7 @@ class Host:
         self.session, self.path, self.config = session, path, config
         self.users = 1
         self.zid = str(session.info.zid())
+        self.claimed: set[str] = set()  # keys an input of this process listens on
 
     @property
     def where(self) -> str:

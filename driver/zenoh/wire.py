@@ -37,7 +37,7 @@ BAD_KINDS = {
 
 class BadSample(ValueError):
     def __init__(self, kind: str, detail: str):
-        self.kind = kind
+        self.kind, self.detail = kind, detail
         super().__init__(f"{BAD_KINDS[kind]} ({detail})")
 
 

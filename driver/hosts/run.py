@@ -51,7 +51,7 @@ class RunHosts:
         return self.estops.sleep
 
     def observers(self) -> list:
-        from driver.zenoh.publisher import ZenohPublisher
+        from driver.hosts.publisher import ZenohPublisher
 
         pub = ZenohPublisher(self.host, self.figure, joints_hz=self.joints_hz)
         self._observers.append(pub)
