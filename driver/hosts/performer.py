@@ -42,7 +42,7 @@ def publish(source, host, figure: str, *, layer: str | None = None, rate_hz: flo
     estop_key = wire.ALL_ESTOP if estop_all else wire.key(figure, wire.ESTOP)
     cursor_pub = session.declare_publisher(cursor_key, congestion_control=drop, express=True)
     # Actions and e-stops are few and must arrive: reliable, blocking if the link is full.
-    action_pubs: dict[str, object] = {}
+    action_pubs: dict[str, zenoh.Publisher] = {}
     token = session.liveliness().declare_token(wire.key(figure, wire.INPUTS, host.zid))
     period_s = 1.0 / rate_hz
     samples = actions = estops = 0

@@ -6,9 +6,10 @@ Without KEY the figure's own keys (`driver.zenoh.wire`): ``spatialkey/<figure>/c
 cursor samples on that key expression only. The e-stops ``spatialkey/estop`` and
 ``spatialkey/<figure>/estop`` are always this input's ``estop``.
 
-Zenoh's callback thread parses each sample and leaves the newest cursor in a slot (one
-reference, swapped whole: the loop's poll never takes a lock or waits); actions queue,
-at most `MAX_ACTIONS`. The cursor slews to the newest target at most
+Each cursor key's samples go to a Zenoh ring channel of one (Zenoh's own thread keeps the
+newest there, in Rust: no Python runs and no GIL is taken per sample), which the poll
+empties without waiting (`try_recv`, well under a microsecond) and parses; actions and
+the keys of no layer queue in channels of `MAX_ACTIONS`, newest kept. The cursor slews to the newest target at most
 ``speed_box_per_s`` (4 box widths a second unless ``[input.zenoh]`` says), clamped to the
 box. No sample for ``stale_after_s`` (``[input]``, default 0.5 s) leaves the cursor where
 it is, said once; ``[input.zenoh] on_stale = "fault"`` ends the run instead. A
@@ -96,13 +97,12 @@ class ZenohSource(InputSource):
         self.first: dict[str, str] = {}
         self._reported: set[str] = set()
         self.target = self.state.cursor
-        self._slot: tuple[int, tuple[float, float, float]] | None = None  # (seq, cursor)
-        self._seen = 0
-        self._actions: collections.deque[str] = collections.deque(maxlen=MAX_ACTIONS)
         self._lost: collections.deque[str] = collections.deque(maxlen=16)
         self._sample_s: float | None = None  # when the newest sample was polled
         self._stale = False
         self._subs: list = []
+        self._cursors: list = []  # ring channels of one: the newest sample of each key
+        self._queues: list = []  # (FIFO channel, what its samples are): actions, others
         self.host = host or hosts.open_host()
         try:
             self._open(wire, figure, key, tuple(layers))
@@ -112,14 +112,16 @@ class ZenohSource(InputSource):
             raise
 
     def _open(self, wire, figure: str, key: str, layers: tuple[str, ...]) -> None:
+        import zenoh
+
         from driver.input.mapping import ACTIONS
 
         session = self.host.session
         self._wire, self._actions_known = wire, frozenset(ACTIONS)
+        newest = zenoh.handlers.RingChannel
         if key:
             self.keys: tuple[str, ...] = (key,)
-            self._routes: dict[str, str] = {}
-            self._subs.append(session.declare_subscriber(key, self._on_cursor))
+            self._cursors.append(session.declare_subscriber(key, newest(1)))
         else:
             base = wire.key(figure)
             claimed = self.host.claimed
@@ -131,19 +133,18 @@ class ZenohSource(InputSource):
             claimed.update(own)
             self.keys = tuple(own)
             self._base, self._first = base, first
-            subs = [(k, self._on_cursor) for k in own]
+            self._cursors += [session.declare_subscriber(k, newest(1)) for k in own]
             if first:  # the actions, and the keys of no layer, counted
-                subs += [(f"{base}/action/*", self._on_action),
-                         (f"{base}/*/cursor", self._on_other)]
-            for k, callback in subs:
-                self._subs.append(session.declare_subscriber(k, callback))
-            if first:
+                self._queues += [
+                    (session.declare_subscriber(f"{base}/action/*", newest(MAX_ACTIONS)),
+                     self._action),
+                    (session.declare_subscriber(f"{base}/*/cursor", newest(MAX_ACTIONS)),
+                     self._other)]
                 self._subs.append(session.liveliness().declare_subscriber(
                     f"{base}/{wire.INPUTS}/*", self._on_liveliness, history=True))
+        self._subs += self._cursors + [q for q, _ in self._queues]
         self.description = f"Zenoh {self.keys[0]}" + (
             f" (+{len(self.keys) - 1})" if len(self.keys) > 1 else "")
-
-    # -- Zenoh's thread ----------------------------------------------------------------
 
     def _bad(self, kind: str, detail: str) -> None:
         text = f"{self._wire.BAD_KINDS[kind]} ({detail})"
@@ -152,46 +153,57 @@ class ZenohSource(InputSource):
         self.stats["last_error"] = text
         self.first.setdefault(kind, text)
 
-    def _on_cursor(self, sample) -> None:
-        try:
-            cursor = self._wire.cursor_of(sample.payload.to_bytes())
-        except self._wire.BadSample as exc:
-            return self._bad(exc.kind, f"{exc.detail} on {sample.key_expr}")
-        self.stats["samples"] += 1
-        self.stats["reports"] += 1
-        seq = self._slot[0] + 1 if self._slot is not None else 1
-        self._slot = (seq, cursor)  # one reference swapped whole: the loop takes the newest
-        return None
-
-    def _on_action(self, sample) -> None:
+    def _action(self, sample, actions: list[str]) -> None:
         name = str(sample.key_expr).rpartition("/")[2]
         if name not in self._actions_known:
             return self._bad("action", f"{name!r} on {sample.key_expr}")
         self.stats["reports"] += 1
-        self._actions.append(name)
+        actions.append(name)
         return None
 
-    def _on_other(self, sample) -> None:
+    def _other(self, sample, actions: list[str]) -> None:
         key = str(sample.key_expr)
         if key not in self.host.claimed:
             self._bad("unknown", f"{key}: no layer of this run is called "
                                  f"{key.split('/')[-2]!r}")
 
-    def _on_liveliness(self, sample) -> None:
+    def _on_liveliness(self, sample) -> None:  # Zenoh's thread: rare, a host's coming or going
         import zenoh
 
         if sample.kind == zenoh.SampleKind.DELETE:
             self.stats["lost"] += 1
             self._lost.append(str(sample.key_expr).rpartition("/")[2])
 
+    def _newest(self) -> tuple[float, float, float] | None:
+        """The newest good cursor sample since the last poll, if any (each key's channel
+        holds its newest only; a bad one is counted and moves nothing)."""
+        got = None
+        for sub in self._cursors:
+            sample = sub.try_recv()
+            if sample is None:
+                continue
+            try:
+                got = self._wire.cursor_of(sample.payload.to_bytes())
+            except self._wire.BadSample as exc:
+                self._bad(exc.kind, f"{exc.detail} on {sample.key_expr}")
+                continue
+            self.stats["samples"] += 1
+            self.stats["reports"] += 1
+        return got
+
     # -- the loop's side ---------------------------------------------------------------
 
     def poll(self, now_s: float) -> InputState:
         if self.host is None:
             raise InputError(f"{self.description}: polled after close()")
-        actions: tuple[str, ...] = ()
-        while self._actions:
-            actions = (*actions, self._actions.popleft())
+        taken: list[str] = []
+        for queue, handle in self._queues:
+            for _ in range(MAX_ACTIONS):
+                sample = queue.try_recv()
+                if sample is None:
+                    break
+                handle(sample, taken)
+        actions = tuple(taken)
         if self.estops.pressed:
             actions = (*actions, "estop")
         if len(self.first) > len(self._reported):
@@ -200,10 +212,10 @@ class ZenohSource(InputSource):
             zid = self._lost.popleft()
             self.say(f"{self.description}: the input host {zid[:8]} went away (its session "
                      "closed or its link dropped); the cursor stays where it was")
-        slot, goal = self._slot, self.target
-        if slot is not None and slot[0] != self._seen:
-            self._seen, self._sample_s = slot[0], now_s
-            goal = mapping.clamp(np.array(slot[1]), self.settings)
+        cursor, goal = self._newest(), self.target
+        if cursor is not None:
+            self._sample_s = now_s
+            goal = mapping.clamp(np.array(cursor), self.settings)
             if self._stale:
                 self._stale = False
                 self.say(f"{self.description}: samples again")

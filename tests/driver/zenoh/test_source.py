@@ -44,13 +44,32 @@ def zenoh_source(spec="zenoh", said=None, layers=("body",), figure="fig", **conf
     return src
 
 
-def until(what, timeout_s: float = 20.0, send=None):
+def until(what, timeout_s: float = 20.0, send=None, src=None):
+    """Until `what()`, sending (`send()`) every 20 ms; polling `src` meanwhile, 0.1 ms
+    apart in its time (the poll takes what came)."""
     end = time.monotonic() + timeout_s
-    while not what():
-        assert time.monotonic() < end, "timed out"
+    while True:
+        if src is not None:
+            src.now_s += 1e-4
+            src.last = src.poll(src.now_s)
+        if what():
+            return
+        assert time.monotonic() < end, f"timed out; {src.stats if src is not None else ''}"
         if send is not None:
             send()
         time.sleep(0.02)
+
+
+def taken(src, key: str, n: int, send=None):
+    """Until the source's poll has counted `n` of `key` (sending with `send()`)."""
+    until(lambda: src.stats[key] >= n, send=send, src=src)
+
+
+def ready(src, peer, at=(0.0, 0.0, 0.5)):
+    """A cursor sample sent until the source took it: the peer knows of its subscriptions
+    (a put before that goes nowhere)."""
+    taken(src, "samples", src.stats["samples"] + 1,
+          send=lambda: peer.put("spatialkey/fig/cursor", cursor(*at)))
 
 
 def settle(src, polls: int = 200, dt_s: float = 0.01):
@@ -67,15 +86,17 @@ def cursor(x, y, z) -> bytes:
 
 def test_a_peer_s_cursor_moves_it_and_the_newest_sample_wins(peer):
     with zenoh_source() as src:
-        until(lambda: src.stats["samples"] >= 1,
+        taken(src, "samples", 1,
               send=lambda: peer.put("spatialkey/fig/cursor", cursor(0.1, 0.1, 0.1)))
         for x in (0.2, -0.4, 0.5):
             peer.put("spatialkey/fig/cursor", cursor(x, 1.5, 0.75))
-        until(lambda: src.stats["samples"] >= 4)
+        time.sleep(0.5)  # all three there before the next poll: it takes the newest only
+        got = src.stats["samples"]
         state = settle(src)
+        assert src.stats["samples"] == got + 1
         np.testing.assert_allclose(state.cursor, [0.5, 1.5, 0.75])
         peer.put("spatialkey/fig/cursor", cursor(9.0, -9.0, 9.0))  # clamped to the box
-        until(lambda: src.stats["samples"] >= 5)
+        taken(src, "samples", got + 2)
         np.testing.assert_allclose(settle(src, 400).cursor, [1.0, -2.0, 1.0])
         assert src.said == []
 
@@ -84,9 +105,9 @@ def test_layers_have_their_own_keys_and_the_first_has_the_plain_one(peer):
     with zenoh_source(layers=("body",)) as body, zenoh_source(layers=("jaw",)) as jaw:
         assert body.keys == ("spatialkey/fig/cursor", "spatialkey/fig/body/cursor")
         assert jaw.keys == ("spatialkey/fig/jaw/cursor",)
-        until(lambda: jaw.stats["samples"] >= 1,
+        taken(jaw, "samples", 1,
               send=lambda: peer.put("spatialkey/fig/jaw/cursor", cursor(0.5, 0.0, 0.5)))
-        until(lambda: body.stats["unknown"] >= 1,
+        taken(body, "unknown", 1,
               send=lambda: peer.put("spatialkey/fig/arm/cursor", cursor(0.5, 0.0, 0.5)))
         np.testing.assert_allclose(settle(jaw).cursor, [0.5, 0.0, 0.5])
         np.testing.assert_allclose(settle(body).cursor, [0.0, 0.0, 0.5])  # unmoved
@@ -99,31 +120,36 @@ def test_bad_samples_are_counted_said_once_and_move_nothing(peer):
     bad = [b"not json", b"[1, 2, 3]", json.dumps({"cursor": [1, 2]}).encode(),
            b'{"cursor": [NaN, 0, 0]}', json.dumps({"cursor": ["a", 0, 0]}).encode()]
     with zenoh_source() as src:
+        ready(src, peer)
         for _ in range(3):
-            for data in bad:
+            for data in bad:  # one at a time: the poll takes a key's newest only
+                n = src.stats["skipped"]
                 peer.put("spatialkey/fig/cursor", data)
+                taken(src, "skipped", n + 1)
+            n = src.stats["skipped"]
             peer.put("spatialkey/fig/action/fly", b"{}")
-        until(lambda: src.stats["skipped"] >= 18)
+            taken(src, "skipped", n + 1)
         state = settle(src)
         np.testing.assert_allclose(state.cursor, [0.0, 0.0, 0.5])
-        assert state.actions == ()
+        assert state.actions == () and src.last.actions == ()
         assert (src.stats["malformed"], src.stats["type"], src.stats["nonfinite"],
                 src.stats["action"]) == (6, 6, 3, 3)
         assert len(src.said) == 4 and all("more are counted, not shown" in s for s in src.said)
         assert any("an action spatialkey does not have ('fly'" in s for s in src.said)
-    assert src.said[-1].endswith("0 sample(s) taken, 18 dropped (6 malformed, 6 type, "
-                                 "3 nonfinite, 3 action)")
+    assert src.said[-1].endswith(f"{src.stats['samples']} sample(s) taken, 18 dropped "
+                                 "(6 malformed, 6 type, 3 nonfinite, 3 action)")
 
 
 def test_actions_and_estops_reach_the_poll(peer):
     with zenoh_source() as src:
-        until(lambda: src.stats["reports"] >= 1,
-              send=lambda: peer.put("spatialkey/fig/action/set_key", b"{}"))
-        assert "set_key" in src.poll(0.01).actions
-        assert src.poll(0.02).actions == ()  # once
+        ready(src, peer)
+        peer.put("spatialkey/fig/action/set_key", b"{}")
+        taken(src, "reports", src.stats["samples"] + 1)
+        assert src.last.actions == ("set_key",)
+        assert src.poll(1.0).actions == ()  # once
         peer.put("spatialkey/estop", b"")
         until(lambda: src.estops.pressed)
-        assert "estop" in src.poll(0.03).actions
+        assert "estop" in src.poll(1.1).actions
     with zenoh_source() as src:
         until(lambda: src.estops.pressed,
               send=lambda: peer.put("spatialkey/fig/estop", b"anything"))
@@ -132,9 +158,7 @@ def test_actions_and_estops_reach_the_poll(peer):
 
 def test_a_silent_input_leaves_the_cursor_where_it_was(peer):
     with zenoh_source(stale_after_s=0.5, tables={"zenoh": {"speed_box_per_s": 0.5}}) as src:
-        until(lambda: src.stats["samples"] >= 1,
-              send=lambda: peer.put("spatialkey/fig/cursor", cursor(1.0, 2.0, 1.0)))
-        src.poll(0.0)
+        ready(src, peer, (1.0, 2.0, 1.0))
         moving = settle(src, 10).cursor.copy()  # 0.1 s: on its way, not there
         assert 0.0 < moving[0] < 1.0
         settle(src, 50)  # silent for 0.6 s: stale, held where it was then
@@ -143,17 +167,15 @@ def test_a_silent_input_leaves_the_cursor_where_it_was(peer):
         np.testing.assert_allclose(settle(src, 100).cursor, held)
         assert src.said == ["Zenoh spatialkey/fig/cursor (+1): no sample for 0.5 s; the "
                             "cursor stays where it was"]
-        got = src.stats["samples"]
         peer.put("spatialkey/fig/cursor", cursor(-1.0, 0.0, 0.5))
-        until(lambda: src.stats["samples"] > got)
+        taken(src, "samples", src.stats["samples"] + 1)
         assert settle(src, 40).cursor[0] < held[0] - 0.3  # on its way again
         assert src.said[-1].endswith("samples again")
 
 
 def test_on_stale_fault_stops_the_run(peer):
     with zenoh_source(stale_after_s=0.2, tables={"zenoh": {"on_stale": "fault"}}) as src:
-        until(lambda: src.stats["samples"] >= 1,
-              send=lambda: peer.put("spatialkey/fig/cursor", cursor(0.5, 0.0, 0.5)))
+        ready(src, peer)
         with pytest.raises(InputError, match=r"no sample for 0.2 s .*on_stale = \"fault\""):
             settle(src, 40)
     with pytest.raises(ProfileError, match=r"input\.zenoh\.on_stale"):
@@ -168,7 +190,7 @@ def test_an_input_host_that_goes_away_is_said_by_name(peer, tmp_path):
         time.sleep(0.3)
         token.undeclare()
         until(lambda: src.stats["lost"] >= 1)
-        src.poll(0.01)
+        src.poll(src.now_s + 0.01)
         assert src.said == ["Zenoh spatialkey/fig/cursor (+1): the input host performe went "
                             "away (its session closed or its link dropped); the cursor stays "
                             "where it was"]
@@ -177,8 +199,7 @@ def test_an_input_host_that_goes_away_is_said_by_name(peer, tmp_path):
 def test_a_key_of_its_own_and_no_figure(peer):
     with zenoh_source("zenoh:studio/puck", figure="") as src:
         assert src.keys == ("studio/puck",)
-        until(lambda: src.stats["samples"] >= 1,
-              send=lambda: peer.put("studio/puck", cursor(-0.5, 0.5, 0.5)))
+        taken(src, "samples", 1, send=lambda: peer.put("studio/puck", cursor(-0.5, 0.5, 0.5)))
         np.testing.assert_allclose(settle(src).cursor, [-0.5, 0.5, 0.5])
     with pytest.raises(InputError, match="give the key to listen on"):
         zenoh_source(figure="")

@@ -1,0 +1,347 @@
+"""Figures on several hosts over Zenoh: a remote cursor sample → the first byte of the
+SYNC_WRITE computed from it, beside a HID report's (`driver.bench.loop`) in the same run;
+an e-stop put by another process → the last servo's torque-off command on the wire; and
+the loop's rate with 1000 cursor samples a second arriving.
+
+The rig is `driver.bench.loop`'s: six XL430 on a simulated 1 Mbps bus (the wiretapped
+simulator logs each request's wire start), a feedback read every 4th tick. The other
+host is another process on this machine (plain ``zenoh``, none of spatialkey's code),
+on loopback only: the bench's session listens on a free tcp/127.0.0.1 port, the client
+connects to it, multicast scouting off. The client stamps each put with
+``time.monotonic`` just before it, the clock the simulator's wire log and the loop keep.
+
+Cursor latency runs at ``--rate max`` with the source's speed limit lifted, each sample
+a cursor far from the last, so the tick whose poll took it writes goals computed from it
+(as `driver.bench.osc`). The e-stop runs at 100 Hz, perform's default, where the loop
+sleeps most of each period: the e-stop cuts that sleep short (`driver.zenoh.estop`); the
+same trials with a plain sleep, waiting out the tick, are the baseline. The profile's
+``on_fault`` is torque_off here, so the stop sends a torque-off write to each servo.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
+
+NAME = "hosts"
+TITLE = ("Zenoh: remote cursor → SYNC_WRITE on the wire, beside HID; e-stop → torque off; "
+         "1000 samples a second")
+
+LATENCY_EVERY_S = 0.0137  # as the HID reports of driver.bench.loop: unrelated to any tick
+SUSTAINED_EVERY_S = 0.001
+ESTOP_RATE_HZ = 100.0
+INST_WRITE = 0x03
+FIGURE = "bench"
+
+#: The cursor client: after a start delay, puts a far cursor every PERIOD for SPAN
+#: seconds, then prints the monotonic time of each put as JSON.
+_CURSOR_CLIENT = """
+import json, sys, time, zenoh
+config, key, delay_s, period_s, span_s = sys.argv[1], sys.argv[2], *map(float, sys.argv[3:6])
+session = zenoh.open(zenoh.Config.from_file(config))
+pub = session.declare_publisher(key, express=True)
+time.sleep(delay_s)
+sent, start = [], time.monotonic()
+for k in range(int(span_s / period_s)):
+    due = start + k * period_s
+    while (left := due - time.monotonic()) > 0:
+        if left > 0.0005:
+            time.sleep(0.0002)
+    v = 0.8 if k % 2 else -0.8
+    sent.append(time.monotonic())
+    pub.put(json.dumps({"cursor": [v, -v, v / 2]}))
+print(json.dumps(sent), flush=True)
+session.close()
+"""
+#: The e-stop client: for each line "DELAY" on stdin, waits DELAY seconds, puts an
+#: e-stop on spatialkey/estop and prints the monotonic time just before the put.
+_ESTOP_CLIENT = """
+import sys, time, zenoh
+session = zenoh.open(zenoh.Config.from_file(sys.argv[1]))
+print("ready", flush=True)
+for line in sys.stdin:
+    time.sleep(float(line))
+    at = time.monotonic()
+    session.put("spatialkey/estop", '{"from": "bench"}')
+    print(repr(at), flush=True)
+session.close()
+"""
+
+
+def _configs(folder: Path) -> tuple[str, str]:
+    """(the bench's config: listening on a free loopback port, the client's: connecting
+    to it); both loopback only, multicast scouting off."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    paths = []
+    for name, listen, connect in (("figure", port, []), ("client", 0, [port])):
+        config = {"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{listen}"]},
+                  "connect": {"endpoints": [f"tcp/127.0.0.1:{p}" for p in connect]},
+                  "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+        path = folder / f"{name}.json5"
+        path.write_text(json.dumps(config))
+        paths.append(str(path))
+    return paths[0], paths[1]
+
+
+class _Polled:
+    """The Zenoh source, and when the loop polled it with how many samples taken."""
+
+    def __init__(self, source):
+        self.source, self.kind, self.description = source, source.kind, source.description
+        self.duration_s: float | None = None
+        self.polls: list[tuple[float, int]] = []
+
+    def poll(self, now_s):
+        state = self.source.poll(now_s)
+        self.polls.append((now_s, self.source.stats["samples"]))
+        return state
+
+    def close(self) -> None:
+        self.source.close()
+
+
+def _header(profile: Profile, keys):
+    from spatialkey.performance import RecordedLayer, new_header
+
+    return new_header(profile=profile.name, rate_hz=None,
+                      servos=[f"body:{s.id}" for s in profile.servos],
+                      layers=[RecordedLayer("bench", "bench", "0" * 64, keys.joints, "")])
+
+
+def _zenoh_run(profile: Profile, keys, configs: tuple[str, str], span_s: float,
+               period_s: float | None) -> dict:
+    """One --rate max run with the zenoh source; a client puts every `period_s` (None: no
+    client). The loop rate, and with a client its samples' latencies and loss."""
+    from driver.bench._wiretap import TappedBus
+    from driver.bench.loop import INST_SYNC_WRITE, _latencies_ms
+    from driver.bus import RigBus
+    from driver.input import open_source
+    from driver.live import Layer, LiveLoop
+    from driver.recorders import Recorder
+    from driver.session import input_config
+    from driver.zenoh import hosts, wire
+    from spatialkey.performance import PerformanceWriter, read_performance
+
+    delay_s = 1.0  # the client's start: the loop is running by then
+    servos = {s.id: s.model for s in profile.servos}
+    config = dataclasses.replace(input_config(profile), figure=FIGURE, stale_after_s=0.0,
+                                 tables={"zenoh": {"speed_box_per_s": 100.0}})
+    hosts.configure(configs[0])
+    try:
+        with TappedBus("dynamixel2", servos, baudrate=1_000_000, name="body") as sim, \
+                RigBus(profile.with_ports({"body": sim.port})) as bus, \
+                tempfile.TemporaryDirectory() as tmp, \
+                open_source("zenoh", config) as zsource:
+            source = _Polled(zsource)
+            client = None
+            if period_s is not None:
+                client = subprocess.Popen(
+                    [sys.executable, "-c", _CURSOR_CLIENT, configs[1],
+                     wire.key(FIGURE, wire.CURSOR), str(delay_s), str(period_s), str(span_s)],
+                    stdout=subprocess.PIPE, text=True)
+            record = Path(tmp) / "run.jsonl"
+            loop = LiveLoop(profile, bus, [Layer("bench", keys, "bench", source, "zenoh")],
+                            rate_hz=None, duration_s=delay_s + span_s + 0.3, feedback_every=4,
+                            observers=[Recorder(PerformanceWriter(record,
+                                                                  _header(profile, keys)))])
+            sim.requests()
+            result = loop.run()
+            requests = sim.requests()
+            sent_s = (np.array(json.loads(client.communicate(timeout=60)[0])) if client
+                      else None)
+            perf = read_performance(record)
+            goals, cursors = perf.goal_ticks(), perf.cursor_path()
+            stats = dict(zsource.stats)
+    finally:
+        hosts.configure(None)
+    polls_s = np.array([t for t, _ in source.polls])
+    t0_s = polls_s[0] + delay_s
+    span = (polls_s >= t0_s) & (polls_s < t0_s + span_s - 0.05)
+    out = {"rate_hz": float(np.sum(span) / (span_s - 0.05)), "event": result.event,
+           "jitter_p99_ms": result.timing.jitter_p99_ms}
+    if sent_s is not None:
+        writes_s = np.array([t for inst, t, _ in requests if inst == INST_SYNC_WRITE])
+        writes_s = writes_s[writes_s >= polls_s[0]]
+        changed = np.r_[True, np.any(np.diff(goals, axis=0) != 0, axis=1)
+                        & np.any(np.diff(cursors, axis=0) != 0, axis=1)]
+        out["latency_ms"] = _latencies_ms(sent_s, source.polls, changed, writes_s)
+        out["sent"], out["received"] = len(sent_s), stats["samples"]
+        out["dropped"] = stats["skipped"]
+    return out
+
+
+def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
+                  cut_short: bool) -> list[tuple[float, float]]:
+    """Runs at ESTOP_RATE_HZ, each stopped by an e-stop the client puts at a random moment;
+    the time from its put to the wire start of the first and of the last torque-off
+    write, in ms."""
+    from driver.bench._wiretap import TappedBus
+    from driver.bus import RigBus
+    from driver.input import open_source
+    from driver.live import Layer, LiveLoop
+    from driver.session import input_config
+    from driver.zenoh import hosts
+    from driver.zenoh.estop import EstopWatch
+
+    servos = {s.id: s.model for s in profile.servos}
+    rng = np.random.default_rng(23)
+    out = []
+    client = subprocess.Popen([sys.executable, "-c", _ESTOP_CLIENT, configs[1]],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert client.stdout is not None and client.stdin is not None
+        if client.stdout.readline().strip() != "ready":
+            raise RuntimeError("the e-stop client did not start")
+        with hosts.open_host(configs[0]) as host, \
+                TappedBus("dynamixel2", servos, baudrate=1_000_000, name="body") as sim, \
+                RigBus(profile.with_ports({"body": sim.port})) as bus:
+            time.sleep(0.5)  # the client's link up
+            for _ in range(trials):
+                watch = EstopWatch(host.session, FIGURE)
+                try:
+                    with open_source("figure8", input_config(profile)) as fig8:
+                        loop = LiveLoop(profile, bus, [Layer("bench", keys, "bench",
+                                                             watch.wrap([fig8])[0], "figure8")],
+                                        rate_hz=ESTOP_RATE_HZ, duration_s=5.0, feedback_every=4,
+                                        sleep=watch.sleep if cut_short else time.sleep)
+                        sim.requests()
+                        client.stdin.write(f"{0.3 + rng.uniform(0.0, 0.05):.4f}\n")
+                        client.stdin.flush()
+                        result = loop.run()
+                    put_s = float(client.stdout.readline())
+                finally:
+                    watch.close()
+                writes = [t for inst, t, _ in sim.requests() if inst == INST_WRITE and t > put_s]
+                if result.event == "estop" and writes:
+                    out.append(((min(writes) - put_s) * 1e3, (max(writes) - put_s) * 1e3))
+    finally:
+        if client.stdin is not None:
+            client.stdin.close()
+        client.wait(timeout=30)
+    return out
+
+
+def _estop_profile(folder: Path):
+    """`driver.bench.loop`'s six-servo rig with on_fault = torque_off."""
+    from driver.bench.loop import _profile
+    from driver.profile import load_profile
+
+    six = _profile(folder, 6)
+    text = six.path.read_text().replace("[safety]\n", '[safety]\non_fault = "torque_off"\n', 1)
+    path = folder / "estop.toml"
+    path.write_text(text)
+    return load_profile(path)
+
+
+def run(quick: bool = False) -> dict:
+    from driver.bench.loop import _keys, _percentiles, _profile, _run_max
+
+    span_s, repeats, trials = (1.0, 1, 12) if quick else (2.0, 3, 40)
+    load_before = os.getloadavg()[0]
+    runs: dict[str, list[dict]] = {"hid": [], "zenoh": [], "idle": [], "busy": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        configs = _configs(folder)
+        six = _profile(folder, 6)
+        keys = _keys(six)
+        for _ in range(repeats):  # interleaved: a busy spell hits every configuration
+            runs["hid"].append(_run_max(six, keys, span_s, with_input=True))
+            runs["zenoh"].append(_zenoh_run(six, keys, configs, span_s, LATENCY_EVERY_S))
+            runs["idle"].append(_zenoh_run(six, keys, configs, span_s, None))
+            runs["busy"].append(_zenoh_run(six, keys, configs, span_s, SUSTAINED_EVERY_S))
+        stop_profile = _estop_profile(folder)
+        estop = _estop_trials(stop_profile, keys, configs, trials, cut_short=True)
+        waited = _estop_trials(stop_profile, keys, configs, max(4, trials // 4),
+                               cut_short=False)
+    out: dict = {"repeats": repeats, "load_avg_before": load_before,
+                 "load_avg_after": os.getloadavg()[0]}
+    for name in ("hid", "zenoh"):
+        best = min(runs[name], key=lambda r: _percentiles(r["latency_ms"])[2])
+        out["zenoh_samples" if name == "zenoh" else "hid_reports"] = len(best["latency_ms"])
+        for q, value in zip(("p50", "p90", "p99"), _percentiles(best["latency_ms"]),
+                            strict=True):
+            out[f"{name}_{q}_ms"] = value
+    out["p99_over_hid_ms"] = out["zenoh_p99_ms"] - out["hid_p99_ms"]
+    idle = max(runs["idle"], key=lambda r: r["rate_hz"])
+    out["idle_rate_hz"], out["idle_jitter_p99_ms"] = idle["rate_hz"], idle["jitter_p99_ms"]
+    best = max(runs["busy"], key=lambda r: r["rate_hz"])
+    out["sustained_rate_hz"] = best["rate_hz"]
+    out["sustained_jitter_p99_ms"] = best["jitter_p99_ms"]
+    out["sustained_sent"] = sum(r["sent"] for r in runs["busy"])
+    # Not lost: a newer sample came before the poll took it (the newest only is kept).
+    out["sustained_superseded"] = sum(r["sent"] - r["received"] for r in runs["busy"])
+    out["sustained_dropped"] = sum(r["dropped"] for r in runs["busy"])
+    out["ratio"] = out["sustained_rate_hz"] / out["idle_rate_hz"] if out["idle_rate_hz"] else 0.0
+    out["estop_trials"], out["estop_stopped"] = trials, len(estop)
+    for q, value in zip(("p50", "p90", "p99"), _percentiles([t for _, t in estop]),
+                        strict=True):
+        out[f"estop_{q}_ms"] = value
+    out["estop_first_p50_ms"], _, out["estop_first_p99_ms"] = _percentiles(
+        [t for t, _ in estop])
+    out["estop_waited_p50_ms"], _, out["estop_waited_p99_ms"] = _percentiles(
+        [t for _, t in waited])
+    return out
+
+
+def headline(f: dict):
+    from driver.bench import Headline, at_least, at_most, detail
+
+    return [
+        Headline("Zenoh cursor sample → its SYNC_WRITE on the wire, p99, --rate max",
+                 f["zenoh_p99_ms"], "ms", baseline=f["hid_p99_ms"],
+                 baseline_name="a HID report's", ratio=f["p99_over_hid_ms"],
+                 ratio_name="ms over HID's",
+                 goal=at_most(1.0, on="ratio", source="a performer on another host as quick "
+                                                      "as a device on this one"),
+                 details=[detail("p50 / p90 / p99, Zenoh",
+                                 f"{f['zenoh_p50_ms']:.2f} / {f['zenoh_p90_ms']:.2f} / "
+                                 f"{f['zenoh_p99_ms']:.2f} ms ({f['zenoh_samples']} samples)"),
+                          detail("p50 / p90 / p99, HID",
+                                 f"{f['hid_p50_ms']:.2f} / {f['hid_p90_ms']:.2f} / "
+                                 f"{f['hid_p99_ms']:.2f} ms ({f['hid_reports']} reports)")]),
+        Headline(f"e-stop put on another process → last servo's torque off, p99, "
+                 f"{ESTOP_RATE_HZ:g} Hz", f["estop_p99_ms"], "ms",
+                 baseline=f["estop_waited_p99_ms"], baseline_name="waiting out the tick",
+                 goal=at_most(5.0, source="every figure stopped within 5 ms"),
+                 details=[detail("p50 / p90 / p99",
+                                 f"{f['estop_p50_ms']:.2f} / {f['estop_p90_ms']:.2f} / "
+                                 f"{f['estop_p99_ms']:.2f} ms ({f['estop_stopped']} of "
+                                 f"{f['estop_trials']} runs stopped)"),
+                          detail("to the first servo's torque off, p50 / p99",
+                                 f"{f['estop_first_p50_ms']:.2f} / "
+                                 f"{f['estop_first_p99_ms']:.2f} ms"),
+                          detail("waiting out the tick, p50 / p99",
+                                 f"{f['estop_waited_p50_ms']:.2f} / "
+                                 f"{f['estop_waited_p99_ms']:.2f} ms")]),
+        Headline("e-stops that stopped their run", f["estop_stopped"], "",
+                 baseline=f["estop_trials"], baseline_name="put",
+                 goal=at_least(f["estop_trials"], source="every e-stop honoured")),
+        Headline("loop rate with 1000 Zenoh samples a second", f["sustained_rate_hz"], "Hz",
+                 baseline=f["idle_rate_hz"], baseline_name="with none",
+                 ratio=f["ratio"], ratio_name="of it",
+                 goal=at_least(0.95, on="ratio", source="a busy sender does not slow the loop"),
+                 details=[detail("interval jitter p99, with / without",
+                                 f"{f['sustained_jitter_p99_ms']:.2f} / "
+                                 f"{f['idle_jitter_p99_ms']:.2f} ms"),
+                          detail("samples sent / superseded by a newer one / dropped as bad",
+                                 f"{f['sustained_sent']} / {f['sustained_superseded']} / "
+                                 f"{f['sustained_dropped']}"),
+                          detail("load average, before / after",
+                                 f"{f['load_avg_before']:.1f} / {f['load_avg_after']:.1f}")]),
+    ]
