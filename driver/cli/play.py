@@ -8,6 +8,7 @@ import sys
 import time
 
 from driver import realtime
+from driver.hosts.run import add_arguments as zenoh_arguments
 from driver.stage import add_view_arguments
 
 
@@ -42,6 +43,7 @@ def register(sub) -> None:
     p.add_argument("--sim", action="store_true", help="run against the simulator, no hardware")
     realtime.add_argument(p)
     add_view_arguments(p)
+    zenoh_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -105,6 +107,9 @@ def _run(args) -> int:
     check_timing(profile, rate_hz, rate_from="--rate" if args.rate else
                  f"{recorded[0][0].path}'s rate_hz")
     with contextlib.ExitStack() as stack:
+        from driver.hosts.run import hosts_for, loop_sleep
+
+        hosts = hosts_for(stack, args, profile.name)
         quit_key = stack.enter_context(QuitKey())
         say = phases("play", args.status != "off")
         profile, bus = stack.enter_context(connected_rig(profile, sim=args.sim, say=say))
@@ -116,6 +121,8 @@ def _run(args) -> int:
             source = recording_source(perf, i, config, time.monotonic, args.speed)
             if quit_key.active:
                 source = quit_key.wrap(source)
+            if hosts is not None:
+                source = hosts.wrap([source])[0]
             layers.append(Layer(names[-1], kset, path, source, f"recording:{perf.path}#{i}"))
         total_s = max(la.source.duration_s or 0.0 for la in layers)  # each a recording's
         panel = StatusPanel(StatusView(args.status), notes=[lambda: progress(loop.t_s, total_s)],
@@ -123,8 +130,10 @@ def _run(args) -> int:
         watching = watch(args, profile, layers, rate_hz, tracks=lambda: servo_tracks(
             profile, sets, recorded, args.speed, keys_paths))
         stage = watching[0].stage if watching else None
-        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, observers=[panel, *watching],
-                        priority=args.priority, announce=lambda text: say(f"loop at {text}"))
+        published = hosts.observers() if hosts is not None else []
+        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz,
+                        observers=[panel, *watching, *published], priority=args.priority,
+                        sleep=loop_sleep(hosts), announce=lambda text: say(f"loop at {text}"))
         result = loop.run()
     with signals.holding():
         signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
@@ -138,7 +147,8 @@ def _run(args) -> int:
 
 
 #: Options that only a playback uses, as argparse leaves them when not given.
-PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto"}
+PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto", "zenoh": None,
+                    "zenoh_rate": None}
 
 
 def _check_export_options(args) -> bool:

@@ -108,3 +108,28 @@ def test_an_estop_from_any_host_stops_a_run_whatever_its_input(tmp_path):
     assert out.returncode == 1, out.stderr
     assert "estop: e-stop pressed on Zenoh spatialkey/estop" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_play_publishes_the_take_and_takes_estops(tmp_path):
+    record = tmp_path / "take.jsonl"
+    made = run_cli("perform", FIGURE, KEYS, "--sim", "--input", "figure8", "--duration", "3",
+                   "--rate", "100", "--status", "off", "--record", record)
+    assert made.returncode == 0, made.stderr
+    hub = free_port()
+    peer = session(hub)
+    try:
+        heard = Heard(peer)
+
+        def stop_when_playing():
+            if heard.first_joints.wait(120):
+                peer.put("spatialkey/dxl_figure/estop", b"{}")
+        threading.Thread(target=stop_when_playing, daemon=True).start()
+        out = run_cli("play", FIGURE, KEYS, record, "--sim", "--status", "off", "--zenoh",
+                      config_file(tmp_path, "figure", None, (hub,)))
+        time.sleep(0.3)
+    finally:
+        peer.close()
+    assert out.returncode == 1, out.stderr
+    assert "estop: e-stop pressed on Zenoh spatialkey/dxl_figure/estop" in out.stderr
+    status = heard.on("status")
+    assert status[-1]["stop"] == "estop" and status[-1]["inputs"][0].startswith("recording:")
