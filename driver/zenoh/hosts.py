@@ -128,7 +128,8 @@ class Host:
 
     @property
     def where(self) -> str:
-        listen = ", ".join(endpoints(self.config, "listen"))
+        listen = ", ".join(e.removesuffix(":0") + (" (a free port)" if e.endswith(":0") else "")
+                           for e in endpoints(self.config, "listen"))
         return f"Zenoh {self.zid[:8]}" + (f" on {listen}" if listen else "")
 
     def release(self) -> None:
