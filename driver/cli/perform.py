@@ -31,6 +31,11 @@ def register(sub) -> None:
                         "pose never goes past what was taught); default profile, keys for "
                         "figure8")
     p.add_argument("--record", metavar="OUT.jsonl", help="record the performance (JSON Lines)")
+    p.add_argument("--audio", metavar="FILE",
+                   help="play a sound (WAV, FLAC, OGG) and time the run on its sample clock "
+                        "(t = 0 at its first sample; the recording names it); the run stops "
+                        "at its end unless --duration says otherwise")
+    add_audio_device_argument(p)
     p.add_argument("--force", action="store_true",
                    help="let --record/--takes replace an existing recording")
     p.add_argument("--takes", metavar="OUT",
@@ -93,6 +98,7 @@ def _run(args) -> int:
     for path in args.keys:
         names.append(layer_name(path, names))
     with contextlib.ExitStack() as stack:
+        sound = open_audio(stack, args.audio, "perform", args.audio_device)  # before anything
         hosts = hosts_for(stack, args, profile.name)  # before the inputs: --input zenoh
         # Inputs first: a missing device fails before a bus or simulator is started. Each
         # keeps its cursor in the box of the keys it drives (or the profile's [cursor] box).
@@ -101,6 +107,11 @@ def _run(args) -> int:
                                                   else [sets[i]], box=args.box,
                                                   layers=names if one else [names[i]]))
                    for i, s in enumerate(specs)]
+        if sound is not None:  # a scripted path or a take being overdubbed: on the sound
+            from driver.input.base import PathSource
+            from driver.sound import timed_by
+
+            sources = [timed_by(s, sound) if isinstance(s, PathSource) else s for s in sources]
         sources = with_quit_key(stack, sources)
         if hosts is not None:
             sources = hosts.wrap(sources)
@@ -112,30 +123,61 @@ def _run(args) -> int:
                                 specs[i if len(specs) > 1 else 0] or source.kind))
         observers: list = []
         notes: list = []
+        duration_s = args.duration
+        if sound is not None:
+            from driver.sound import SoundPlays
+
+            observers.append(SoundPlays(sound))  # first: the first tick is the sound's start
+            if duration_s is None:  # to its last sample heard
+                duration_s = sound.length_s + sound.latency_s
         if args.record:
-            writer = PerformanceWriter(args.record, recording_header(profile, layers, rate_hz),
-                                       replace=args.force)
+            writer = PerformanceWriter(args.record, recording_header(profile, layers, rate_hz,
+                                                                     sound), replace=args.force)
             stack.push(_stop_line_if_unrun(writer))
             observers.append(Recorder(writer))
             notes.append(f"recording to {args.record}")
         if args.takes:
             takes = Takes(lambda n: PerformanceWriter(  # its own header: its own start time
-                take_path(args.takes, n), recording_header(profile, layers, rate_hz),
-                replace=args.force))
+                take_path(args.takes, n), recording_header(profile, layers, rate_hz, sound),
+                replace=args.force), rebase=sound is None)  # on a sound: its position
             observers.append(takes)
             notes.append(takes.note)
         observers.append(StatusPanel(StatusView(args.status), notes=notes,
-                                     legend=legend(sources, args.duration, bool(args.takes))))
+                                     legend=legend(sources, duration_s, bool(args.takes))))
         observers += watch(args, profile, layers, rate_hz)
         observers += hosts.observers() if hosts is not None else []
-        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=args.duration,
+        loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=duration_s,
                         feedback_every=args.feedback_every, feedback_group=args.feedback_group,
                         observers=observers, priority=args.priority, sleep=loop_sleep(hosts),
-                        announce=lambda text: say(f"loop at {text}"))
+                        announce=lambda text: say(f"loop at {text}"),
+                        timebase=None if sound is None else sound.position_s)
         result = loop.run()
     with signals.holding():
         signals.printed(summary(result), file=sys.stderr if args.status == "off" else sys.stdout)
     return exit_code(result)
+
+
+def add_audio_device_argument(p) -> None:
+    p.add_argument("--audio-device", metavar="NAME|N",
+                   help="the sound output for --audio: a device's name (or part of it) or "
+                        "index (default: the system's default output)")
+
+
+def open_audio(stack, path: str | None, command: str, device: str | None = None):
+    """The sound of ``--audio PATH`` (`driver.sound.open_sound`, closed with `stack`) on
+    ``--audio-device`` `device`, or None; with no output device, the one line that says
+    it plays silently."""
+    if path is None:
+        if device is not None:
+            raise ValueError(f"--audio-device {device}: is for --audio; give the sound too")
+        return None
+    from driver.sound import open_sound
+
+    sound = stack.enter_context(open_sound(path, device=int(device) if device and
+                                           device.isdigit() else device))
+    if sound.silent:
+        signals.printed(f"spatialkey {command}: note: {sound.output}", file=sys.stderr)
+    return sound
 
 
 def phases(command: str, enabled: bool = True):
@@ -180,7 +222,7 @@ def _check_options(args) -> None:
             raise ValueError(f"{flag} {value}: give a positive number")
     from spatialkey.files import check_output
 
-    inputs = [args.profile, *args.keys]
+    inputs = [args.profile, *args.keys, *([args.audio] if args.audio else [])]
     inputs += [s.split(":", 1)[1].split("#", 1)[0]
                for s in args.input or () if s.startswith(("recording:", "script:", "midi-file:"))]
     outputs = [args.record] if args.record else []
