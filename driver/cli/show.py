@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import sys
 
 from driver import realtime
+from driver.hosts.run import add_arguments as zenoh_arguments
+from driver.hosts.run import add_show_arguments
 from driver.input import kinds
 from driver.stage import add_view_arguments
 
@@ -43,6 +46,8 @@ def register(sub) -> None:
                    help="the sound output for the cues' sounds: a device's name (or part of "
                         "it) or index (default: the system's default output)")
     realtime.add_argument(p)
+    zenoh_arguments(p)
+    add_show_arguments(p)
     add_view_arguments(p)
     p.set_defaults(func=_run)
 
@@ -76,9 +81,14 @@ def _run(args) -> int:
     if args.check:
         print(check_text(plan))
         return 0
+    from driver.hosts.cues import local_plan, show_hosts
+    from driver.hosts.run import loop_sleep
+
+    plan = local_plan(plan, args.figure)  # the figures of this host
     figures = plan.figures
     say = phases("show", args.status != "off")
     with contextlib.ExitStack() as stack:
+        net = show_hosts(stack, args, [f.figure.name for f in figures])  # before the inputs
         first = figures[0]
         controls = [stack.enter_context(open_input(spec, first.profile, key_sets=first.sets,
                                                    layers=first.layer_names))
@@ -93,6 +103,7 @@ def _run(args) -> int:
         runner = ShowRunner(plan, log, say=lambda text: print(f"spatialkey show: note: "
                                                               f"{text}", file=sys.stderr),
                             sounds=sounds)
+        cues = net.attach(runner, runner.say) if net is not None else []
         rigs = [stack.enter_context(connected_rig(f.profile, sim=args.sim, say=say))
                 for f in figures]
         legend = ("space GO · b back · s stop · e e-stop · q quit" if keys.active
@@ -110,13 +121,18 @@ def _run(args) -> int:
                 keys if k == 0 and i == 0 else None, live.get((name, i))), "show")
                 for i, (layer, kset, path) in enumerate(zip(fig.layer_names, fig.sets,
                                                              fig.keys_paths, strict=True))]
-            observers: list = [runner.observer(name)]
+            if net is not None:
+                layers = [dataclasses.replace(la, source=net.wrap(k, la.source))
+                          for la in layers]
+            observers: list = [*(cues if k == 0 else []), runner.observer(name),
+                               *(net.observers(k) if net is not None else [])]
             if k == 0:  # the panel and the stage follow the first figure's loop
                 observers += [StatusPanel(StatusView(args.status), notes=[runner.status_line],
                                           legend=legend),
                               *watch(args, profile, layers, show.rate_hz)]
             loops.append(LiveLoop(profile, bus, layers, rate_hz=show.rate_hz,
                                   observers=observers, priority=args.priority,
+                                  sleep=loop_sleep(None) if net is None else net.sleep(k),
                                   announce=(lambda text: say(f"loop at {text}")) if k == 0
                                   else None))
         results = run_loops(loops, runner)

@@ -4,8 +4,8 @@ In the loop's slack (``every_tick = False``), never waiting: each put is dropped
 than queued when the link is congested (`zenoh.CongestionControl.DROP`), and a payload
 is a few hundred bytes of JSON made from the tick's own arrays.
 
-- ``joints``: each tick (or at most ``joints_hz``): ``t_s``, ``time`` (the host's wall
-  clock), ``ticks``, ``cursors`` (one per layer), ``joints`` (each joint's servo angles,
+- ``joints``: each tick (or at most ``joints_hz``): ``t_s``, ``time`` (the tick's start
+  on the host's wall clock), ``ticks``, ``cursors`` (one per layer), ``joints`` (each joint's servo angles,
   degrees, from the goals), ``goal`` and ``present`` (ticks by ``BUS:ID``; present as
   last read).
 - ``status``: once a second and on every change of state: ``state`` ("running",
@@ -35,12 +35,12 @@ class ZenohPublisher(LoopObserver):
     every_tick = False
 
     def __init__(self, host: Host, figure: str, *, joints_hz: float | None = None,
-                 wall=time.time):
+                 wall=time.time, clock=time.monotonic):
         import zenoh
 
         self.host, self.figure = host, wire.figure_key(figure)
         self.joints_every_s = 0.0 if not joints_hz else 1.0 / joints_hz
-        self.wall = wall
+        self.wall, self.clock = wall, clock
         session = host.session
         drop = zenoh.CongestionControl.DROP
         self._pubs = {name: session.declare_publisher(wire.key(figure, name),
@@ -81,7 +81,9 @@ class ZenohPublisher(LoopObserver):
         angles = self._arrays.ticks_to_angles(goals[self._perm])
         by_name = dict(zip(self._arrays.names, angles.tolist(), strict=True))
         return {
-            "t_s": round(tick.t_s, 6), "time": self.wall(), "ticks": tick.ticks,
+            # the tick's start on the wall clock (not this call's, later in the slack)
+            "t_s": round(tick.t_s, 6), "time": self.wall() - (self.clock() - tick.now_s),
+            "ticks": tick.ticks,
             "cursors": tick.cursors.tolist(),
             "joints": {j: [round(by_name[s], 4) for s in servos]
                        for j, servos in self._joints},

@@ -14,6 +14,9 @@ import warnings
 
 from driver.zenoh import hosts, wire
 
+#: A show's pre-roll: a GO's cue starts on every host this long after it (`driver.hosts.cues`).
+PREROLL_S = 0.5
+
 
 def add_arguments(parser) -> None:
     parser.add_argument(
@@ -22,6 +25,19 @@ def add_arguments(parser) -> None:
              "Zenoh JSON5 config, default this machine only (loopback, no multicast)")
     parser.add_argument("--zenoh-rate", type=float, metavar="HZ",
                         help="publish the joints at most HZ times a second (default: every tick)")
+
+
+def add_show_arguments(parser) -> None:
+    """``show``'s flags for a show across hosts (with `driver.hosts.run`'s ``--zenoh``)."""
+    parser.add_argument("--follow", action="store_true",
+                        help="with --zenoh: take the cues from the show's master on another "
+                             "host (the host that runs the show without --follow)")
+    parser.add_argument("--preroll", type=float, default=PREROLL_S, metavar="S",
+                        help=f"with --zenoh: a GO's cue starts on every host S seconds later "
+                             f"(default {PREROLL_S:g})")
+    parser.add_argument("--figure", action="append", metavar="NAME",
+                        help="run only this figure of the show here (repeat; default all): "
+                             "the others run on other hosts")
 
 
 class RunHosts:

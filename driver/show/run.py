@@ -176,6 +176,12 @@ class ShowRunner:
         self.started = False
         self.now_s = self.t_s = 0.0
         self.events: list[tuple[float, str, str]] = []  # (t_s, event, what): the log's lines
+        # A show across hosts (`driver.hosts.cues`): a GO's cue starts its take `preroll_s`
+        # after the GO, and `on_go(index, at_s)` is told when; `at_s`: the current ramp's
+        # scheduled start (None: as soon as every figure is at its first pose).
+        self.preroll_s = 0.0
+        self.on_go: Callable[[int, float], None] | None = None
+        self.at_s: float | None = None
 
     @property
     def state(self) -> str:
@@ -262,7 +268,10 @@ class ShowRunner:
             self._event("go", "no cue left to go")
             return None
         self._event("go", self.show.cues[self.next].label)
-        self._start_cue(self.next, now_s)
+        at_s = now_s + self.preroll_s
+        if self.on_go is not None:
+            self.on_go(self.next, at_s)
+        self._start_cue(self.next, now_s, at_s=at_s if self.preroll_s else None)
 
     def _back(self) -> None:
         self.next = max(0, self.next - 1)
@@ -270,17 +279,21 @@ class ShowRunner:
             self.phase = "standby"
         self._event("back", f"next: {self.show.cues[self.next].label}")
 
-    def start_cue(self, index: int, now_s: float, from_s: float = 0.0) -> None:
+    def start_cue(self, index: int, now_s: float, from_s: float = 0.0,
+                  at_s: float | None = None) -> None:
         """Start cue `index` (0-based) now, `from_s` seconds into it (a chase's seek),
-        bumplessly: a ramp to the pose there, then its takes (and sound) from there.
-        For a caller outside the loops (a timecode chase); GO does this too."""
+        bumplessly: a ramp to the pose there, then its takes (and sound) from there, not
+        before `at_s` if given (a start scheduled across hosts). For a caller outside the
+        loops (a timecode chase, a show's master on another host); GO does this too."""
         with self.lock:
             if self.phase != "ended":
                 self._event("cue", f"{self.show.cues[index].label} at {from_s:.2f} s")
-                self._start_cue(index, now_s, from_s)
+                self._start_cue(index, now_s, from_s, at_s)
 
-    def _start_cue(self, index: int, now_s: float, from_s: float = 0.0) -> None:
+    def _start_cue(self, index: int, now_s: float, from_s: float = 0.0,
+                   at_s: float | None = None) -> None:
         cue = self.show.cues[index]
+        self.at_s = at_s
         self.current, self.next, self.plays = cue, index + 1, 0
         self._stop_sound()
         if cue.sound is not None and cue.sound not in self.sounds:
@@ -341,8 +354,12 @@ class ShowRunner:
             else:
                 self.phase = "standby"
             return
-        # The take's time is from_s at the next tick of every figure's loop.
-        t0_s = now_s + self.period_s - self.from_s
+        # The take's time is from_s at the next tick of every figure's loop, or at the
+        # start scheduled for it if that is later.
+        start_s = now_s + self.period_s
+        if self.at_s is not None:
+            start_s, self.at_s = max(start_s, self.at_s), None
+        t0_s = start_s - self.from_s
         cue = self.current
         sound = None if cue is None or cue.sound is None or self.what == IDLE \
             else self.sounds.get(cue.sound)
