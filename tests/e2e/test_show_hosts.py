@@ -134,3 +134,64 @@ def test_a_go_on_the_master_starts_the_cue_on_both_hosts_together(takes, tmp_pat
     skew = skew_s(joints["head"], joints["arm"])
     print(f"cue start skew, arm after head: {skew * 1000:+.1f} ms")
     assert abs(skew) < 0.005  # on one machine: one clock; a late ramp would be 10 ms+
+
+
+def two_hosts(takes, tmp_path, hub):  # noqa: F811
+    path = show_file(takes, tmp_path, TWO)
+    master = spawn("show", path, "--sim", "--figure", "head", "--input", "zenoh",
+                   "--status", "off", "--priority", "normal",
+                   "--zenoh", config_file(tmp_path, "master", None, (hub,)))
+    follower = spawn("show", path, "--sim", "--figure", "arm", "--follow", "--status", "off",
+                     "--priority", "normal",
+                     "--zenoh", config_file(tmp_path, "follower", None, (hub,)))
+    return master, follower
+
+
+def test_an_estop_from_a_third_process_stops_both_hosts(takes, tmp_path):  # noqa: F811
+    hub = free_port()
+    peer = session(hub)
+    running: set[str] = set()
+    peer.declare_subscriber("spatialkey/*/status",
+                            lambda s: running.add(str(s.key_expr).split("/")[1]))
+    both = two_hosts(takes, tmp_path, hub)
+    try:
+        wait(lambda: running >= {"head", "arm"}, both)
+        peer.put("spatialkey/estop", b'{"from": "stage manager"}')
+        errs = [p.communicate(timeout=60)[1] for p in both]
+    finally:
+        for p in both:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+        peer.close()
+    for p, err in zip(both, errs, strict=True):
+        assert p.returncode == 1, err
+        assert "estop: e-stop pressed on Zenoh spatialkey/estop" in err
+        assert "Traceback" not in err
+
+
+def test_killing_the_master_leaves_the_follower_under_its_policy(takes, tmp_path):  # noqa: F811
+    import signal
+
+    hub = free_port()
+    peer = session(hub)
+    running: set[str] = set()
+    peer.declare_subscriber("spatialkey/*/status",
+                            lambda s: running.add(str(s.key_expr).split("/")[1]))
+    master, follower = both = two_hosts(takes, tmp_path, hub)
+    try:
+        wait(lambda: running >= {"head", "arm"}, both)
+        master.send_signal(signal.SIGKILL)
+        master.wait(timeout=30)
+        time.sleep(1.0)
+        assert follower.poll() is None  # still holding where it is, its loop running
+        follower.send_signal(signal.SIGTERM)
+        err = follower.communicate(timeout=60)[1]
+    finally:
+        for p in both:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+        peer.close()
+    assert follower.returncode == 143, err
+    assert "interrupt" in err and "Traceback" not in err
