@@ -7,12 +7,16 @@ import json
 import threading
 import time
 
+import pytest
+
 from tests.cli_run import run_cli
 from tests.driver.zenoh.loopback import config_file, free_port, session
 from tests.e2e.conftest import ROOT
 
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
 KEYS = ROOT / "spatialkey" / "examples" / "figure_keys.json"
+
+pytestmark = pytest.mark.slow  # each runs perform or play on the simulator
 
 
 def test_perform_warns_of_a_listener_off_loopback_without_tls_or_password(tmp_path):
