@@ -1,7 +1,9 @@
 """Figures on several hosts over Zenoh: a remote cursor sample → the first byte of the
 SYNC_WRITE computed from it, beside a HID report's (`driver.bench.loop`) in the same run;
-an e-stop put by another process → the last servo's torque-off command on the wire; and
-the loop's rate with 1000 cursor samples a second arriving.
+an e-stop put by another process → the last servo's torque-off command on the wire; the
+loop's rate with 1000 cursor samples a second arriving; and the start skew of a cue
+across four ``show`` processes (a master and three followers, `driver.hosts.cues`),
+from each figure's published cursor path fitted onto the master's.
 
 The rig is `driver.bench.loop`'s: six XL430 on a simulated 1 Mbps bus (the wiretapped
 simulator logs each request's wire start), a feedback read every 4th tick. The other
@@ -37,7 +39,7 @@ if TYPE_CHECKING:
 
 NAME = "hosts"
 TITLE = ("Zenoh: remote cursor → SYNC_WRITE on the wire, beside HID; e-stop → torque off; "
-         "1000 samples a second")
+         "cue skew across processes; 1000 samples a second")
 
 LATENCY_EVERY_S = 0.0137  # as the HID reports of driver.bench.loop: unrelated to any tick
 SUSTAINED_EVERY_S = 0.001
@@ -81,8 +83,9 @@ session.close()
 
 
 def _configs(folder: Path) -> tuple[str, str]:
-    """(the bench's config: listening on a free loopback port, the client's: connecting
-    to it); both loopback only, multicast scouting off."""
+    """(the bench's config: listening on a free loopback port, the clients': connecting
+    to it, each listening on a loopback port of its own); loopback only, multicast
+    scouting off, gossip over those links so the clients (the show's processes) mesh."""
     import socket
 
     with socket.socket() as s:
@@ -92,7 +95,7 @@ def _configs(folder: Path) -> tuple[str, str]:
     for name, listen, connect in (("figure", port, []), ("client", 0, [port])):
         config = {"mode": "peer", "listen": {"endpoints": [f"tcp/127.0.0.1:{listen}"]},
                   "connect": {"endpoints": [f"tcp/127.0.0.1:{p}" for p in connect]},
-                  "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+                  "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}
         path = folder / f"{name}.json5"
         path.write_text(json.dumps(config))
         paths.append(str(path))
@@ -249,6 +252,91 @@ def _estop_profile(folder: Path):
     return load_profile(path)
 
 
+SKEW_FIGURES = 4
+
+
+def _cue_skew(folder: Path, configs: tuple[str, str], n_figures: int = SKEW_FIGURES) -> dict:
+    """A show of `n_figures` figures on as many processes (a master and followers, each
+    ``show --sim`` of its own figure, 100 Hz): a GO on the master, and each follower's
+    cursor path fitted onto the master's (0.1 ms steps): their skews, in ms."""
+    import threading
+
+    from driver.bench.loop import _keys, _profile
+    from driver.zenoh import hosts
+
+    six = _profile(folder, 6)
+    _keys(six).save(folder / "keys.json")
+    take = folder / "take.jsonl"
+    ran = subprocess.run([sys.executable, "-m", "driver.cli", "perform", str(six.path),
+                          str(folder / "keys.json"), "--sim", "--input", "figure8", "--duration",
+                          "1", "--record", str(take), "--status", "off", "--priority", "normal"],
+                         capture_output=True, text=True, timeout=300)
+    if ran.returncode != 0:
+        raise RuntimeError(f"the show's take could not be recorded: {ran.stderr[-500:]}")
+    names = [f"f{k + 1}" for k in range(n_figures)]
+    figures = "".join(f'[[figure]]\nname = "{n}"\nprofile = "{six.path.name}"\n'
+                      f'keys = ["keys.json"]\n\n' for n in names)
+    takes = ", ".join(f'{n} = ["take.jsonl"]' for n in names)
+    show = folder / "skew.toml"
+    show.write_text(f'name = "skew"\nramp_s = 5.0\n\n{figures}[[cue]]\nname = "go"\n'
+                    f"takes_by_figure = {{ {takes} }}\n")
+    cursors: dict[str, list[tuple[float, list[float]]]] = {n: [] for n in names}
+    lock = threading.Lock()
+
+    def on_joints(sample) -> None:
+        got = json.loads(sample.payload.to_bytes())
+        with lock:
+            cursors[str(sample.key_expr).split("/")[1]].append((got["time"], got["cursors"][0]))
+
+    procs = []
+    with hosts.open_host(configs[0]) as host:
+        sub = host.session.declare_subscriber("spatialkey/*/joints", on_joints)
+        try:
+            for k, name in enumerate(names):
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "driver.cli", "show", str(show), "--sim", "--figure",
+                     name, *(["--input", "zenoh"] if k == 0 else ["--follow"]), "--status",
+                     "off", "--priority", "normal", "--zenoh", configs[1]],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+            end_s = time.monotonic() + 120
+            while not all(cursors.values()):
+                if time.monotonic() > end_s or any(p.poll() is not None for p in procs):
+                    raise RuntimeError("the show's processes did not all start")
+                time.sleep(0.05)
+            time.sleep(1.0)  # the master's GO subscription known here
+            with lock:
+                for c in cursors.values():
+                    c.clear()
+            host.session.put(f"spatialkey/{six.name}/action/go", "{}")
+            for p in procs:
+                p.communicate(timeout=120)
+        finally:
+            sub.undeclare()
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.communicate()
+    paths = {n: (np.array([t for t, _ in c]), np.array([v for _, v in c]))
+             for n, c in cursors.items()}
+    skews = [_shift_s(paths[names[0]], paths[n]) * 1e3 for n in names[1:]]
+    return {"skew_figures": n_figures, "skew_ms": skews,
+            "skew_max_ms": float(max(abs(s) for s in skews))}
+
+
+def _shift_s(a, b) -> float:
+    """How much later path `b` (times, cursors) follows `a`: the shift, 0.1 ms steps
+    within ±50 ms, that best fits b's samples onto a's interpolated, while a moves."""
+    ta, ca = a
+    tb, cb = b
+    moving = np.abs(np.gradient(ca[:, 0])) > 1e-4
+    lo, hi = ta[moving].min() + 0.05, ta[moving].max() - 0.05
+    use = (tb > lo) & (tb < hi)
+    shifts = np.arange(-0.05, 0.05, 0.0001)
+    errors = [sum(np.mean((cb[use, k] - np.interp(tb[use] - d, ta, ca[:, k])) ** 2)
+                  for k in range(3)) for d in shifts]
+    return float(shifts[int(np.argmin(errors))])
+
+
 def run(quick: bool = False) -> dict:
     from driver.bench.loop import _keys, _percentiles, _profile, _run_max
 
@@ -269,6 +357,8 @@ def run(quick: bool = False) -> dict:
         estop = _estop_trials(stop_profile, keys, configs, trials, cut_short=True)
         waited = _estop_trials(stop_profile, keys, configs, max(4, trials // 4),
                                cut_short=False)
+        (folder / "skew").mkdir()
+        skew = _cue_skew(folder / "skew", configs)
     out: dict = {"repeats": repeats, "load_avg_before": load_before,
                  "load_avg_after": os.getloadavg()[0]}
     for name in ("hid", "zenoh"):
@@ -296,6 +386,7 @@ def run(quick: bool = False) -> dict:
         [t for t, _ in estop])
     out["estop_waited_p50_ms"], _, out["estop_waited_p99_ms"] = _percentiles(
         [t for _, t in waited])
+    out.update(skew)
     return out
 
 
@@ -332,6 +423,11 @@ def headline(f: dict):
         Headline("e-stops that stopped their run", f["estop_stopped"], "",
                  baseline=f["estop_trials"], baseline_name="put",
                  goal=at_least(f["estop_trials"], source="every e-stop honoured")),
+        Headline(f"cue start skew of {f['skew_figures']} figures on as many processes, the "
+                 "largest", f["skew_max_ms"], "ms",
+                 goal=at_most(2.0, source="figures on different hosts start together"),
+                 details=[detail("each follower after the master",
+                                 " / ".join(f"{s:+.1f}" for s in f["skew_ms"]) + " ms")]),
         Headline("loop rate with 1000 Zenoh samples a second", f["sustained_rate_hz"], "Hz",
                  baseline=f["idle_rate_hz"], baseline_name="with none",
                  ratio=f["ratio"], ratio_name="of it",

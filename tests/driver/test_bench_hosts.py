@@ -9,7 +9,7 @@ from tests.bench_headlines import assert_headlines
 pytestmark = pytest.mark.slow
 
 
-def test_quick_run_reports_zenoh_latency_beside_hid_the_estop_and_the_sustained_rate():
+def test_quick_run_reports_latency_beside_hid_the_estop_the_cue_skew_and_the_rate():
     figures = hosts.run(quick=True)
     heads = assert_headlines(hosts, figures)
     assert heads[0].baseline == figures["hid_p99_ms"]
@@ -20,3 +20,5 @@ def test_quick_run_reports_zenoh_latency_beside_hid_the_estop_and_the_sustained_
     assert figures["sustained_sent"] >= 900  # a second at 1000 a second
     assert figures["sustained_dropped"] == 0  # every sample a good cursor
     assert figures["ratio"] == figures["sustained_rate_hz"] / figures["idle_rate_hz"]
+    assert len(figures["skew_ms"]) == figures["skew_figures"] - 1  # each follower's
+    assert figures["skew_max_ms"] == max(abs(s) for s in figures["skew_ms"])
