@@ -34,6 +34,10 @@ class ExportRefused(RigError, ValueError):
     the player lacks); the message says why and what to do."""
 
 
+class HostsError(RigError, ValueError):
+    """A Zenoh config is unusable, or a session cannot open: names the file and what to do."""
+
+
 class BusError(RigError, OSError):
     """Communication with a bus or one servo on it failed."""
 

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from driver import osc_out, realtime, signals
+from driver.hosts.run import add_arguments as zenoh_arguments
 from driver.input import kinds
 from driver.stage import add_view_arguments
 
@@ -54,6 +55,7 @@ def register(sub) -> None:
     realtime.add_argument(p)
     add_view_arguments(p)
     osc_out.add_arguments(p)
+    zenoh_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -72,6 +74,7 @@ def parse_rate(text: str) -> float | None:
 def _run(args) -> int:
     say = phases("perform", args.status != "off")
     say("loading the profile and keys")
+    from driver.hosts.run import hosts_for, loop_sleep
     from driver.live import Layer, LiveLoop, check_timing, make_tick_math
     from driver.panel import StatusPanel
     from driver.profile import load_profile
@@ -97,6 +100,7 @@ def _run(args) -> int:
         names.append(layer_name(path, names))
     with contextlib.ExitStack() as stack:
         sound = open_audio(stack, args.audio, "perform", args.audio_device)  # before anything
+        hosts = hosts_for(stack, args, profile.name)  # before the inputs: --input zenoh
         # Inputs first: a missing device fails before a bus or simulator is started. Each
         # keeps its cursor in the box of the keys it drives (or the profile's [cursor] box).
         one = len(specs) == 1
@@ -110,6 +114,8 @@ def _run(args) -> int:
 
             sources = [timed_by(s, sound) if isinstance(s, PathSource) else s for s in sources]
         sources = with_quit_key(stack, sources)
+        if hosts is not None:
+            sources = hosts.wrap(sources)
         profile, bus = stack.enter_context(connected_rig(profile, sim=args.sim, say=say))
         layers = []
         for i, (path, kset) in enumerate(zip(args.keys, sets, strict=True)):
@@ -142,9 +148,10 @@ def _run(args) -> int:
                                      legend=legend(sources, duration_s, bool(args.takes))))
         observers += watch(args, profile, layers, rate_hz)
         observers += osc_out.watch(args, takes)
+        observers += hosts.observers() if hosts is not None else []
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz, duration_s=duration_s,
                         feedback_every=args.feedback_every, feedback_group=args.feedback_group,
-                        observers=observers, priority=args.priority,
+                        observers=observers, priority=args.priority, sleep=loop_sleep(hosts),
                         announce=lambda text: say(f"loop at {text}"),
                         timebase=None if sound is None else sound.position_s)
         result = loop.run()

@@ -9,6 +9,7 @@ import time
 
 from driver import osc_out, realtime
 from driver.cli.perform import add_audio_device_argument
+from driver.hosts.run import add_arguments as zenoh_arguments
 from driver.stage import add_view_arguments
 
 
@@ -51,6 +52,7 @@ def register(sub) -> None:
     realtime.add_argument(p)
     add_view_arguments(p)
     osc_out.add_arguments(p)
+    zenoh_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -124,6 +126,9 @@ def _run(args) -> int:
     check_timing(profile, rate_hz, rate_from="--rate" if args.rate else
                  f"{recorded[0][0].path}'s rate_hz")
     with contextlib.ExitStack() as stack:
+        from driver.hosts.run import hosts_for, loop_sleep
+
+        hosts = hosts_for(stack, args, profile.name)
         sound = open_audio(stack, audio, "play", args.audio_device)
         from_s = float(recorded[0][0].times_s[0])  # the sound's position at the take's start
         quit_key = stack.enter_context(QuitKey())
@@ -139,6 +144,8 @@ def _run(args) -> int:
                 source = timed_by(source, sound, from_s)
             if quit_key.active:
                 source = quit_key.wrap(source)
+            if hosts is not None:
+                source = hosts.wrap([source])[0]
             layers.append(Layer(names[-1], kset, path, source, f"recording:{perf.path}#{i}"))
         total_s = max(la.source.duration_s or 0.0 for la in layers)  # each a recording's
         panel = StatusPanel(StatusView(args.status), notes=[lambda: progress(loop.t_s, total_s)],
@@ -148,8 +155,10 @@ def _run(args) -> int:
         stage = watching[0].stage if watching else None
         watching += osc_out.watch(args)
         plays_sound = [] if sound is None else [SoundPlays(sound, from_s)]  # first
+        published = hosts.observers() if hosts is not None else []
         loop = LiveLoop(profile, bus, layers, rate_hz=rate_hz,
-                        observers=[*plays_sound, panel, *watching], priority=args.priority,
+                        observers=[*plays_sound, panel, *watching, *published],
+                        priority=args.priority, sleep=loop_sleep(hosts),
                         announce=lambda text: say(f"loop at {text}"))
         result = loop.run()
     with signals.holding():
@@ -165,7 +174,7 @@ def _run(args) -> int:
 
 #: Options that only a playback uses, as argparse leaves them when not given.
 PLAYBACK_OPTIONS = {"sim": False, "view": None, "rate": None, "status": "auto", "audio": None,
-                    "audio_device": None, "osc_out": None}
+                    "audio_device": None, "osc_out": None, "zenoh": None, "zenoh_rate": None}
 
 
 def _check_export_options(args) -> bool:
