@@ -221,7 +221,7 @@ class TickMath:
     def _warm(self) -> None:
         """Run every compiled function of a tick once with the types a run gives it, so the
         first live tick compiles, loads and allocates nothing new."""
-        from driver.bus.dxl_packet import SyncWriteBuilder, crc16
+        from driver.protocols.dynamixel2.packet import SyncWriteBuilder, crc16
 
         for k, args in _kernel_samples():  # a rig with no layers (teach) too
             k(*args)

@@ -6,9 +6,9 @@ keys. Each tick evaluates the pose at a cursor through `driver.tickmath.TickMath
 whole ticks), then builds the goal packet two ways: (a) the SDK's way,
 GroupSyncWrite, clearParam + addParam per servo (bytes split with
 DXL_LOBYTE/HIBYTE, as the SDK's examples and LeRobot do) + txPacket, which
-builds, stuffs and CRCs the packet; (b) `driver.bus.dxl_packet.SyncWriteBuilder`,
-built once, patching only the goal bytes and the CRC (what DynamixelBus uses;
-its docstring says why). The packet goes to a port object that discards it, so
+builds, stuffs and CRCs the packet; (b) the Dynamixel unit's
+`driver.protocols.dynamixel2.packet.SyncWriteBuilder`, built once, patching only the
+goal bytes and the CRC (what DynamixelBus uses; its docstring says why). The packet goes to a port object that discards it, so
 only the host's cost is timed, not the wire. Reported: the pose → ticks part
 alone, both whole ticks and their ratio, the packet step alone for both (on the
 ticks the rig produced), and each whole tick as a share of the wire time of that
@@ -49,7 +49,7 @@ def run(quick: bool = False) -> dict:
 
     from driver.bench._synthetic import rig_and_keys
     from driver.bench._timing import per_call_us
-    from driver.bus.dxl_packet import SyncWriteBuilder
+    from driver.protocols.dynamixel2.packet import SyncWriteBuilder
     from driver.protocols.dynamixel2.table import DYNAMIXEL_X
     from driver.safety import Limits, start, step
     from driver.tickmath import TickMath

@@ -32,7 +32,6 @@ import time
 
 from driver.bus import backend
 from driver.bus.base import ServoBus
-from driver.bus.dxl_packet import crc16
 from driver.bus.sdkport import (
     PORT_ERRORS,
     is_pty,
@@ -42,6 +41,7 @@ from driver.bus.sdkport import (
 from driver.errors import BusError, PortError
 from driver.profile import BusSpec
 from driver.protocols import MODELS, PROTOCOLS
+from driver.protocols.dynamixel2.packet import crc16
 
 INST_PING = 0x01
 # The SDK's reply slot per id for a broadcast ping (protocol2_packet_handler.broadcastPing).

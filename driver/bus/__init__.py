@@ -1,7 +1,9 @@
 """Servo bus backends: `open_bus` for one bus, `RigBus` for every bus of a profile.
 
-Each protocol's unit (driver.protocols) names its backend, imported on first use, so a
-missing vendor SDK only fails the rig that needs it.
+The backends live in their protocols' units (`driver/protocols/NAME/bus.py`), built on
+this package's base and transport; this package reaches them only through the registry
+(`driver.protocols`), which names each and imports it on first use, so a missing vendor SDK
+only fails the rig that needs it.
 """
 
 from __future__ import annotations

@@ -58,7 +58,8 @@ class Protocol:
     label: str  # as people call it: "Dynamixel Protocol 2.0"
     max_id: int  # the highest unicast id; the one above it is broadcast
     table: ControlTable
-    backend: tuple[str, str]  # (module, class) of the ServoBus, imported on first use
+    # (module, class) of its ServoBus, in the unit's own `bus` module, imported on first use.
+    backend: tuple[str, str]
     models: tuple[ServoModel, ...]
     # Framing family: protocols of one family frame PING and READ byte for byte alike, so a
     # servo of one answers the others' (Protocol 1.0's framing, which Feetech copied).
@@ -107,9 +108,9 @@ class Protocol:
         return self.limit_modes.get((low, high), self.limit_mode_default)
 
     def bus_class(self) -> type:
-        """The ServoBus class of this protocol (driver.bus.base), imported now: a missing SDK
-        fails here. Named by module and class so that this package, which the buses import,
-        imports none of them."""
+        """The ServoBus class of this protocol (a `driver.bus.base.ServoBus` in its unit),
+        imported now: a missing SDK fails here. Named by module and class, so that driver.bus,
+        which the backends build on, reaches them through this registry and imports none."""
         from driver.errors import BusError
 
         module_name, class_name = self.backend

@@ -1,5 +1,7 @@
 """Dynamixel Protocol 2.0 (ROBOTIS X series) through `dynamixel_sdk`: its models, control
-table, bus backend and bring-up facts. Figures are from the ROBOTIS X-series e-manual pages."""
+table (`table.py`), bus backend (`bus.py`, its SYNC_WRITE packet in `packet.py`), review of
+servo settings (`settings.py`) and bring-up facts. Figures are from the ROBOTIS X-series
+e-manual pages."""
 
 from __future__ import annotations
 
@@ -33,7 +35,7 @@ PROTOCOL = Protocol(
     label="Dynamixel Protocol 2.0",
     max_id=252,
     table=DYNAMIXEL_X,
-    backend=("driver.bus.dynamixel", "DynamixelBus"),
+    backend=("driver.protocols.dynamixel2.bus", "DynamixelBus"),
     models=MODELS,
     framing="dynamixel2",
     # Factory rate first, then the common fast ones, the slowest (the longest to search) last.

@@ -413,7 +413,7 @@ class TestDynamixel(BusContract):
         assert feedback.temperature_c == sim.peek(1, "present_temperature") > 0
 
     def test_a_servo_that_takes_no_mapping_leaves_the_bus_on_the_direct_block(self, sim):
-        from driver.bus.dynamixel import DynamixelBus
+        from driver.protocols.dynamixel2.bus import DynamixelBus
 
         class NoMapping(DynamixelBus):
             def _map_indirect(self, servo_id):

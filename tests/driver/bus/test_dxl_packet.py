@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from driver.bus.dxl_packet import MAX_GOAL, SyncWriteBuilder, crc16
+from driver.protocols.dynamixel2.packet import MAX_GOAL, SyncWriteBuilder, crc16
 from tests.bench_headlines import assert_headlines
 
 

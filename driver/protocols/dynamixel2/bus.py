@@ -1,7 +1,7 @@
 """Dynamixel Protocol 2.0 backend over ROBOTIS' `dynamixel_sdk`: the only module
 that speaks that SDK's API.
 
-Goal positions go out through our own `SyncWriteBuilder` (see dxl_packet.py for
+Goal positions go out through our own `SyncWriteBuilder` (see packet.py for
 why) written to the SDK's PortHandler. Feedback uses Fast Sync Read
 (instruction 0x8A, one combined status packet) when every model on the bus
 supports it and a probe at connect succeeds, else the plain SYNC_READ.
@@ -28,10 +28,10 @@ from collections.abc import Mapping, Sequence
 import dynamixel_sdk as sdk
 
 from driver.bus.base import ServoBus
-from driver.bus.dxl_packet import SyncWriteBuilder, crc16
 from driver.bus.sdkport import PacketHandlerIO, open_port, read_packet
 from driver.bus.transport import RecordedRequests
 from driver.errors import BusError, PortError
+from driver.protocols.dynamixel2.packet import SyncWriteBuilder, crc16
 from driver.protocols.dynamixel2.table import DYNAMIXEL_X
 
 log = logging.getLogger(__name__)
