@@ -1,6 +1,6 @@
 """Dynamixel Protocol 1.0 (AX, and MX in 1.0 mode) through `dynamixel_sdk`'s
-``PacketHandler(1.0)``: models, control table, bus backend and bring-up facts (the 1.0
-e-manual pages)."""
+``PacketHandler(1.0)``: models, control table (`table.py`), bus backend (`bus.py`), review
+of servo settings (`settings.py`) and bring-up facts (the 1.0 e-manual pages)."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ PROTOCOL = Protocol(
     label="Dynamixel Protocol 1.0",
     max_id=253,
     table=DYNAMIXEL_1,
-    backend=("driver.bus.dynamixel1", "Dynamixel1Bus"),
+    backend=("driver.protocols.dynamixel1.bus", "Dynamixel1Bus"),
     models=MODELS,
     framing="protocol1",
     # The usual Baud Rate values and the MX's 3M, 2.5M and 2.25M; dynamixel_sdk drives 1M,

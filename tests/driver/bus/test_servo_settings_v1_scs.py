@@ -105,7 +105,7 @@ def test_a_protocol_1_servo_whose_read_reply_came_late_once_is_not_called_level_
     # A loaded host: servo 2's reply to the model READ comes 0.5 s late (the pty allows
     # ~27 ms), then it answers on time again. It answers the PING that follows, as a level-0
     # servo would; READ again, it answers that too, so connect goes on.
-    from driver.bus.dynamixel1 import Dynamixel1Bus
+    from driver.protocols.dynamixel1.bus import Dynamixel1Bus
 
     models = {1: "AX-12A", 2: "MX-28"}
 

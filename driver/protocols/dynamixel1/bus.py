@@ -1,11 +1,11 @@
 """Dynamixel Protocol 1.0 backend (AX, and MX in 1.0 mode) over ROBOTIS' `dynamixel_sdk`
 and its ``PacketHandler(1.0)``: the only module that speaks that SDK's 1.0 API.
 
-What differs from the X series (dynamixel.py):
+What differs from the X series (`driver.protocols.dynamixel2.bus`):
 
 - No SYNC_READ. Feedback is one BULK_READ when every servo on the bus is an MX (each
   reply its own status packet, in request order), else one READ per servo in turn
-  (`inturn.py`). dynamixel_sdk 4.1's GroupBulkRead cannot send the 1.0 BULK_READ (it
+  (`driver.bus.inturn`). dynamixel_sdk 4.1's GroupBulkRead cannot send the 1.0 BULK_READ (it
   passes ``bulkReadTx`` an argument too many), so the handler's own call is used.
 - No Hardware Error Status register: the latched hardware errors (input voltage,
   overheating, overload) are bits of every status packet's error byte, beside the
