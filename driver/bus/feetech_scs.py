@@ -1,8 +1,8 @@
 """Feetech SCS backend (SCS0009, SCS15) over `scservo_sdk`.
 
-The SCS speaks the STS's packets (feetech.py) with every word high byte first. The SDK
+The SCS speaks the STS's packets (`driver.protocols.feetech_sts.bus`) with every word high byte first. The SDK
 would have that said by ``PacketHandler(1)``, which sets the module-global ``SCS_END``
-for every handler in the process, STS ones included (feetech.py's docstring). Nothing
+for every handler in the process, STS ones included (that module's docstring). Nothing
 here lets the SDK pack or parse a word: `FEETECH_SCS` (its unit's table) packs big-endian itself.
 So the handler is built with 0 like the STS's and never flips the global under another
 bus. (The PyPI feetech-servo-sdk has no ``scscl`` class; its PacketHandler is all.)
@@ -18,11 +18,11 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 
-from driver.bus.feetech import FeetechBus
 from driver.bus.inturn import InTurnReads
 from driver.bus.sdkport import drain
 from driver.errors import BusError
 from driver.protocols.feetech_scs.table import FEETECH_SCS
+from driver.protocols.feetech_sts.bus import FeetechBus
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,7 @@
 """Feetech STS/SMS (serial bus servos with a Protocol 1.0-like framing) through
-`scservo_sdk`: models, control table, bus backend and bring-up facts (the Feetech
-STS3215 datasheet and memory table)."""
+`scservo_sdk`: models, control table (`table.py`), bus backend (`bus.py`), review of servo
+settings (`settings.py`) and bring-up facts (the Feetech STS3215 datasheet and memory
+table)."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ PROTOCOL = Protocol(
     label="Feetech STS",
     max_id=253,
     table=FEETECH_STS,
-    backend=("driver.bus.feetech", "FeetechBus"),
+    backend=("driver.protocols.feetech_sts.bus", "FeetechBus"),
     models=MODELS,
     framing="protocol1",
     scan_bauds=(1_000_000, 500_000, 250_000, 128_000, 115_200, 76_800, 57_600, 38_400),

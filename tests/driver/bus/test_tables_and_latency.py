@@ -74,7 +74,7 @@ def test_latency_timer_is_read_from_sysfs_and_advice_gives_the_fix(tmp_path):
 
 def test_a_missing_sdk_fails_only_the_backend_that_needs_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "scservo_sdk", None)  # as if not installed
-    monkeypatch.delitem(sys.modules, "driver.bus.feetech", raising=False)
+    monkeypatch.delitem(sys.modules, "driver.protocols.feetech_sts.bus", raising=False)
     with pytest.raises(BusError, match="the feetech-sts backend needs a package that is not "
                                        "installed"):
         backend("feetech-sts")
