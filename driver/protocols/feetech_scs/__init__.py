@@ -1,5 +1,6 @@
 """Feetech SCS (SCS0009, SCS15; big-endian words) through `scservo_sdk`: models, control
-table, bus backend and bring-up facts (Feetech's SCSCL headers and datasheets)."""
+table (`table.py`), bus backend (`bus.py`), review of servo settings (`settings.py`) and
+bring-up facts (Feetech's SCSCL headers and datasheets)."""
 
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ PROTOCOL = Protocol(
     label="Feetech SCS",
     max_id=253,
     table=FEETECH_SCS,
-    backend=("driver.bus.feetech_scs", "FeetechScsBus"),
+    backend=("driver.protocols.feetech_scs.bus", "FeetechScsBus"),
     models=MODELS,
     framing="protocol1",
     scan_bauds=(1_000_000, 500_000, 250_000, 128_000, 115_200, 76_800, 57_600, 38_400),

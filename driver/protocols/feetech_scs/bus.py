@@ -1,16 +1,17 @@
 """Feetech SCS backend (SCS0009, SCS15) over `scservo_sdk`.
 
-The SCS speaks the STS's packets (`driver.protocols.feetech_sts.bus`) with every word high byte first. The SDK
-would have that said by ``PacketHandler(1)``, which sets the module-global ``SCS_END``
-for every handler in the process, STS ones included (that module's docstring). Nothing
-here lets the SDK pack or parse a word: `FEETECH_SCS` (its unit's table) packs big-endian itself.
-So the handler is built with 0 like the STS's and never flips the global under another
-bus. (The PyPI feetech-servo-sdk has no ``scscl`` class; its PacketHandler is all.)
+The SCS speaks the STS's packets (`driver.protocols.feetech_sts.bus`) with every word high
+byte first. The SDK would have that said by ``PacketHandler(1)``, which sets the
+module-global ``SCS_END`` for every handler in the process, STS ones included (that
+module's docstring). Nothing here lets the SDK pack or parse a word: `FEETECH_SCS` (its
+unit's table) packs big-endian itself. So the handler is built with 0 like the STS's and
+never flips the global under another bus. (The PyPI feetech-servo-sdk has no ``scscl``
+class; its PacketHandler is all.)
 
 Whether the firmware answers SYNC_READ differs between SCS firmwares (Feetech's SCSCL
 library offers none): after connect one SYNC_READ is tried, and used if every servo
-answers it; else feedback is one READ per servo in turn (`inturn.py`). Torque Enable
-128 (midpoint calibration on the STS) is never written; there is no REBOOT.
+answers it; else feedback is one READ per servo in turn (`driver.bus.inturn`). Torque
+Enable 128 (midpoint calibration on the STS) is never written; there is no REBOOT.
 """
 
 from __future__ import annotations
