@@ -1,9 +1,11 @@
 """The registry of wire protocols: one unit (a subpackage) per protocol, each owning its
-servo models, control table, bus backend and the facts bring-up, the tick's wire budget,
-reboot and the stage need. Every consumer asks `get_protocol` / `PROTOCOLS` / `MODELS`;
+servo models, control table, bus backend and packet code, review of servo settings and the
+facts bring-up, the tick's wire budget, reboot and the stage need. Every consumer asks `get_protocol` / `PROTOCOLS` / `MODELS`;
 no other module keeps a dict keyed by protocol name.
 
-Adding a protocol: a subpackage defining `PROTOCOL` (a `spec.Protocol`), named in `UNITS`.
+Adding a protocol: a subpackage defining `PROTOCOL` (a `spec.Protocol`), its backend in
+its own `bus.py`, named in `UNITS` and in pyproject.toml's contract that keeps `driver.bus`
+(which the backends build on) from importing any unit: it reaches them through here.
 `tests/e2e/test_every_protocol.py` runs every consumer against every unit named here.
 """
 
