@@ -16,10 +16,14 @@ from __future__ import annotations
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from driver.bench import Headline, at_most, detail, fmt
+
+if TYPE_CHECKING:
+    from driver.profile import Profile
 
 NAME = "lipsync"
 TITLE = "Live jaw: a sound's first sample → the SYNC_WRITE that opens the jaw on the wire"
@@ -50,7 +54,7 @@ def _sound(path: Path, bursts: int) -> np.ndarray:
     return onsets
 
 
-def _jaw_keys(profile):
+def _jaw_keys(profile: Profile):
     from driver.kinematics import joint_rotation
     from spatialkey import KeyframeSet
 
