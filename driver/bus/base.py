@@ -447,11 +447,15 @@ class ServoBus:
         """Torque on or off, servo by servo, each write confirmed. Every servo is tried
         even when one fails (turning torque off must reach as many as it can); then the
         first failure is raised, with `failures` {id: error} of every servo that failed
-        (a dead port fails them all at once). Turning on is read back: a servo with a
-        latched hardware error refuses, which is a ServoFaultError."""
+        (a dead port fails them all at once). Turning off first sends one SYNC_WRITE of
+        Torque Enable 0 to them all (`_all_torque_off`), so the last servo is off one
+        packet after the first, not a round trip per servo later. Turning on is read
+        back: a servo with a latched hardware error refuses, which is a ServoFaultError."""
         ids = self._ids(ids)
         failures: dict[int, BusError] = {}
         with self._lock:
+            if not on:
+                self._all_torque_off(ids)
             for servo_id in ids:
                 try:
                     self._write_register(servo_id, "torque_enable", int(on))
@@ -473,6 +477,24 @@ class ServoBus:
             for other in list(failures.values())[1:]:
                 first.add_note(f"also: {other}")
             raise first
+
+    def _all_torque_off(self, ids: Sequence[int]) -> None:
+        """One SYNC_WRITE of Torque Enable 0 to `ids` (no reply; sent at once, as a goal
+        write is). Only a head start: `set_torque` still writes and confirms each servo
+        (a servo that missed it, a silent one, one at Status Return Level 0 or 1), and
+        names those failures; a dead port is found again by the first of those writes."""
+        if not ids:
+            return
+        reg = self.table["torque_enable"]
+        off = self.table.encode("torque_enable", 0)
+        try:
+            self._link.require_open()
+            self._link.collect_pending()
+            self._link.guard(self._send_sync_write, reg.address, reg.size,
+                             dict.fromkeys(ids, off))
+        except BusError as exc:
+            log.info("bus %r: the sync write of torque off failed (%s); each servo's own "
+                     "write follows", self.name, exc)
 
     # ----------------------------------------------------------------- servo settings
 
@@ -813,6 +835,11 @@ class ServoBus:
 
     def _send_goals(self, goals: Mapping[int, int]) -> None:
         """One SYNC_WRITE of goal positions, already checked."""
+        raise NotImplementedError
+
+    def _send_sync_write(self, address: int, size: int, values: Mapping[int, bytes]) -> None:
+        """One SYNC_WRITE of `size` bytes at `address`, `values` {id: bytes} (no reply);
+        a BusError if it was not sent."""
         raise NotImplementedError
 
     def _sync_read_tx(self, start: int, size: int, ids: Sequence[int]) -> int:

@@ -254,7 +254,7 @@ def drain(port, quiet_s: float, until_s: float = math.inf) -> tuple[bytes, bool]
 
 
 class PacketHandlerIO:
-    """The unicast sends and the GroupSyncWrite goal write, as every SDK-backed bus makes
+    """The unicast sends, a sync write and the GroupSyncWrite goal write, as every SDK-backed bus makes
     them: both SDKs' PacketHandler and GroupSyncWrite have the same camelCase API. A bus
     class puts this before `ServoBus` in its bases and sets `_ph`, `_goal_writer` (where
     it uses `_send_goals` from here), `COMM_SUCCESS` and `STATUS_BYTES`, the length of a
@@ -270,6 +270,13 @@ class PacketHandlerIO:
         if comm == self.COMM_SUCCESS:
             self._port.setPacketTimeout(self.STATUS_BYTES)
         return comm
+
+    def _send_sync_write(self, address: int, size: int, values) -> None:
+        param = [b for servo_id, data in values.items() for b in (servo_id, *data)]
+        comm = self._ph.syncWriteTxOnly(self._port, address, size, param, len(param))
+        if comm != self.COMM_SUCCESS:
+            raise BusError(f"sync write at address {address} failed: {self._describe(comm)}",
+                           bus=self.name)
 
     def _send_goals(self, goals) -> None:
         writer = self._goal_writer

@@ -200,6 +200,41 @@ class BusContract:
         assert [sim.peek(i, "torque_enable") for i in self.MODELS] == [
             int(i in absent) for i in self.MODELS]
 
+    def test_torque_off_is_one_sync_write_to_every_servo_before_each_is_confirmed(self):
+        from driver.bench._wiretap import TappedBus
+
+        sync_write, write, broadcast = 0x83, 0x03, 0xFE  # alike in every protocol here
+        reg = backend(self.PROTOCOL).table["torque_enable"]
+        with TappedBus(self.PROTOCOL, self.MODELS) as sim, self.open(sim) as bus:
+            bus.set_torque(on=True)
+            sim.packets()
+            bus.set_torque(on=False)
+            packets = sim.packets()
+            assert [sim.peek(i, "torque_enable") for i in self.MODELS] == [0] * len(self.MODELS)
+        (inst, _, _, to, params), *each = packets
+        assert (inst, to) == (sync_write, broadcast)
+        two = self.PROTOCOL == "dynamixel2"  # 2-byte address and length
+        at, size = ((params[0] | params[1] << 8, params[2] | params[3] << 8) if two
+                    else (params[0], params[1]))
+        body = params[4 if two else 2:]
+        assert (at, size) == (reg.address, reg.size)
+        assert {body[k]: body[k + 1:k + 1 + size] for k in range(0, len(body), 1 + size)} == {
+            i: bytes(size) for i in self.MODELS}
+        # Then each servo's own write, confirmed, as before.
+        assert [(p[0], p[3]) for p in each] == [(write, i) for i in self.MODELS]
+
+    def test_torque_off_still_names_a_servo_that_stopped_replying_to_writes(self, sim, bus):
+        bus.set_torque(on=True)
+        from driver.protocols import get_protocol
+
+        level, _ = get_protocol(self.PROTOCOL).status_level
+        sim.poke(2, level, 0)  # after connect, which would refuse it: replies to PING only
+        with pytest.raises(ServoTimeoutError, match=r"servo 2: no reply to write of "
+                                                    "torque_enable=0") as info:
+            bus.set_torque(on=False)
+        assert sorted(info.value.failures) == [2]
+        assert [sim.peek(i, "torque_enable") for i in self.MODELS] == [0] * len(self.MODELS)
+
     def test_overload_is_a_fault_with_bits_until_cleared(self, sim, bus):
         bus.set_torque(on=True)
         sim.inject("hardware_error", servo_id=2, kind="overload")
