@@ -152,6 +152,9 @@ class TeachSession:
         self.box = None if box is None else (np.asarray(box[0]), np.asarray(box[1]))
         # (the keys before an edit, what the edit was), for undo
         self.history: list[tuple[KeyframeSet, str]] = []
+        #: Told of every edit once saved: (its kind: capture, replace, delete, move, rename,
+        #: undo; the key's name, None for an undo; what it was, as undo names it).
+        self.on_edit: list[Callable[[str, str | None, str], None]] = []
 
     def begin(self) -> None:
         """Torque off on the taught joints (back-drivable); the others hold where they are
@@ -258,11 +261,16 @@ class TeachSession:
                                  "([cursor] box_min/box_max): no input could reach a key there")
         return cursor
 
-    def _commit(self, keys: KeyframeSet, what: str) -> KeyframeSet:
+    def _commit(self, keys: KeyframeSet, what: str, edit: str, name: str) -> KeyframeSet:
         self._save(keys, what)
         self.history.append((self.keys, what))
         self.keys = keys
+        self._told(edit, name, what)
         return keys
+
+    def _told(self, edit: str, name: str | None, what: str) -> None:
+        for tell in self.on_edit:
+            tell(edit, name, what)
 
     def _save(self, keys: KeyframeSet, what: str) -> None:
         """Save `keys` atomically; a disk that refuses (full, read-only, no permission) is
@@ -294,7 +302,7 @@ class TeachSession:
             name = name or self._fresh_name()
             self._commit(self.keys.add(name, cursor, rotations, root=root,
                                        angles_deg=self.captured_deg),
-                         f"the capture of {name} at {_place(cursor)}")
+                         f"the capture of {name} at {_place(cursor)}", "capture", name)
             return name
         # Replace in place: the key keeps its slot in the file and its extra fields.
         old = self.keys.get(existing)
@@ -302,20 +310,22 @@ class TeachSession:
                        old.as_read)  # what the new pose leaves as it was is written as read
         self._commit(KeyframeSet(self.keys.joints, tuple(new if k is old else k
                                                          for k in self.keys.keys),
-                                 self.keys.extra), f"the new pose of {existing}")
+                                 self.keys.extra), f"the new pose of {existing}", "replace",
+                     new.name)
         return new.name
 
     def delete_nearest(self, cursor) -> str:
         name = self.keys.nearest(cursor).name
-        self._commit(self.keys.remove(name), f"the deletion of {name}")
+        self._commit(self.keys.remove(name), f"the deletion of {name}", "delete", name)
         return name
 
     def move(self, name: str, cursor) -> None:
         cursor = self._inside_box(cursor)
-        self._commit(self.keys.move(name, cursor), f"the move of {name} to {_place(cursor)}")
+        self._commit(self.keys.move(name, cursor), f"the move of {name} to {_place(cursor)}",
+                     "move", name)
 
     def rename(self, old: str, new: str) -> None:
-        self._commit(self.keys.rename(old, new), f"the rename of {old} to {new}")
+        self._commit(self.keys.rename(old, new), f"the rename of {old} to {new}", "rename", new)
 
     def undo(self) -> str | None:
         """Back to before the last change (saved too); what was undone (``the capture of
@@ -326,6 +336,7 @@ class TeachSession:
         self._save(previous, f"the undo of {what}")
         self.history.pop()
         self.keys = previous
+        self._told("undo", None, what)
         return what
 
     def _fresh_name(self) -> str:
@@ -457,13 +468,14 @@ class _Actions:
 
 def run_teach(session: TeachSession, source, *, stdin=None, out=None,
               clock: Callable[[], float] = time.monotonic, poll_hz: float = 50.0,
-              poser=None) -> str:
+              poser=None, sleep: Callable[[float], None] = time.sleep) -> str:
     """Poll the cursor at `poll_hz`; act on input buttons and on line commands until ``q``
     (or the input's estop); returns the event that ended it (``exit`` or ``estop``). With the
     keyboard input the terminal is the input's, so there are no line commands: its keys
     (`KEYBOARD_HELP`) do every edit, and a rename reads its name on a prompt line from
     `stdin`, the same terminal. `poser` (--sim, keyboard input): a `posing.Poser` whose keys
-    move the simulated servos by hand."""
+    move the simulated servos by hand. `sleep` waits between polls when there are no line
+    commands (``--zenoh``: one an e-stop cuts short)."""
     stdin = sys.stdin if stdin is None else stdin
     out = sys.stdout if out is None else out
     keyboard = source.kind == "keyboard"
@@ -508,4 +520,4 @@ def run_teach(session: TeachSession, source, *, stdin=None, out=None,
                 continue
             print(session.command(line, state.cursor), file=out, flush=True)
         elif lines is None:
-            time.sleep(period_s)
+            sleep(period_s)

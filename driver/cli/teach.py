@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from driver import osc_out, signals
+from driver.hosts.run import add_arguments as zenoh_arguments
 from driver.stage import add_view_arguments
 
 if TYPE_CHECKING:
@@ -37,12 +38,15 @@ def register(sub) -> None:
                         "one; `spatialkey sim move SOCKET ...` poses it from another terminal)")
     add_view_arguments(p)
     osc_out.add_arguments(p)
+    zenoh_arguments(p)
     p.set_defaults(func=_run)
 
 
 def _run(args) -> int:
     from driver.cli.perform import phases
     from driver.errors import BusError
+    from driver.hosts.run import hosts_for, loop_sleep
+    from driver.hosts.teach import teach_publisher
     from driver.live import torque_text
     from driver.profile import load_profile
     from driver.session import connected_rig, layer_name, open_input
@@ -63,8 +67,11 @@ def _run(args) -> int:
         check_writable(args.control, "listen on")  # the simulator's socket goes there
     # The input first: a missing device fails before a bus or simulator is started.
     with contextlib.ExitStack() as stack:
+        hosts = hosts_for(stack, args, profile.name)  # before the input: --input zenoh
         source = stack.enter_context(open_input(args.input, profile,
                                                 layers=[layer_name(args.keys, [])]))
+        if hosts is not None:
+            source = hosts.wrap([source])[0]  # the Zenoh e-stops: the input's estop
         control = args.control
         if args.sim and control is None and (source.kind == "keyboard"
                                               or getattr(args, "view", None) is not None):
@@ -85,10 +92,13 @@ def _run(args) -> int:
                           taught_servos(profile, session))
         source = teach_view(session, source, args, sim_control=control)
         source = feedback = osc_out.teach_feedback(args, session, source)
+        source = published = teach_publisher(hosts, session, source)
+        if hosts is not None:
+            stack.callback(published.close)
         event, stop = "fault", None
         try:
             session.begin()  # inside: a stop while it switches torque still ends by the policy
-            event = run_teach(session, source, poser=poser)
+            event = run_teach(session, source, poser=poser, sleep=loop_sleep(hosts))
         except KeyboardInterrupt as exc:  # Ctrl-C, SIGTERM, SIGHUP (driver.signals)
             event, stop = "interrupt", getattr(exc, "signum", signal.SIGINT)
         except OSError as exc:
@@ -107,6 +117,8 @@ def _run(args) -> int:
                 signals.printed(session.listing())
                 if isinstance(feedback, osc_out.TeachFeedback):
                     feedback.finish(event)
+                if hosts is not None:
+                    published.finish(event, f"{torque_text(action)}{unreached}")
     stop = stop or signals.received()
     return signals.exit_status(stop) if stop else 0
 

@@ -52,7 +52,8 @@ class ZenohPublisher(LoopObserver):
         self._state = ""
         self.sent = dict.fromkeys(self._pubs, 0)
 
-    def _put(self, name: str, payload: dict) -> None:
+    def put(self, name: str, payload: dict) -> None:
+        """`payload` on the figure's key `name` (`wire.JOINTS`, `STATUS` or `EVENTS`)."""
         self._pubs[name].put(wire.encode(payload))
         self.sent[name] += 1
 
@@ -68,11 +69,11 @@ class ZenohPublisher(LoopObserver):
     def on_tick(self, tick: Tick) -> None:
         now_s = tick.now_s
         for action in sorted(tick.actions):
-            self._put(wire.EVENTS, {"event": "action", "action": action, "t_s": tick.t_s,
+            self.put(wire.EVENTS, {"event": "action", "action": action, "t_s": tick.t_s,
                                     "time": self.wall()})
         if now_s >= self._joints_due_s:
             self._joints_due_s = now_s + self.joints_every_s
-            self._put(wire.JOINTS, self.joints_payload(tick))
+            self.put(wire.JOINTS, self.joints_payload(tick))
         if now_s >= self._status_due_s:
             self._status(tick, None)
 
@@ -101,11 +102,11 @@ class ZenohPublisher(LoopObserver):
                         "torque_on": tick.torque_on is not None and bool(tick.torque_on)}
         if stop is not None:
             payload |= {"stop": stop.event, "message": stop.message}
-        self._put(wire.STATUS, payload)
+        self.put(wire.STATUS, payload)
 
     def on_stop(self, stop: Stop) -> None:
         tick = self._run.tick if self._run is not None else None
-        self._put(wire.EVENTS, {"event": "stop", "stop": stop.event, "message": stop.message,
+        self.put(wire.EVENTS, {"event": "stop", "stop": stop.event, "message": stop.message,
                                 "t_s": round(stop.t_s, 6), "time": self.wall()})
         self._state = "stopped"
         if tick is not None:
