@@ -1,6 +1,8 @@
 """Figures on several hosts over Zenoh: a remote cursor sample → the first byte of the
 SYNC_WRITE computed from it, beside a HID report's (`driver.bench.loop`) in the same run;
-an e-stop put by another process → the last servo's torque-off command on the wire; the
+an e-stop put by another process → the packet that turns the last servo's torque off on
+the wire (the stop's one SYNC_WRITE of Torque Enable 0), and → the last servo's own
+torque-off write that confirms it; the
 loop's rate with 1000 cursor samples a second arriving; and the start skew of a cue
 across four ``show`` processes (a master and three followers, `driver.hosts.cues`),
 from each figure's published cursor path fitted onto the master's.
@@ -17,7 +19,8 @@ a cursor far from the last, so the tick whose poll took it writes goals computed
 (as `driver.bench.osc`). The e-stop runs at 100 Hz, perform's default, where the loop
 sleeps most of each period: the e-stop cuts that sleep short (`driver.zenoh.estop`); the
 same trials with a plain sleep, waiting out the tick, are the baseline. The profile's
-``on_fault`` is torque_off here, so the stop sends a torque-off write to each servo.
+``on_fault`` is torque_off here, so the stop sends one sync write of torque off to
+every servo, then a confirmed torque-off write to each (`ServoBus.set_torque`).
 """
 
 from __future__ import annotations
@@ -192,17 +195,21 @@ def _zenoh_run(profile: Profile, keys, configs: tuple[str, str], span_s: float,
 def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
                   cut_short: bool) -> list[tuple[float, float]]:
     """Runs at ESTOP_RATE_HZ, each stopped by an e-stop the client puts at a random moment;
-    the time from its put to the wire start of the first and of the last torque-off
-    write, in ms."""
+    the time from its put to the wire start of the packet that turned the last servo's
+    torque off (the sync write of torque off; without one, the last servo's own write),
+    and to the last servo's own torque-off write (its confirmation), in ms."""
     from driver.bench._wiretap import TappedBus
+    from driver.bench.loop import INST_SYNC_WRITE
     from driver.bus import RigBus
     from driver.input import open_source
     from driver.live import Layer, LiveLoop
+    from driver.protocols import get_protocol
     from driver.session import input_config
     from driver.zenoh import hosts
     from driver.zenoh.estop import EstopWatch
 
     servos = {s.id: s.model for s in profile.servos}
+    torque_at = get_protocol("dynamixel2").table["torque_enable"].address
     rng = np.random.default_rng(23)
     out = []
     client = subprocess.Popen([sys.executable, "-c", _ESTOP_CLIENT, configs[1]],
@@ -223,16 +230,20 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
                                                              watch.wrap([fig8])[0], "figure8")],
                                         rate_hz=ESTOP_RATE_HZ, duration_s=5.0, feedback_every=4,
                                         sleep=watch.sleep if cut_short else time.sleep)
-                        sim.requests()
+                        sim.packets()
                         client.stdin.write(f"{0.3 + rng.uniform(0.0, 0.05):.4f}\n")
                         client.stdin.flush()
                         result = loop.run()
                     put_s = float(client.stdout.readline())
                 finally:
                     watch.close()
-                writes = [t for inst, t, _ in sim.requests() if inst == INST_WRITE and t > put_s]
+                packets = [p for p in sim.packets() if p[1] > put_s]
+                writes = [t for inst, t, *_ in packets if inst == INST_WRITE]
+                at_once = [t for inst, t, _, _, params in packets if inst == INST_SYNC_WRITE
+                           and params[0] | params[1] << 8 == torque_at]
                 if result.event == "estop" and writes:
-                    out.append(((min(writes) - put_s) * 1e3, (max(writes) - put_s) * 1e3))
+                    off_s = min(at_once) if at_once else max(writes)
+                    out.append(((off_s - put_s) * 1e3, (max(writes) - put_s) * 1e3))
     finally:
         if client.stdin is not None:
             client.stdin.close()
@@ -379,13 +390,13 @@ def run(quick: bool = False) -> dict:
     out["sustained_dropped"] = sum(r["dropped"] for r in runs["busy"])
     out["ratio"] = out["sustained_rate_hz"] / out["idle_rate_hz"] if out["idle_rate_hz"] else 0.0
     out["estop_trials"], out["estop_stopped"] = trials, len(estop)
-    for q, value in zip(("p50", "p90", "p99"), _percentiles([t for _, t in estop]),
+    for q, value in zip(("p50", "p90", "p99"), _percentiles([t for t, _ in estop]),
                         strict=True):
         out[f"estop_{q}_ms"] = value
-    out["estop_first_p50_ms"], _, out["estop_first_p99_ms"] = _percentiles(
-        [t for t, _ in estop])
+    out["estop_confirmed_p50_ms"], _, out["estop_confirmed_p99_ms"] = _percentiles(
+        [t for _, t in estop])
     out["estop_waited_p50_ms"], _, out["estop_waited_p99_ms"] = _percentiles(
-        [t for _, t in waited])
+        [t for t, _ in waited])
     out.update(skew)
     return out
 
@@ -406,17 +417,17 @@ def headline(f: dict):
                           detail("p50 / p90 / p99, HID",
                                  f"{f['hid_p50_ms']:.2f} / {f['hid_p90_ms']:.2f} / "
                                  f"{f['hid_p99_ms']:.2f} ms ({f['hid_reports']} reports)")]),
-        Headline(f"e-stop put on another process → last servo's torque off, p99, "
-                 f"{ESTOP_RATE_HZ:g} Hz", f["estop_p99_ms"], "ms",
+        Headline(f"e-stop put on another process → last servo's torque off on the wire, "
+                 f"p99, {ESTOP_RATE_HZ:g} Hz", f["estop_p99_ms"], "ms",
                  baseline=f["estop_waited_p99_ms"], baseline_name="waiting out the tick",
                  goal=at_most(5.0, source="every figure stopped within 5 ms"),
                  details=[detail("p50 / p90 / p99",
                                  f"{f['estop_p50_ms']:.2f} / {f['estop_p90_ms']:.2f} / "
                                  f"{f['estop_p99_ms']:.2f} ms ({f['estop_stopped']} of "
                                  f"{f['estop_trials']} runs stopped)"),
-                          detail("to the first servo's torque off, p50 / p99",
-                                 f"{f['estop_first_p50_ms']:.2f} / "
-                                 f"{f['estop_first_p99_ms']:.2f} ms"),
+                          detail("to the last servo's own write confirming it, p50 / p99",
+                                 f"{f['estop_confirmed_p50_ms']:.2f} / "
+                                 f"{f['estop_confirmed_p99_ms']:.2f} ms"),
                           detail("waiting out the tick, p50 / p99",
                                  f"{f['estop_waited_p50_ms']:.2f} / "
                                  f"{f['estop_waited_p99_ms']:.2f} ms")]),

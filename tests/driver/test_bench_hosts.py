@@ -16,7 +16,8 @@ def test_quick_run_reports_latency_beside_hid_the_estop_the_cue_skew_and_the_rat
     assert figures["zenoh_samples"] > 20 and figures["hid_reports"] > 20
     assert 0 < figures["zenoh_p50_ms"] <= figures["zenoh_p99_ms"]
     assert figures["estop_stopped"] == figures["estop_trials"]  # every e-stop honoured
-    assert 0 < figures["estop_first_p50_ms"] <= figures["estop_p50_ms"]
+    # The sync write turns every servo off before the first servo's own write confirms it.
+    assert 0 < figures["estop_p50_ms"] <= figures["estop_confirmed_p50_ms"]
     assert figures["sustained_sent"] >= 900  # a second at 1000 a second
     assert figures["sustained_dropped"] == 0  # every sample a good cursor
     assert figures["ratio"] == figures["sustained_rate_hz"] / figures["idle_rate_hz"]
