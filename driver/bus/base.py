@@ -495,6 +495,9 @@ class ServoBus:
         except BusError as exc:
             log.info("bus %r: the sync write of torque off failed (%s); each servo's own "
                      "write follows", self.name, exc)
+        except Exception:  # a head start only: whatever it met, the writes below must go
+            log.warning("bus %r: the sync write of torque off failed; each servo's own "
+                        "write follows", self.name, exc_info=True)
 
     # ----------------------------------------------------------------- servo settings
 
