@@ -1,6 +1,7 @@
-"""`perform --osc-out` and `play --osc-out` on the simulator: a show controller (python-osc's
-client and server, not the project's code) drives the figure over OSC, records a take
-with the record action, stops it with the e-stop, and hears the figure come back."""
+"""`perform --osc-out`, `play --osc-out` and `show --osc-out` on the simulator: a show
+controller (python-osc's client and server, not the project's code) drives the figure over
+OSC, records a take with the record action, stops it with the e-stop, runs a cue list from
+GO, and hears the figure come back."""
 
 from __future__ import annotations
 
@@ -13,10 +14,12 @@ from pythonosc.udp_client import SimpleUDPClient
 
 from driver.profile import load_profile
 from spatialkey.performance import read_performance
-from tests.cli_run import run_cli
+from tests.cli_run import Scripted, run_cli
 from tests.driver.input.test_osc import free_port
 from tests.driver.test_osc_out import osc_receiver
 from tests.e2e.conftest import FIGURE, ROOT
+from tests.e2e.test_show import show_file, until
+from tests.e2e.test_show import takes as show_takes  # noqa: F401 (a fixture)
 
 pytestmark = pytest.mark.slow
 KEYS = str(ROOT / "spatialkey" / "examples" / "figure_keys.json")
@@ -129,3 +132,23 @@ def test_teach_sends_the_figure_as_it_is_posed(tmp_path):
         assert len(angles) >= 5 and np.allclose(angles, 0.0, atol=1.0), spec.name
     cursors = np.array(received(got, "/spatialkey/cursor"))
     assert np.ptp(cursors[:, 0]) > 0  # the figure-eight moved the cursor
+
+
+def test_a_show_sends_the_figure_as_its_cues_play(show_takes, tmp_path):  # noqa: F811
+    path, log, port = show_file(show_takes, tmp_path), tmp_path / "log.jsonl", free_port()
+    client = SimpleUDPClient("127.0.0.1", port)
+    with osc_receiver() as (out_port, got):
+        with Scripted("show", path, "--sim", "--input", f"osc:{port}", "--record", log,
+                      "--osc-out", str(out_port), "--status", "off",
+                      "--priority", "normal") as run:
+            wait_for(got, lambda a, args: a == "/spatialkey/state" and args == ("running",))
+            client.send_message("/spatialkey/action/go", [])
+            until(log, ("end", "cue 1 'hello'"))
+            client.send_message("/spatialkey/action/stop", [])
+            code = run.finish()
+        wait_for(got, lambda a, args: a == "/spatialkey/state" and args != ("running",))
+        time.sleep(0.2)
+    assert code == 0, run.seen
+    assert received(got, "/spatialkey/state") == [("running",), ("stopped",)]
+    pans = np.array(received(got, "/spatialkey/joint/neck_pan"))[:, 0]
+    assert len(pans) >= 20 and np.ptp(pans) > 5  # the figure-eight's cue moved the head
