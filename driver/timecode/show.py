@@ -23,7 +23,7 @@ from driver.show.plan import ShowPlan
 from driver.show.run import ShowLog, ShowRunner
 from driver.show.showfile import Cue
 from driver.timecode.chase import LOST, Reading
-from driver.timecode.rates import Rate, check_frame, parse_timecode, to_seconds
+from driver.timecode.rates import Rate, check_frame, from_frames, parse_timecode, to_seconds
 
 if TYPE_CHECKING:
     from driver.timecode.sources import TimecodeSource
@@ -131,9 +131,13 @@ class TimecodeRunner(ShowRunner):
         self._standby(now_s)
 
     def status_line(self) -> str:
+        """The cue list's line, then the chase's state and, while it has one, the position
+        as a label at its rate, as the desk shows it (``timecode locked 01:00:10:07 @25``)."""
         r = self.reading
-        said = "timecode: —" if r is None else (
-            f"timecode {r.state}" + (f" {r.position_s:.2f} s" if r.position_s is not None else ""))
+        said = "timecode: —" if r is None else f"timecode {r.state}"
+        if r is not None and r.position_s is not None and r.rate is not None:
+            label = from_frames(math.floor(r.position_s * r.rate.fps + 1e-6), r.rate)
+            said += f" {label.text(r.rate)} @{r.rate.name}"
         return f"{super().status_line()} · {said}"
 
 

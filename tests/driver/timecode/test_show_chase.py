@@ -56,7 +56,10 @@ def test_a_cue_starts_at_its_timecode_and_its_take_runs_on_it(tmp_path):
     for _, reading, take_s in playing:  # the take's time is the timecode's, less the start
         assert take_s == pytest.approx(reading.position_s - (3600 + 0.4), abs=0.011)
     assert "end" in [e for _, e, _ in events]
-    assert runner.status_line().endswith(f"· timecode locked {seen[-1][1].position_s:.2f} s")
+    # The panel says where the timecode is as a desk shows it: a label at its rate.
+    frames = int((seen[-1][1].position_s - 3600) * 25 + 1e-6)
+    assert runner.status_line().endswith(
+        f"· timecode locked 01:00:{frames // 25:02d}:{frames % 25:02d} @25")
 
 
 def test_a_seek_into_a_cue_ramps_into_the_pose_the_take_is_at(tmp_path):
