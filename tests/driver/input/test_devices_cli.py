@@ -176,3 +176,12 @@ def test_the_bench_worst_descriptor_is_the_parsers_bound():
     one_more = bench_input.WORST_DESCRIPTOR[:-1] + bytes.fromhex("85 0c 09 01 95 01 81 02 c0")
     with pytest.raises(InputError, match="more than 131072 values"):
         parse_descriptor(one_more)
+
+
+def test_the_input_devices_page_has_a_row_for_every_input_kind():
+    from driver.input import kinds
+
+    rows = {line.split("|")[1].strip().strip("`").split("[")[0].split(":")[0]
+            for line in INPUT_PAGE.read_text().splitlines() if line.startswith("| `")}
+    missing = [name for name in kinds.kinds() if name not in rows]
+    assert not missing, f"docs/input-devices.md has no row for --input {missing}"
