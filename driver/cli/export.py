@@ -37,7 +37,7 @@ def _run(args) -> int:
 
     from driver.cli.play import split_files
     from driver.export import export, state_bytes
-    from driver.export.sketch import WRITTEN
+    from driver.export.sketch import WRITTEN, sketch_name
     from driver.profile import load_profile
 
     if args.loop < 0:
@@ -69,4 +69,6 @@ def _run(args) -> int:
     print(f"show data {len(done.data):,} bytes ({done.bytes_per_servo_second:.1f} bytes per "
           f"servo-second); player state ~{state_bytes(len(image.servos)):,} bytes of RAM; "
           f"target {args.target}")
+    print(f"next: open {out / (sketch_name(out) + '.ino')} in the Arduino IDE and upload; the "
+          "wiring, arduino-cli and PlatformIO: docs/export.md")
     return 0

@@ -48,8 +48,11 @@ def write_sketch(outdir: Path, image: ShowImage, data: bytes, target: Target,
 
 def board_file(image: ShowImage, target: Target) -> str:
     return f"""// Board file for the {target.name}: {target.board}.
-// Edit the pins here; nothing else in the sketch names them.
+// Edit the pins here; nothing else in the sketch names them (the bus UART's are the
+// core's own). How to wire and build it: docs/export.md, "Build it and wire it".
 #pragma once
+// The servo bus: {target.uart} ({target.uart_pins}) to the adapter, at {image.baudrate:,} bps
+// (the profile's bus, carried in the show data; the player opens the port at it).
 #define SK_BUS {target.uart}
 #define SK_BUS_SETUP() do {{ {target.bus_setup}; }} while (0)
 // The half-duplex adapter's direction pin (DE/RE): HIGH while sending. Comment it out for
@@ -91,8 +94,8 @@ def data_header(image: ShowImage, data: bytes, title: str) -> str:
 
 def ino(target: Target, title: str) -> str:
     return f"""// spatialkey show player: {title!r} for the {target.name} ({target.board}).
-// Open this folder in the Arduino IDE (or PlatformIO) and upload. GO starts the next cue,
-// STOP ends the show as the profile's on_exit says.
+// Open this folder in the Arduino IDE and upload (arduino-cli, PlatformIO and the wiring:
+// docs/export.md). GO starts the next cue, STOP ends the show as the profile's on_exit says.
 #include "sk_player.h"
 #include "show_data.h"
 

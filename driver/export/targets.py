@@ -23,6 +23,7 @@ class Target:
     max_baud: int
     max_servos: int
     uart: str  # the bus's HardwareSerial
+    uart_pins: str  # its pins, as the board's pinout names them
     bus_setup: str  # C++ run before the bus opens (its pins)
     dir_pin: int
     go_pin: int
@@ -34,18 +35,18 @@ TARGETS = MappingProxyType({t.name: t for t in (
     # 4 MB flash with the "Huge APP (3MB No OTA/1MB SPIFFS)" partition scheme: 3 MB for the
     # app, of which the player and the ESP32 core take ~0.3 MB.
     Target("esp32", "ESP32 (4 MB flash); Tools > Partition Scheme: Huge APP (3MB No OTA)",
-           2_800_000, 320_000, 5_000_000, 32, "Serial2", "",  # its own pins: RX 16, TX 17
-           dir_pin=4, go_pin=32, stop_pin=33, reply_slack_us=3000),
+           2_800_000, 320_000, 5_000_000, 32, "Serial2", "RX GPIO16, TX GPIO17",
+           "", dir_pin=4, go_pin=32, stop_pin=33, reply_slack_us=3000),
     # Raspberry Pi Pico: 2 MB flash (the core and player ~0.1 MB), UART0 on GP0/GP1.
     Target("rp2040", "Raspberry Pi Pico (RP2040, 2 MB flash), arduino-pico core",
-           1_900_000, 264_000, 7_800_000, 32, "Serial1",
+           1_900_000, 264_000, 7_800_000, 32, "Serial1", "TX GP0, RX GP1",
            "Serial1.setTX(0); Serial1.setRX(1)", dir_pin=2, go_pin=14, stop_pin=15,
            reply_slack_us=3000),
     # Arduino Mega 2560: avr-gcc allows one array of at most 32 767 bytes, read from the
     # low 64 KB of flash; its 16 MHz UART makes 1 and 2 Mbps exactly, nothing faster.
     Target("arduino", "Arduino Mega 2560 (AVR, 256 KB flash, 8 KB RAM), Serial1 on pins 18/19",
-           32_000, 8_192, 2_000_000, 16, "Serial1", "", dir_pin=2, go_pin=3, stop_pin=4,
-           reply_slack_us=3000),
+           32_000, 8_192, 2_000_000, 16, "Serial1", "TX1 pin 18, RX1 pin 19", "", dir_pin=2,
+           go_pin=3, stop_pin=4, reply_slack_us=3000),
 )})
 
 

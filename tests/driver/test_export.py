@@ -164,3 +164,14 @@ def test_export_errors_name_what_to_do(tmp_path, capsys):
     assert main(["export", str(FIGURE), "a.json", "b.jsonl", "-o", str(tmp_path / "new"),
                  "--loop", "-1"]) != 0
     assert "--loop -1" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("target", sorted(TARGETS))
+def test_the_board_file_names_the_bus_pins_and_baud_rate_a_builder_wires(target):
+    from driver.export.sketch import board_file
+
+    text = board_file(image_of(synthetic_take(0.1)), TARGETS[target])
+    pins = {"esp32": "Serial2 (RX GPIO16, TX GPIO17)", "rp2040": "Serial1 (TX GP0, RX GP1)",
+            "arduino": "Serial1 (TX1 pin 18, RX1 pin 19)"}[target]
+    assert f"// The servo bus: {pins} to the adapter, at 1,000,000 bps" in text
+    assert "docs/export.md" in text  # where the wiring is

@@ -390,6 +390,7 @@ def test_a_three_cue_show_with_an_idle_loop_plays_plays_goals(player_linux, figu
                  str(tmp_path / "window"), "--target", "esp32"]) == 0
     said = capsys.readouterr().out
     assert "3 cue(s), 4 take(s) with an idle loop" in said
+    assert f"next: open {tmp_path / 'window' / 'window.ino'} in the Arduino IDE" in said
     ino = (tmp_path / "window" / "window.ino").read_text()
     assert "esp32" in ino and "SK_SHOW_DATA" in ino
     assert "#define SK_BUS Serial2" in (tmp_path / "window" / "sk_board.h").read_text()
