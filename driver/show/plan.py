@@ -115,7 +115,7 @@ def plan_show(show: Show, *, check_ramps: bool = True) -> ShowPlan:
         for r in found:
             if r.seconds > show.ramp_s:
                 raise ShowError(
-                    f"figure {r.figure!r} needs {r.seconds:.1f} s to ramp from {r.start} to "
+                    f"figure {r.figure!r} needs {r.seconds:.2g} s to ramp from {r.start} to "
                     f"{r.into}'s first pose ({r.servo} at its max_speed_dps), longer than the "
                     f"show's ramp_s {show.ramp_s:g}; start the take nearer where the figure is "
                     "then, or raise ramp_s", path=str(show.path),

@@ -205,6 +205,11 @@ def test_a_cue_the_figure_cannot_reach_within_ramp_s_is_refused(takes, tmp_path)
         assert ran.returncode == 1 and "starting the simulator" not in ran.stdout
         assert "cue 2 'far', key 'takes': figure 'dxl_figure' needs " in ran.stderr
         assert "longer than the show's ramp_s 0.2" in ran.stderr
+    # A short ramp_s: the ramp it refuses is said longer than it, never "0.0 s".
+    ran = run_cli("show", show_file(takes, tmp_path, SHOW.replace("ramp_s = 3.0",
+                                                                  "ramp_s = 0.001")), "--check")
+    needs = re.search(r"needs ([\d.e-]+) s to ramp", ran.stderr)
+    assert needs and float(needs.group(1)) > 0.001, ran.stderr
     plan = plan_show(load_show(show_file(takes, tmp_path)))
     into_far = {r.start: r.seconds for r in plan.ramps if r.into == "cue 2 'far'"}
     assert set(into_far) == {"the end of cue 1 'hello'", "any pose of the idle take"}
