@@ -93,20 +93,23 @@ def _run(args) -> int:
                     for spec in args.input]
         live = live_inputs(plan, lambda spec, fig, i: stack.enter_context(open_input(
             spec, fig.profile, key_sets=[fig.sets[i]], layers=[fig.layer_names[i]])))
+
+        def note(text: str) -> None:
+            print(f"spatialkey show: note: {text}", file=sys.stderr)
+
+        timecode = None
+        if args.timecode:  # the cues' clocks on timecode (driver.timecode.show)
+            from driver.timecode.show import TimecodeRunner, open_timecode
+
+            timecode = open_timecode(stack, args, plan, note)
         sounds = open_sounds(stack, show, args.audio_device)
         keys = stack.enter_context(ShowKeys())
         log = ShowLog(args.record, plan, replace=args.force) if args.record else None
         if log is not None:
             stack.callback(log.close)
-
-        def note(text: str) -> None:
-            print(f"spatialkey show: note: {text}", file=sys.stderr)
-
         runner: ShowRunner
-        if args.timecode:  # the cues' clocks on timecode (driver.timecode.show)
-            from driver.timecode.show import open_runner
-
-            runner = open_runner(stack, args, plan, log, note, sounds)
+        if timecode is not None:
+            runner = TimecodeRunner(plan, timecode, log, note, sounds)
         else:
             runner = ShowRunner(plan, log, say=note, sounds=sounds)
         rigs = [stack.enter_context(connected_rig(f.profile, sim=args.sim, say=say))

@@ -141,9 +141,10 @@ class TimecodeRunner(ShowRunner):
         return f"{super().status_line()} · {said}"
 
 
-def open_runner(stack, args, plan: ShowPlan, log: ShowLog | None,
-                say: Callable[[str], None], sounds: Mapping | None = None) -> TimecodeRunner:
-    """The runner for ``show --timecode SPEC`` (its source closed by `stack`)."""
+def open_timecode(stack, args, plan: ShowPlan, say: Callable[[str], None]) -> TimecodeSource:
+    """The source ``show --timecode SPEC`` chases (closed by `stack`), for a
+    `TimecodeRunner`: opened before the show's sounds and buses, so a spec, file or device
+    that is wrong is refused before anything else opens."""
     from driver.timecode.chase import Chase
     from driver.timecode.sources import open_source
     from driver.timecode.spec import parse_spec
@@ -154,4 +155,4 @@ def open_runner(stack, args, plan: ShowPlan, log: ShowLog | None,
     stack.callback(source.close)
     if not any(c.start_tc for c in plan.show.cues):
         say(f"--timecode: no cue in {plan.show.path} has a start; cues run from GO")
-    return TimecodeRunner(plan, source, log, say, sounds)
+    return source

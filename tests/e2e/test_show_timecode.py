@@ -67,3 +67,21 @@ def test_a_show_chases_mtc_from_a_midi_file(tmp_path):
                   str(record), "--status", "off")
     assert ran.returncode == 0, ran.stdout + ran.stderr
     check_chased(read_log(record))
+
+
+def test_a_timecode_that_cannot_be_read_is_refused_before_anything_opens(tmp_path):
+    import numpy as np
+    import soundfile
+
+    from tests.driver.timecode._make import SHOW
+
+    show = show_folder(tmp_path, SHOW.replace('name = "one"', 'name = "one"\nsound = "s.wav"'))
+    soundfile.write(str(tmp_path / "s.wav"), np.zeros(4800, np.float32), 48000)
+    record = tmp_path / "log.jsonl"
+    ran = run_cli("show", str(show), "--sim", "--timecode", f"ltc:{tmp_path / 'gone.wav'}",
+                  "--record", str(record), "--status", "off")
+    assert ran.returncode == 1
+    assert "gone.wav" in ran.stderr and "not found" in ran.stderr, ran.stderr
+    # Refused first: no sound opened (nor its note), no log, no simulator.
+    assert "no sound output" not in ran.stderr and "note:" not in ran.stderr, ran.stderr
+    assert not record.exists() and "starting the simulator" not in ran.stdout + ran.stderr
