@@ -240,7 +240,7 @@ class ShowRunner:
     def _begin(self, now_s: float) -> None:
         """The show's start: a first cue with a wait counts it from now; else the idle
         take, or the rest pose, until the first GO."""
-        self._event("show", f"{len(self.show.cues)} cues")
+        self._event("show", _cues(len(self.show.cues)))
         first = self.show.cues[0]
         if first.wait_s is not None:
             self._wait(first, now_s)
@@ -337,7 +337,7 @@ class ShowRunner:
         if self.what == "rest":
             self._event("rest", f"reached after {ramp_s:.2f} s")
             if self._ending:
-                self._end(f"the show ended: {len(self.show.cues)} cues played")
+                self._end(f"the show ended: {_cues(len(self.show.cues))} played")
             else:
                 self.phase = "standby"
             return
@@ -590,3 +590,7 @@ def live_inputs(plan: ShowPlan, open_input: Callable) -> dict[tuple[str, int], d
             opened[key] = open_input(live.input, fig, layer)
         out.setdefault((live.figure, layer), {})[cue.number] = opened[key]
     return out
+
+
+def _cues(n: int) -> str:
+    return f"{n} cue" if n == 1 else f"{n} cues"

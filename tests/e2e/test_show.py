@@ -595,3 +595,14 @@ def test_a_cue_started_part_way_in_ramps_to_the_pose_there(takes, tmp_path):
     assert np.abs(goals[row] - track.ticks[at]).max() <= 5
     played_s = said[("end", "cue 1 'hello'")] - start  # the rest of the take: 0.4 s
     assert track.duration_s - 0.6 - 0.02 <= played_s <= track.duration_s - 0.6 + 1.0
+
+
+def test_a_one_cue_show_says_1_cue(takes, tmp_path):
+    path = show_file(takes, tmp_path, 'ramp_s = 3.0\n[[figure]]\nprofile = "figure.toml"\n'
+                     'keys = ["keys.json"]\n\n[[cue]]\ntakes = ["right.jsonl"]\nwait = 0\n')
+    log = tmp_path / "log.jsonl"
+    ran = run_cli("show", path, "--sim", "--record", log, "--status", "off",
+                  "--priority", "normal")
+    assert ran.returncode == 0, ran.stderr
+    assert ("show", "1 cue") in events(log)
+    assert read_log(log)[-1]["message"] == "the show ended: 1 cue played"
