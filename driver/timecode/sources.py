@@ -54,6 +54,10 @@ class LtcFile(TimecodeSource):
 
         self.audio, self.sample_rate = read_audio(path)
         self.name = f"LTC file {str(path)!r}"
+        if not _has_ltc(self.audio, self.sample_rate):  # as an MTC file with none is refused
+            raise InputError(f"timecode file {str(path)!r}: no LTC frame in its first channel; "
+                             "give the timecode track (a DAW's LTC export, a recording of "
+                             "the LTC output)")
         self.reader = LtcReader(self.sample_rate)
         self.block = block
         self.t0_s: float | None = None
@@ -76,6 +80,21 @@ class LtcFile(TimecodeSource):
 
     def close(self) -> None:
         self.reader.close()
+
+
+def _has_ltc(audio: np.ndarray, sample_rate: int, block: int = 8192) -> bool:
+    """Whether any LTC frame decodes from `audio`, stopping at the first."""
+    from driver.timecode.ltc import LtcReader
+
+    reader = LtcReader(sample_rate)
+    try:
+        for at in range(0, len(audio), block):
+            end = min(len(audio), at + block)
+            if reader.feed(audio[at:end], end / sample_rate):
+                return True
+        return False
+    finally:
+        reader.close()
 
 
 def read_audio(path: Path) -> tuple[np.ndarray, int]:

@@ -59,3 +59,17 @@ def test_drop_frame_labels_skip_00_and_01_at_a_dropping_minute():
     labels = [f.timecode.text(rate) for f in dec.write(audio)]
     assert labels[:4] == ["00:00:59;28", "00:00:59;29", "00:01:00;02", "00:01:00;03"]
     assert all(f.drop for f in _libltc.Decoder(SAMPLE_RATE).write(audio))
+
+
+def test_a_file_with_no_ltc_in_it_is_refused_naming_it(tmp_path):
+    import numpy as np
+    import soundfile
+
+    from driver.errors import InputError
+    from driver.timecode.sources import LtcFile
+
+    speech = tmp_path / "voice.wav"  # a sound, but no timecode in it
+    t = np.arange(48000) / 48000
+    soundfile.write(str(speech), (0.3 * np.sin(2 * np.pi * 220 * t)).astype(np.float32), 48000)
+    with pytest.raises(InputError, match=r"voice\.wav'?: no LTC frame in its first channel"):
+        LtcFile(speech)
