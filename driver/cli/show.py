@@ -133,7 +133,8 @@ def _run(args) -> int:
             if k == 0:  # the panel, the stage and --osc-out follow the first figure's loop
                 observers += [StatusPanel(StatusView(args.status), notes=[runner.status_line],
                                           legend=legend),
-                              *watch(args, profile, layers, show.rate_hz),
+                              *watch(args, profile, layers, show.rate_hz,
+                                     notes=[runner.status_line]),
                               *osc_out.watch(args)]
             loops.append(LiveLoop(profile, bus, layers, rate_hz=show.rate_hz,
                                   observers=observers, priority=args.priority,

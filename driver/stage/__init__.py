@@ -108,11 +108,11 @@ def moved_note(asked_port: int, url: str) -> str:
     return f" (port {asked_port} is in use, so the stage took {port})"
 
 
-def watch(args, profile: Profile, layers, rate_hz, *, tracks=None) -> list:
+def watch(args, profile: Profile, layers, rate_hz, *, tracks=None, notes=()) -> list:
     """The stage as an observer of the run of `layers` (`driver.live.Layer`s), when the
     command has ``--view`` (else none): ``[LoopPublisher]``, its `stage` the page's
-    process. Opened once per command: a second loop of the same command (demo's
-    playback) reuses it."""
+    process, showing `notes` (callables, as the panel's). Opened once per command: a
+    second loop of the same command (demo's playback) reuses it."""
     if getattr(args, "view", None) is None:
         return []
     from driver.stage.process import LoopPublisher
@@ -123,7 +123,7 @@ def watch(args, profile: Profile, layers, rate_hz, *, tracks=None) -> list:
                            mode=args.command, rate_hz=rate_hz,
                            tracks=tracks() if callable(tracks) else tracks)
         args._stage = stage
-    return [LoopPublisher(stage.slot, profile, stage=stage)]
+    return [LoopPublisher(stage.slot, profile, stage=stage, notes=notes)]
 
 
 def stay_up(stage, what: str, out=None, stdin=None) -> str:

@@ -19,9 +19,11 @@ itself when its parent is gone (its parent process id changes).
 from __future__ import annotations
 
 import contextlib
+import math
 import multiprocessing
 import os
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,15 +41,21 @@ if TYPE_CHECKING:
 STAGE_FPS = 40.0
 STAGE_NICE = 19  # the lowest priority: the loop and the simulator first
 READY_TIMEOUT_S = 60.0
+#: How often a publisher's notes are asked for (the page redraws its text as often).
+NOTE_EVERY_S = 0.25
 
 
 class LoopPublisher(LoopObserver):
     """Writes the live loop's latest state into `slot` after each tick, and its stop
-    (an observer of the loop, `driver.observers`)."""
+    (an observer of the loop, `driver.observers`). `notes`: callables giving the note the
+    page shows under the run's timing (a show's cue list), asked every `NOTE_EVERY_S`."""
 
-    def __init__(self, slot: Slot, profile: Profile, *, stage: StageProcess | None = None):
+    def __init__(self, slot: Slot, profile: Profile, *, stage: StageProcess | None = None,
+                 notes: Sequence[Callable[[], str]] = ()):
         self.slot, self.names = slot, tuple(s.name for s in profile.servos)
         self.stage = stage  # the stage's process the slot is shared with, if known
+        self.notes = tuple(notes)
+        self._note_due_s = -math.inf
         self._perm = None
         self._last = [None] * len(self.names)
         with slot.writing():  # a new run on the same stage (demo's playback): no old stop
@@ -84,6 +92,9 @@ class LoopPublisher(LoopObserver):
                                                else name in switched_on)
                 elif fb is None:
                     servo["torque"][k] = 1.0 if name in switched_on else np.nan
+            if self.notes and tick.now_s >= self._note_due_s:
+                self._note_due_s = tick.now_s + NOTE_EVERY_S
+                slot.set_note(" · ".join(note() for note in self.notes))
 
     def on_stop(self, stop: Stop) -> None:
         """The run ended: its stop reason, and torque as the policy left it (off where it

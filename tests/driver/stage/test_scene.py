@@ -390,3 +390,36 @@ def test_teach_click_a_joint_then_slide_moves_its_servo(slot):
         assert moved[-1] == ("l_elbow", 20.0)
     finally:
         stage.stop()
+
+
+def test_a_publisher_shows_its_notes_on_the_page(slot):
+    # A show's cue list (its runner's status line) on the stage, as on the terminal panel.
+    from types import SimpleNamespace
+
+    from driver.observers import Tick
+    from driver.stage.process import NOTE_EVERY_S, LoopPublisher
+    from driver.tickstats import TickStats
+
+    profile = load_profile(FIGURE)
+    names = tuple(s.name for s in profile.servos)
+    stats = TickStats(0.01, window=64)
+    stats.add(0.0, 0.001, True)
+    tick = Tick(names, np.zeros((1, 3)), [0], np.full(len(names), 2048.0),
+                np.full(len(names), 2048.0), {}, stats)
+    said = iter(["cues: >1 'hello' 0.1/2.2 s · 2 'song'", "cues: >1 'hello' 0.4/2.2 s"])
+    publisher = LoopPublisher(slot, profile, notes=[lambda: next(said)])
+    publisher.on_start(SimpleNamespace(names=names))
+    publisher.on_tick(tick)
+    assert slot.read().note == "cues: >1 'hello' 0.1/2.2 s · 2 'song'"
+    tick.now_s += NOTE_EVERY_S / 2  # not asked again so soon
+    publisher.on_tick(tick)
+    assert slot.read().note == "cues: >1 'hello' 0.1/2.2 s · 2 'song'"
+    tick.now_s += NOTE_EVERY_S
+    publisher.on_tick(tick)
+    assert slot.read().note == "cues: >1 'hello' 0.4/2.2 s"
+    stage = Stage(profile, [("figure", KeyframeSet.load(KEYS))], port=0)
+    try:
+        stage.apply(slot.read())
+        assert "cues: >1 'hello' 0.4/2.2 s" in stage.status_md.content
+    finally:
+        stage.stop()
