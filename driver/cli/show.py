@@ -5,8 +5,10 @@ from __future__ import annotations
 import contextlib
 import sys
 
-from driver import osc_out, realtime
+from driver import realtime
 from driver.input import kinds
+from driver.osc_out import add_arguments as osc_out_arguments
+from driver.osc_out import watch as osc_out
 from driver.stage import add_view_arguments
 
 
@@ -51,7 +53,7 @@ def register(sub) -> None:
                         "it) or index (default: the system's default output)")
     realtime.add_argument(p)
     add_view_arguments(p)
-    osc_out.add_arguments(p)
+    osc_out_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -130,12 +132,12 @@ def _run(args) -> int:
                 for i, (layer, kset, path) in enumerate(zip(fig.layer_names, fig.sets,
                                                              fig.keys_paths, strict=True))]
             observers: list = [runner.observer(name)]
-            if k == 0:  # the panel, the stage and --osc-out follow the first figure's loop
+            if k == 0:  # the panel and the stage follow the first figure's loop
                 observers += [StatusPanel(StatusView(args.status), notes=[runner.status_line],
                                           legend=legend),
                               *watch(args, profile, layers, show.rate_hz,
                                      notes=[runner.status_line]),
-                              *osc_out.watch(args)]
+                              *osc_out(args)]
             loops.append(LiveLoop(profile, bus, layers, rate_hz=show.rate_hz,
                                   observers=observers, priority=args.priority,
                                   announce=(lambda text: say(f"loop at {text}")) if k == 0
