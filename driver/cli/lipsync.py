@@ -42,12 +42,14 @@ def _run(args) -> int:
     from driver.live import make_tick_math
     from driver.play import servo_tracks
     from driver.profile import load_profile
+    from driver.sound import read_info
     from spatialkey import KeyframeSet
     from spatialkey.files import check_output
     from spatialkey.performance import (
         Columns,
         Performance,
         RecordedLayer,
+        RecordedSound,
         file_sha256,
         new_header,
         servo_key,
@@ -81,9 +83,14 @@ def _run(args) -> int:
     name = args.layer or Path(args.keys).stem
     layer = RecordedLayer(name, args.keys, file_sha256(args.keys), kset.joints,
                           f"lipsync:{args.voice}")
+    # Timed on the voice (tick 0 at its first sample), as `perform --audio` times a take on
+    # its sound: `play ... --audio` plays the voice with the jaw.
+    voice = read_info(args.voice)
     header = new_header(profile=profile.name, profile_path=str(profile.path),
                         rate_hz=args.rate, servos=[servo_key(s.bus, s.id) for s in servos],
-                        layers=[layer], version=__version__)
+                        layers=[layer], version=__version__, sound=RecordedSound(
+                            voice.path, voice.sha256, voice.length_s, voice.sample_rate_hz,
+                            voice.channels))
     # The goals the keys give along the cursor, as play --export renders them.
     cursor_only = Performance(args.out, header, Columns(
         t_s=t_s, cursors=cursors, buttons=np.zeros((n, 1), dtype=np.int64),

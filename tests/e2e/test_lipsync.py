@@ -110,9 +110,12 @@ def test_play_re_renders_the_voice_through_edited_keys(voice, jaw_take, tmp_path
     jaw_deg = np.array([float(r["jaw_deg"]) for r in rows])
     assert 18.0 < jaw_deg.max() <= 20.0 + 1e-6
     assert np.corrcoef(_envelope_at(read_performance(jaw_take), t), jaw_deg)[0, 1] >= 0.8
-    ran = run_cli("play", FIGURE, edited, jaw_take, "--sim", "--status", "off")
+    # With its voice: the take is timed on it, as a take recorded with perform --audio.
+    assert read_performance(jaw_take).header.sound.sha256 == \
+        read_performance(jaw_take).header.extra["lipsync"]["voice_sha256"]
+    ran = run_cli("play", FIGURE, edited, jaw_take, "--sim", "--status", "off", "--audio")
     assert ran.returncode == 0, ran.stderr
-    assert "exit: ran its" in ran.stderr
+    assert "exit: ran its" in ran.stderr and "not timed on a sound" not in ran.stderr
 
 
 def test_play_takes_the_jaw_take_beside_a_body_take(voice, jaw_take, tmp_path):
