@@ -86,6 +86,9 @@ def _run(args) -> int:
     from spatialkey import KeyframeSet
     from spatialkey.files import check_output
 
+    if args.audio and args.audio.endswith((".jsonl", ".json")):  # FILE is optional: it took one
+        raise ValueError(f"--audio {args.audio}: that is a take or keys file, not a sound; "
+                         "give --audio after the files (or as --audio=FILE)")
     keys_paths, recordings = split_files(args.files)
     check_speed(args.speed)
     plays = _check_export_options(args)

@@ -146,6 +146,11 @@ def test_play_audio_names_a_missing_sound_or_a_take_without_one(take, tmp_path):
     ran = run_cli("play", PROFILE, KEYS, plain, "--sim", "--status", "off", "--audio")
     assert ran.returncode == 1
     assert f"{plain}: the recording was not timed on a sound" in ran.stderr
+    # --audio's FILE is optional: before the take, it takes the take as its sound.
+    ran = run_cli("play", PROFILE, KEYS, "--audio", moved, "--sim", "--status", "off")
+    assert ran.returncode == 1
+    assert f"--audio {moved}: that is a take or keys file, not a sound; give --audio after " \
+           "the files" in ran.stderr
 
 
 @pytest.mark.parametrize("make, said", [
