@@ -15,7 +15,9 @@ message a datagram:
 - ``/spatialkey/state s``: ``running`` at the start, then ``stopped`` (an exit, Ctrl-C,
   q), ``estop`` or ``fault`` (any other stop) at the stop, after a last frame;
 - ``/spatialkey/take i``: with ``--takes``, the take's number when one starts, 0 when
-  it stops (at the tick it does, not at the frame rate).
+  it stops (at the tick it does, not at the frame rate);
+- ``/spatialkey/cue is``: in a show, the cue's number and name from its GO, ``0 ""`` when
+  it ends (at the tick it does).
 
 It never waits: the socket is non-blocking, a frame not due returns at once, and a
 frame due in a tick with less slack than `MIN_BUDGET_S` waits for the next tick. A
@@ -102,11 +104,12 @@ def add_arguments(parser) -> None:
                              f"(default {MAX_RATE_HZ:g})")
 
 
-def watch(args, takes: Takes | None = None) -> list:
+def watch(args, takes: Takes | None = None,
+          cue: Callable[[], tuple[int, str]] | None = None) -> list:
     """``[OscOut]`` when the command has ``--osc-out`` (else none)."""
     if getattr(args, "osc_out", None) is None:
         return []
-    return [OscOut(args.osc_out, args.osc_out_rate, takes=takes)]
+    return [OscOut(args.osc_out, args.osc_out_rate, takes=takes, cue=cue)]
 
 
 def _say(text: str) -> None:
@@ -134,13 +137,16 @@ def _prefix(address: str, tags: str) -> bytes:
 
 class OscOut(LoopObserver):
     """Sends the run's figure to `target` at up to `rate_hz` frames a second (see the
-    module's docstring); `takes`, the run's takes, if it has them."""
+    module's docstring); `takes`, the run's takes, if it has them; `cue`, a show's current
+    cue as (number, name), (0, "") between cues."""
 
     every_tick = False
 
     def __init__(self, target: OscTarget, rate_hz: float = MAX_RATE_HZ, *,
-                 takes: Takes | None = None, say: Callable[[str], None] = _say):
-        self.target, self.takes, self.say = target, takes, say
+                 takes: Takes | None = None, cue: Callable[[], tuple[int, str]] | None = None,
+                 say: Callable[[str], None] = _say):
+        self.target, self.takes, self.cue, self.say = target, takes, cue, say
+        self._cue = (0, "")  # the cue as last sent
         self.period_s = 1.0 / min(rate_hz, MAX_RATE_HZ)
         self.where = f"osc-out udp {target.text}"
         self.stats = {"frames": 0, "sent": 0, "dropped": 0}
@@ -182,6 +188,11 @@ class OscOut(LoopObserver):
             if take != self._take:
                 self._take = take
                 self._send(message(f"{PREFIX}/take", take))
+        if self.cue is not None:
+            cue = self.cue()
+            if cue != self._cue:
+                self._cue = cue
+                self._send(message(f"{PREFIX}/cue", *cue))
         if tick.now_s < self._due_s or (tick.budget_s is not None
                                         and tick.budget_s < MIN_BUDGET_S):
             return

@@ -137,7 +137,7 @@ def _run(args) -> int:
                                           legend=legend),
                               *watch(args, profile, layers, show.rate_hz,
                                      notes=[runner.status_line]),
-                              *osc_out(args)]
+                              *osc_out(args, cue=runner.cue_now)]
             loops.append(LiveLoop(profile, bus, layers, rate_hz=show.rate_hz,
                                   observers=observers, priority=args.priority,
                                   announce=(lambda text: say(f"loop at {text}")) if k == 0

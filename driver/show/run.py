@@ -427,6 +427,11 @@ class ShowRunner:
 
     # --- what the panel shows ---------------------------------------------------------
 
+    def cue_now(self) -> tuple[int, str]:
+        """The current cue as (number, name); (0, "") between cues (``--osc-out``)."""
+        cue = self.current
+        return (0, "") if cue is None else (cue.number, cue.name)
+
     def status_line(self) -> str:
         """``cues: 1 'hello' · >2 'wave' 0.4/1.0 s · 3 'bye' · next GO: 3 'bye'``."""
         parts = []

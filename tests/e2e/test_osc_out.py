@@ -152,3 +152,5 @@ def test_a_show_sends_the_figure_as_its_cues_play(show_takes, tmp_path):  # noqa
     assert received(got, "/spatialkey/state") == [("running",), ("stopped",)]
     pans = np.array(received(got, "/spatialkey/joint/neck_pan"))[:, 0]
     assert len(pans) >= 20 and np.ptp(pans) > 5  # the figure-eight's cue moved the head
+    # The cue as it plays, then none: what a desk following the show keys its looks on.
+    assert received(got, "/spatialkey/cue") == [(1, "hello"), (0, "")]
