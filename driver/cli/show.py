@@ -10,6 +10,8 @@ from driver import realtime
 from driver.hosts.run import add_arguments as zenoh_arguments
 from driver.hosts.run import add_show_arguments
 from driver.input import kinds
+from driver.osc_out import add_arguments as osc_out_arguments
+from driver.osc_out import watch as osc_out
 from driver.stage import add_view_arguments
 
 
@@ -56,6 +58,7 @@ def register(sub) -> None:
     zenoh_arguments(p)
     add_show_arguments(p)
     add_view_arguments(p)
+    osc_out_arguments(p)
     p.set_defaults(func=_run)
 
 
@@ -102,20 +105,23 @@ def _run(args) -> int:
                     for spec in args.input]
         live = live_inputs(plan, lambda spec, fig, i: stack.enter_context(open_input(
             spec, fig.profile, key_sets=[fig.sets[i]], layers=[fig.layer_names[i]])))
+
+        def note(text: str) -> None:
+            print(f"spatialkey show: note: {text}", file=sys.stderr)
+
+        timecode = None
+        if args.timecode:  # the cues' clocks on timecode (driver.timecode.show)
+            from driver.timecode.show import TimecodeRunner, open_timecode
+
+            timecode = open_timecode(stack, args, plan, note)
         sounds = open_sounds(stack, show, args.audio_device)
         keys = stack.enter_context(ShowKeys())
         log = ShowLog(args.record, plan, replace=args.force) if args.record else None
         if log is not None:
             stack.callback(log.close)
-
-        def note(text: str) -> None:
-            print(f"spatialkey show: note: {text}", file=sys.stderr)
-
         runner: ShowRunner
-        if args.timecode:  # the cues' clocks on timecode (driver.timecode.show)
-            from driver.timecode.show import open_runner
-
-            runner = open_runner(stack, args, plan, log, note, sounds)
+        if timecode is not None:
+            runner = TimecodeRunner(plan, timecode, log, note, sounds)
         else:
             runner = ShowRunner(plan, log, say=note, sounds=sounds)
         cues = net.attach(runner, runner.say) if net is not None else []
@@ -144,7 +150,9 @@ def _run(args) -> int:
             if k == 0:  # the panel and the stage follow the first figure's loop
                 observers += [StatusPanel(StatusView(args.status), notes=[runner.status_line],
                                           legend=legend),
-                              *watch(args, profile, layers, show.rate_hz)]
+                              *watch(args, profile, layers, show.rate_hz,
+                                     notes=[runner.status_line]),
+                              *osc_out(args, cue=runner.cue_now)]
             loops.append(LiveLoop(profile, bus, layers, rate_hz=show.rate_hz,
                                   observers=observers, priority=args.priority,
                                   sleep=loop_sleep(None) if net is None else net.sleep(k),

@@ -246,7 +246,7 @@ class ShowRunner:
     def _begin(self, now_s: float) -> None:
         """The show's start: a first cue with a wait counts it from now; else the idle
         take, or the rest pose, until the first GO."""
-        self._event("show", f"{len(self.show.cues)} cues")
+        self._event("show", _cues(len(self.show.cues)))
         first = self.show.cues[0]
         if first.wait_s is not None:
             self._wait(first, now_s)
@@ -350,7 +350,7 @@ class ShowRunner:
         if self.what == "rest":
             self._event("rest", f"reached after {ramp_s:.2f} s")
             if self._ending:
-                self._end(f"the show ended: {len(self.show.cues)} cues played")
+                self._end(f"the show ended: {_cues(len(self.show.cues))} played")
             else:
                 self.phase = "standby"
             return
@@ -443,6 +443,11 @@ class ShowRunner:
             self.log.write(self.t_s, event, what, None if cue is None else cue.number)
 
     # --- what the panel shows ---------------------------------------------------------
+
+    def cue_now(self) -> tuple[int, str]:
+        """The current cue as (number, name); (0, "") between cues (``--osc-out``)."""
+        cue = self.current
+        return (0, "") if cue is None else (cue.number, cue.name)
 
     def status_line(self) -> str:
         """``cues: 1 'hello' · >2 'wave' 0.4/1.0 s · 3 'bye' · next GO: 3 'bye'``."""
@@ -607,3 +612,7 @@ def live_inputs(plan: ShowPlan, open_input: Callable) -> dict[tuple[str, int], d
             opened[key] = open_input(live.input, fig, layer)
         out.setdefault((live.figure, layer), {})[cue.number] = opened[key]
     return out
+
+
+def _cues(n: int) -> str:
+    return f"{n} cue" if n == 1 else f"{n} cues"

@@ -23,7 +23,7 @@ from driver.show.plan import ShowPlan
 from driver.show.run import ShowLog, ShowRunner
 from driver.show.showfile import Cue
 from driver.timecode.chase import LOST, Reading
-from driver.timecode.rates import Rate, check_frame, parse_timecode, to_seconds
+from driver.timecode.rates import Rate, check_frame, from_frames, parse_timecode, to_seconds
 
 if TYPE_CHECKING:
     from driver.timecode.sources import TimecodeSource
@@ -131,15 +131,20 @@ class TimecodeRunner(ShowRunner):
         self._standby(now_s)
 
     def status_line(self) -> str:
+        """The cue list's line, then the chase's state and, while it has one, the position
+        as a label at its rate, as the desk shows it (``timecode locked 01:00:10:07 @25``)."""
         r = self.reading
-        said = "timecode: —" if r is None else (
-            f"timecode {r.state}" + (f" {r.position_s:.2f} s" if r.position_s is not None else ""))
+        said = "timecode: —" if r is None else f"timecode {r.state}"
+        if r is not None and r.position_s is not None and r.rate is not None:
+            label = from_frames(math.floor(r.position_s * r.rate.fps + 1e-6), r.rate)
+            said += f" {label.text(r.rate)} @{r.rate.name}"
         return f"{super().status_line()} · {said}"
 
 
-def open_runner(stack, args, plan: ShowPlan, log: ShowLog | None,
-                say: Callable[[str], None], sounds: Mapping | None = None) -> TimecodeRunner:
-    """The runner for ``show --timecode SPEC`` (its source closed by `stack`)."""
+def open_timecode(stack, args, plan: ShowPlan, say: Callable[[str], None]) -> TimecodeSource:
+    """The source ``show --timecode SPEC`` chases (closed by `stack`), for a
+    `TimecodeRunner`: opened before the show's sounds and buses, so a spec, file or device
+    that is wrong is refused before anything else opens."""
     from driver.timecode.chase import Chase
     from driver.timecode.sources import open_source
     from driver.timecode.spec import parse_spec
@@ -150,4 +155,4 @@ def open_runner(stack, args, plan: ShowPlan, log: ShowLog | None,
     stack.callback(source.close)
     if not any(c.start_tc for c in plan.show.cues):
         say(f"--timecode: no cue in {plan.show.path} has a start; cues run from GO")
-    return TimecodeRunner(plan, source, log, say, sounds)
+    return source
