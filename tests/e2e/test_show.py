@@ -173,7 +173,7 @@ def test_check_prints_the_cue_list_with_lengths_and_poses(takes, tmp_path):
         said = re.search(rf"^{n}\. {name!r}: (\d+\.\d\d) s, waits for GO, once$", out, re.M)
         assert said and abs(float(said.group(1)) - length_s) <= 0.05, out
     # The takes are recorded for 1 s on a busy machine: their lengths vary by a tick or two.
-    idle = re.search(r"^idle \[dxl_figure\] idle\.jsonl: (\d+\.\d\d) s, looped", out, re.M)
+    idle = re.search(r"^\s*idle \[dxl_figure\] idle\.jsonl: (\d+\.\d\d) s, looped", out, re.M)
     assert idle and abs(float(idle.group(1)) - 1.0) <= 0.05, out
     far = out.split("2. 'far'")[1].split("3. 'bye'")[0]
     # The "right" key's pose, at the start and the end of the hold.
