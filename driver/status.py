@@ -14,10 +14,9 @@ running flat out has no slack and gets a frame every `FLAT_OUT_PERIOD_S`. Frames
 are due on a fixed grid, so the plain line comes once a second over hours.
 
 The panel is `rich` Text laid out in fixed-width columns here, not a
-`rich.table.Table`: in a terminal a Table frame cost 11 ms for 9 servos and
-18 ms for 20 (median), fixed-width Text 0.6 ms and 1.0 ms, and a frame comes
-out of a 10 ms tick's slack. rich is imported, and its console made, when the
-view is, not in the loop's first frame.
+`rich.table.Table`, which costs many times more a frame (docs/benchmarks.md), and a
+frame comes out of a 10 ms tick's slack. rich is imported, and its console made, when
+the view is, not in the loop's first frame.
 """
 
 from __future__ import annotations

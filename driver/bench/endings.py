@@ -21,10 +21,7 @@ sent, and from that moment:
 
 One run per signal (``--quick``: SIGTERM only, then the SIGKILL check); each run
 starts a fresh interpreter, so a busy machine shows in every figure: read them
-with ``load_avg_1min``. Measured on the shared 2-core machine at load 7: torque
-off 8-41 ms after the signal (the policy's wire time is 2.2 ms), exit 0.45-1.0 s
-(``main()`` itself returns 13 ms after the signal; the rest is the interpreter
-unloading numba, scipy and the SDKs), the simulator gone 94 ms after a SIGKILL.
+with ``load_avg_1min``.
 """
 
 from __future__ import annotations

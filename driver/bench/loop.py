@@ -19,16 +19,13 @@ Each figure is the best of 3 interleaved runs (the machine is shared and noisy).
   the report: its goals were computed from the new cursor (checked: the recorded
   cursor moved on that tick, and its goals differ from the tick before).
   The wire sets a floor: a report that comes just after a tick's input poll
-  waits for that tick's write and then the feedback read behind it, 0.44 +
-  1.06 ms for six servos at 1 Mbps (Fast Sync Read of 9 bytes each, through
-  Indirect Data), so with reads of all six the p99 cannot be under 1.5 ms,
-  however fast the host.
+  waits for that tick's write and then the feedback read behind it, however
+  fast the host (docs/benchmarks.md gives the floors).
 - The latency again with each feedback read taking two of the six servos in turn
-  (``feedback_group``): a read holds the bus, and a shorter hold is a shorter wait
-  (0.50 ms a read, which puts the floor near 0.94 ms).
+  (``feedback_group``): a read holds the bus, and a shorter hold is a shorter wait.
 - Jitter at a fixed 200 Hz (goal: p99 < 0.5 ms), 6 servos (every read
-  of all six) and 20 servos (each read of 5 in turn: a read of all 20 at 1 Mbps
-  takes 4.3 ms, which with the 1.1 ms write does not fit a 5 ms period), each
+  of all six) and 20 servos (each read of 5 in turn: a read of all 20 with the
+  write does not fit a 5 ms period at 1 Mbps), each
   with the loop at its default priority (``auto``: real-time where permitted,
   `driver.realtime`) and, in the same rounds, at ``normal``. The jitter is
   `driver.tickstats.TickStats`'s write jitter: each tick's SYNC_WRITE handed to the

@@ -12,9 +12,7 @@ their own timeouts (computed, not run: it would take minutes): DynamixelSDK's
 a ``ping`` of an absent id (dynamixel_sdk 1.0 and scservo_sdk alike) waits out its packet
 timeout, 2 × 16 ms (the latency timer it assumes) + 2 ms + the reply's wire time.
 `ratio` = baseline / measured. A real adapter's latency timer adds only twice itself
-per rate (the sweep windows are the wire's, a reply seen late still counts): a
-/dev/ttyS0 with nothing on it, taken as 16 ms, was searched for Feetech STS servos in
-8.0 s.
+per rate (the sweep windows are the wire's, a reply seen late still counts).
 """
 
 from __future__ import annotations

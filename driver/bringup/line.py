@@ -8,9 +8,9 @@ for the port alone and adds the two things a search needs:
 
 - `broadcast_ping()` (Dynamixel 2.0 only): one PING to the broadcast id; every servo
   answers with its model number and firmware. The SDK's own `broadcastPing` always
-  waits for 252 replies' worth of wire time (4.4 s at 9600 baud); we wait as long as
-  its reply window (3 ms per id, the slot the SDK gives each servo) plus the wire
-  time of the replies that did come, so an idle line costs ~0.8 s at any baud.
+  waits for 252 replies' worth of wire time; we wait as long as its reply window
+  (3 ms per id, the slot the SDK gives each servo) plus the wire time of the replies
+  that did come, so an idle line costs the same at any baud.
 - `sweep(ids)`: PING each id in turn with a short timeout, for the protocols with no
   usable broadcast ping (Feetech STS and SCS do not answer one; Protocol 1.0 servos all
   answer at once, with no per-id slot as in 2.0, so their replies collide, and
@@ -18,9 +18,8 @@ for the port alone and adds the two things a search needs:
   A reply that comes after its
   own window is still counted, by the id it carries, while the next id is asked
   (the pings are written without the SDK's clearing of the input first), so the
-  window is the wire's alone (~2.6 ms at 1 Mbps): a slow host, or a USB adapter
-  holding replies for its latency timer (16 ms on an FTDI left at its default),
-  costs nothing but a later count and, once, a longer wait at the end.
+  window is the wire's alone: a slow host, or a USB adapter holding replies for its
+  latency timer, costs nothing but a later count and, once, a longer wait at the end.
 
 Replies that fail their checksum are counted as `garbled`: two servos answering as
 one id collide on the wire, as do two at once on a broadcast.

@@ -1,41 +1,22 @@
-"""The vendor SDKs' PortHandler, fixed: both SDKs share one port_handler.py
-design, and five of its traps, all handled by subclassing (`TimedPort`):
+"""The vendor SDKs' PortHandler, fixed by subclassing (`TimedPort`): both SDKs share one
+port_handler.py design and its traps, each handled here (the reasons and the SDKs' own
+issues: docs/design/sdk-ports.md):
 
-- Timeouts assume a 16 ms USB latency timer: ``LATENCY_TIMER = 16`` in
-  port_handler.py enters every packet timeout as ``2 * 16 + 2`` ms (ROBOTIS-GIT/
-  DynamixelSDK issues #288 and #330; huggingface/lerobot patches the Feetech
-  one, citing ftservo SCServoSDK issue IBY2S6). We read the adapter's real
-  latency timer from sysfs, warn when it is above 1 ms with the fix
-  (DynamixelSDK PR #116: ``echo 1 > .../latency_timer`` or a udev rule), and
-  size timeouts from it, so a silent servo costs milliseconds, not 34 ms.
-  Where sysfs has no timer, a CDC-ACM adapter (``/dev/ttyACM*``: the CH343
-  boards Feetech and Waveshare ship, the SO-101's) gets ACM_LATENCY_MS: it has
-  no FTDI-style holding buffer, the host polls its bulk endpoint every USB
-  (micro)frame, 1 ms at most, so assuming 16 ms there would only make every
-  missing reply cost 30 ms more than it has to. Any other unknown adapter keeps
-  the SDKs' 16 ms, the FTDI default.
-- The clock is ``time.time()``, which jumps with NTP; we use a monotonic one.
-- The receive loops read, then check the deadline: a process the host takes off the
-  core between the two finds its deadline passed and declares a timeout with the reply
-  waiting in the port. A reply that came is not a timeout: past the deadline we keep
-  reading while input is waiting (`TimedPort.isPacketTimeout`), for at most
-  LATE_READ_MAX_S.
-- The port is opened with ``timeout=0`` and polled in a busy loop, which holds
-  the GIL (RigBus's other bus threads stall) and burns a core; see READ_WAIT_S.
-- Feetech's ``clearPort()`` calls ``flush()`` (drain *output*), so a late reply
-  to an earlier request stays in the input buffer and is read as the answer to
-  the next one; ROBOTIS fixed the same line in DynamixelSDK PR #682. We reset
-  the input buffer.
-
-And one cost: a packet goes out in one write(2) (`TimedPort.writePort`), where pyserial's
-write follows each with a select() for writability.
+- packet timeouts sized from the adapter's real latency timer (sysfs; a CDC-ACM adapter
+  with none gets ACM_LATENCY_MS, any other unknown one the SDKs' 16 ms), with a warning
+  and the fix when it is above 1 ms;
+- a monotonic clock, not ``time.time()``;
+- a reply that came is not a timeout: past the deadline we keep reading while input is
+  waiting (`TimedPort.isPacketTimeout`), for at most LATE_READ_MAX_S;
+- reads wait in the port (READ_WAIT_S), not in a busy loop that holds the GIL;
+- ``clearPort()`` resets the input buffer (Feetech's drains the output instead);
+- a packet goes out in one write(2) (`TimedPort.writePort`).
 
 `open_port` is where the driver opens every port: it holds the port first
 (`portlock`: another process holding it is refused before a byte is sent), and on
-a real adapter the port is made exclusive (TIOCEXCL) while open, which keeps out
-non-root programs that take no lock. Not on a pty: the simulator keeps its own
-descriptor on the slave open, so a client killed before it could clear the flag
-would leave the simulator's port closed to everyone but root.
+a real adapter the port is made exclusive (TIOCEXCL) while open. Not on a pty: the
+simulator keeps its own descriptor on the slave open, so a client killed before it
+could clear the flag would leave the simulator's port closed to everyone but root.
 """
 
 from __future__ import annotations
@@ -62,7 +43,7 @@ except ImportError:  # Windows
 
 SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
 SDK_LATENCY_MS = 16.0  # what the SDKs assume: the FTDI default, kept for unknown adapters
-ACM_LATENCY_MS = 1.0  # CDC-ACM: one USB frame (see the module docstring)
+ACM_LATENCY_MS = 1.0  # CDC-ACM: one USB frame (docs/design/sdk-ports.md)
 # Margin on every reply timeout for the host's scheduling. A pty's far end is a
 # simulator process on a possibly loaded machine, so it gets more.
 SERIAL_SLACK_MS = 5.0
