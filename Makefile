@@ -1,6 +1,8 @@
 # make demo: the main job on the built-in simulated rig, no hardware.
 # make test: make lint, then the whole test suite, against the simulated bus.
 # make test-fast: the inner loop: the tests not marked e2e, browser or slow, no lint.
+# Both run the tests in TEST_WORKERS processes (pytest-xdist; a file's tests share one);
+# TEST_WORKERS=0 runs them in this one.
 # make lint: ruff, the import contracts (lint-imports) and the type checker (mypy).
 # make stage-picture: docs/stage.png made anew from a real run of the stage.
 # Each creates .venv and installs what it needs first.
@@ -8,6 +10,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+TEST_WORKERS ?= 2
+PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadscope
 
 .PHONY: demo test test-fast lint bench clean browser stage-picture
 
@@ -22,10 +26,10 @@ demo: $(STAMP)
 	$(BIN)/spatialkey demo
 
 test: lint browser
-	$(BIN)/python -m pytest -q
+	$(PYTEST)
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not e2e and not browser and not slow"
+	$(PYTEST) -m "not e2e and not browser and not slow"
 
 # Debian's packages the tests use: Chromium for the stage's browser tests (never a downloaded
 # build), PortAudio for sound, libltc for timecode, espeak-ng and sox to make speech. Installed

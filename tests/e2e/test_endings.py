@@ -43,6 +43,10 @@ class Command:
     def __init__(self, *args, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                  stderr=subprocess.PIPE, **popen):
         env = dict(os.environ, PYTHONPATH=str(ROOT))
+        # A terminal's size is its own: COLUMNS and LINES inherited (pytest-xdist's workers
+        # are given 80 x 24) would override the pty's for rich.
+        env.pop("COLUMNS", None)
+        env.pop("LINES", None)
         self.proc = subprocess.Popen([sys.executable, "-m", "driver.cli", *map(str, args)],
                                      stdin=stdin, stdout=stdout, stderr=stderr, env=env,
                                      **popen)
