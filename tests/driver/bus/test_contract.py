@@ -337,6 +337,9 @@ class BusContract:
         with pytest.raises(SafetyStop, match=rf"goal {high + 21} ticks is outside its limits "
                                              rf"{low}\.\.{high} \({high + 20} as last read\)"):
             bus.write_goals({1: high + 21})
+        # A goal write is not answered (Feetech's sync write): a read's reply, on the same
+        # line, comes once the simulator has taken every write before it.
+        bus.read_positions([1])
         assert sim.peek(1, "goal_position") == high + 7
         sim.hand_move(1, high - 50)
         bus.read_feedback()  # inside again: the allowance is gone
