@@ -87,6 +87,15 @@ def _unit_scaled(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _det3(a: np.ndarray) -> np.ndarray:
+    """det of each 3×3 matrix of a (..., 3, 3) by the triple product x · (y × z) of its columns.
+
+    Not `np.linalg.det`: its LU raises a spurious divide-by-zero flag on entries near the
+    underflow threshold (a rotation with a 1e-160 entry), an error under the suite's
+    filterwarnings, though the value it returns is right."""
+    return np.einsum("...i,...i->...", a[..., :, 0], np.cross(a[..., :, 1], a[..., :, 2]))
+
+
 def nearest_rotation(m) -> np.ndarray:
     """The rotation nearest to each 3×3 matrix of m (..., 3, 3) in the Frobenius norm."""
     a = _as_matrices(m)
@@ -98,7 +107,7 @@ def nearest_rotation(m) -> np.ndarray:
         a = _unit_scaled(a)
     u, _, vt = np.linalg.svd(a)
     # Flip the direction of the smallest singular value when U·Vᵀ is a reflection.
-    sign = np.sign(np.linalg.det(u @ vt))
+    sign = np.sign(_det3(u @ vt))
     u = u.copy()
     u[..., :, 2] *= sign[..., None]
     return u @ vt
@@ -164,7 +173,7 @@ def rotation_error(m) -> np.ndarray:
     a = _as_matrices(m)
     gram = np.swapaxes(a, -1, -2) @ a
     off = np.max(np.abs(gram - np.eye(3)), axis=(-2, -1))
-    return np.maximum(off, np.abs(np.linalg.det(a) - 1.0))
+    return np.maximum(off, np.abs(_det3(a) - 1.0))
 
 
 def quat_xyzw_to_matrix(q) -> np.ndarray:

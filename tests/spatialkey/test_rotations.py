@@ -4,7 +4,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
@@ -192,6 +192,10 @@ _ENTRIES = st.one_of(st.floats(-1e6, 1e6, allow_nan=False), st.sampled_from([0.0
 @settings(max_examples=300, deadline=None)
 @given(arrays(np.float64, (3, 3), elements=_ENTRIES),
        st.sampled_from(["as is", "zero column", "reflected", "rank one", "rank two"]))
+# Found by hypothesis: scaled by 6.7e153 the blend has entries near the underflow threshold,
+# and every method but "polar" ends at a rotation with a 1e-160 entry, on which numpy's det
+# raised a divide-by-zero RuntimeWarning.
+@example(np.array([[1.0, 1e-160, 0.0], [0.0, 0.0, 0.0], [6.7e153, 0.0, 0.0]]), "rank one")
 def test_property_every_method_returns_a_rotation_for_any_finite_matrix(m, shape):
     if shape == "zero column":
         m[:, 1] = 0.0
