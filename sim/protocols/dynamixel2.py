@@ -422,9 +422,15 @@ class DynamixelServo(Servo):
         return OK
 
     def clear_multi_turn(self, now_s: float) -> None:
-        """The CLEAR instruction: the encoder's turn count is dropped."""
+        """The CLEAR instruction: the encoder's turn count is dropped, and the goal drops the
+        same whole turns, so a horn holding with torque on stays where it is (ROBOTIS's
+        clear_multi_turn sample clears with torque on and reads the folded position)."""
         self.advance(now_s)
-        self.motion = Motion(self.motion.position % self.model.ticks_per_rev, 0.0)
+        tpr = self.model.ticks_per_rev
+        dropped = int(self.motion.position // tpr) * tpr
+        self.motion = Motion(self.motion.position - dropped, 0.0)
+        if dropped:
+            self.set("goal_position", self.get("goal_position") - self._direction() * dropped)
         self._fresh.clear()
 
     def _after_write(self, name: str, old: int) -> None:

@@ -189,7 +189,8 @@ def test_servo_answers_only_at_its_own_baud_rate(dxl_bus):
 
 def test_clear_multi_turn_folds_the_position_into_one_turn(dxl_bus):
     # e-manual, Protocol 2.0 Clear (0x10): the multi-turn clear works only while the horn
-    # is stopped (Result Fail while moving); torque on or off does not matter.
+    # is stopped (Result Fail while moving); torque on or off does not matter. The goal
+    # drops the same turns, so the horn holding with torque on does not head back to 9000.
     ph, port, bus = dxl_bus.ph, dxl_bus.port, dxl_bus.bus
     ph.write1ByteTxRx(port, 2, 11, 4)  # extended position
     bus.hand_move(2, 9000)
@@ -201,6 +202,9 @@ def test_clear_multi_turn_folds_the_position_into_one_turn(dxl_bus):
     assert wait_for(lambda: ph.read4ByteTxRx(port, 2, PRESENT)[0] == 9000)
     assert wait_for(lambda: ph.read1ByteTxRx(port, 2, 122)[0] == 0)
     assert ph.clearMultiTurn(port, 2) == (COMM_SUCCESS, 0)  # holding still, torque on
+    assert ph.read4ByteTxRx(port, 2, PRESENT)[0] == 9000 % 4096
+    assert ph.read4ByteTxRx(port, 2, GOAL)[0] == 9000 % 4096
+    time.sleep(0.2)  # the old goal would have had it a turn and more away by now
     assert ph.read4ByteTxRx(port, 2, PRESENT)[0] == 9000 % 4096
 
 
