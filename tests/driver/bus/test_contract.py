@@ -146,23 +146,26 @@ class BusContract:
         assert {i: f.torque_on for i, f in feedback.items()} == {1: True, 2: False, 3: True}
         assert not feedback[1].reset and not feedback[3].reset
 
-    def test_feedback_in_two_halves_reads_the_same_and_the_wire_time_it_says(self, sim, bus):
-        bus.set_torque(on=True)
-        goals = {i: self.at(-148 + 100 * k) for k, i in enumerate(self.MODELS)}
-        bus.write_goals(goals)
-        assert wait_for(lambda: bus.read_positions() == goals)
-        ids = sorted(self.MODELS)[1:]
-        wire_before = sim.stats()["wire_time_s"]
-        bus.begin_feedback(ids)
-        time.sleep(0.005)  # the live loop computes its next tick meanwhile
-        feedback = bus.finish_feedback()
-        assert {i: f.position_ticks for i, f in feedback.items()} == {i: goals[i] for i in ids}
-        # One group read, or one READ per servo in turn: the wire time of them all.
-        wire_s = sim.stats()["wire_time_s"] - wire_before
-        assert wire_s == pytest.approx(bus.feedback_wire_s(len(ids)))
-        assert feedback == bus.read_feedback(ids)
-        with pytest.raises(BusError, match="no feedback read is in flight; call begin_feedback"):
-            bus.finish_feedback()
+    def test_feedback_in_two_halves_reads_the_same_and_the_wire_time_it_says(self, sim):
+        # Roomy timeouts: a simulator stalled past the default slack on a loaded machine
+        # gets its READ retried, and the retry's wire time is not the one read's.
+        with self.open(sim, timeout_slack_ms=300) as bus:
+            bus.set_torque(on=True)
+            goals = {i: self.at(-148 + 100 * k) for k, i in enumerate(self.MODELS)}
+            bus.write_goals(goals)
+            assert wait_for(lambda: bus.read_positions() == goals)
+            ids = sorted(self.MODELS)[1:]
+            wire_before = sim.stats()["wire_time_s"]
+            bus.begin_feedback(ids)
+            time.sleep(0.005)  # the live loop computes its next tick meanwhile
+            feedback = bus.finish_feedback()
+            assert {i: f.position_ticks for i, f in feedback.items()} == {i: goals[i] for i in ids}
+            # One group read, or one READ per servo in turn: the wire time of them all.
+            wire_s = sim.stats()["wire_time_s"] - wire_before
+            assert wire_s == pytest.approx(bus.feedback_wire_s(len(ids))), bus.stats
+            assert feedback == bus.read_feedback(ids)
+            with pytest.raises(BusError, match="no feedback read is in flight; call begin_feedback"):
+                bus.finish_feedback()
 
     def test_a_call_while_a_read_is_in_flight_waits_for_its_replies(self, sim, bus):
         # The line is the servos' until they are done: a write sent into their replies
