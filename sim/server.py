@@ -635,13 +635,36 @@ def _handle_control(servers: Sequence[BusServer], line: bytes, out: int
 
 
 def _send(fd: int, obj) -> None:
+    """One line to the parent. A closed pipe (BrokenPipeError) means the parent has gone:
+    `main` ends quietly on it."""
     os.write(fd, (json.dumps(obj) + "\n").encode())
+
+
+def _refuse(obj) -> int:
+    """Tell the parent why the server cannot start (if it is still there to hear): 1."""
+    with contextlib.suppress(BrokenPipeError):
+        _send(1, obj)
+    return 1
 
 
 def main(argv: list[str]) -> int:
     """``python -m sim CONFIG``: CONFIG is JSON, one bus ``{"protocol", "baudrate",
     "servos", "priority"}`` or several, ``{"buses": [{"protocol", "baudrate", "servos"},
-    ...], "priority"}``, served by this one process (`serve`)."""
+    ...], "priority"}``, served by this one process (`serve`).
+
+    The parent gone (its end of the control pipe closed, read or write) ends the server
+    quietly, 0: there is nobody left to serve or to tell."""
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # Nothing more may reach the pipe, the interpreter's exit flush included.
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 1)
+        os.close(null)
+        return 0
+
+
+def _main(argv: list[str]) -> int:
     config = json.loads(argv[0])
     signal.signal(signal.SIGTERM, _on_term)
     specs = config.get("buses", [config])
@@ -651,15 +674,13 @@ def main(argv: list[str]) -> int:
             servers.append(BusServer(spec["protocol"], [tuple(s) for s in spec["servos"]],
                                      int(spec["baudrate"])))
         except (KeyError, ValueError) as exc:
-            _send(1, {"error": str(exc), "bus": k})
-            return 1
+            return _refuse({"error": str(exc), "bus": k})
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when we stop
     _tighten_timer_slack()
     try:
         priority = raise_priority(config.get("priority", "auto"))
     except ValueError as exc:
-        _send(1, {"error": str(exc)})
-        return 1
+        return _refuse({"error": str(exc)})
     serve(servers, 0, 1, {"priority": priority.to_json()})
     return 0
 
