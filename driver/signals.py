@@ -164,21 +164,43 @@ def _region(frame: Stop, exiting: bool = False) -> Iterator[Stop]:
     if outermost:
         st.ending, st.first = False, None
         st.saved = {s: signal.getsignal(s) for s in STOP_SIGNALS}
-        for s in STOP_SIGNALS:
-            signal.signal(s, _on_signal)
-    st.frames.append(frame)
+    st.frames.append(frame)  # first, so a signal as the handlers go in is the region's
     try:
-        yield frame
-    finally:
-        st.frames.pop()
         if outermost:
-            # `exiting`, and a stop signal ended the command: the process only has its exit
-            # left, so later stop signals stay absorbed to the end (the default handlers
-            # would kill it there, -2 or -15 instead of 128 + the first signal).
+            for s in STOP_SIGNALS:
+                signal.signal(s, _on_signal)
+        yield frame
+    except (Interrupted, Stopped):
+        st.ending = True  # a stop raised by hand (one noted before the region) ends it too
+        raise
+    finally:
+        late = _restore(exiting) if outermost else None
+        st.frames.pop()
+        if late is not None and sys.exc_info()[1] is None:  # else that one says what ended it
+            raise late
+
+
+def _restore(exiting: bool) -> BaseException | None:
+    """Put the handlers from before the outermost region back, with the region still on the
+    stack: a signal that lands meanwhile is the region's (absorbed once it is ending), never
+    one for a handler of ours with no region left to act on it. Returns the stop such a
+    signal raised (the region had not been ending yet), to be raised once they are set.
+
+    `exiting`, and a stop signal ended the command: the process only has its exit left, so
+    later stop signals stay absorbed to the end (SIG_IGN: the default handlers would kill it
+    there, -2 or -15 instead of 128 + the first signal)."""
+    st = _state
+    late = None
+    while True:
+        try:
             keep_absorbing = exiting and st.ending
             for s, previous in st.saved.items():
                 signal.signal(s, signal.SIG_IGN if keep_absorbing else previous)
-            st.saved = {}
+            break
+        except (Interrupted, Stopped) as exc:  # the command is ending now: set them again
+            late = exc
+    st.saved = {}
+    return late
 
 
 def _deliver(signum: int, unwinding: bool) -> None:

@@ -154,6 +154,84 @@ def test_outside_the_main_thread_regions_do_nothing():
     assert seen == [before]
 
 
+# --- a signal as the outermost region sets or puts back the handlers ---------------------------
+# A storm of signals lands anywhere, between two `signal.signal` calls too. Each test sends
+# one there: `signal.signal`, wrapped, raises a real signal on its first call (and
+# `signal.raise_signal` runs the handler before it returns).
+
+@pytest.fixture
+def handlers_back():
+    """The stop signals' handlers before the test, put back after it (a test may leave
+    them ignored, as `spatialkey` leaves them for its exit)."""
+    before = {s: signal.getsignal(s) for s in STOPS}
+    yield before
+    for s, handler in before.items():
+        signal.signal(s, handler)
+
+
+def _signal_at_the_first_call(monkeypatch, signum: int, after: bool = False):
+    """From now on, the first `signal.signal` call sends `signum` just before the handler
+    is set (`after`: just after it)."""
+    real = signal.signal
+    sent = []
+
+    def setting(s, handler):
+        if not after and not sent:
+            sent.append(signum)
+            signal.raise_signal(signum)
+        previous = real(s, handler)
+        if after and not sent:
+            sent.append(signum)
+            signal.raise_signal(signum)
+        return previous
+
+    monkeypatch.setattr(signal, "signal", setting)
+    return sent
+
+
+def test_a_signal_as_an_ended_command_exits_stays_absorbed_and_the_rest_ignored(
+        monkeypatch, handlers_back):
+    # Ctrl-C ended the command; a SIGTERM of the storm lands as the region puts the handlers
+    # back. It used to find our handler with no region left: a second KeyboardInterrupt
+    # from the region's exit, and the handlers not yet set stayed ours, to raise again in
+    # the interpreter's exit (-2, "lost sys.stderr").
+    with pytest.raises(signals.Interrupted) as caught, \
+            signals.stop_signals(exiting=True) as scope:
+        try:
+            signal.raise_signal(signal.SIGINT)
+        finally:
+            sent = _signal_at_the_first_call(monkeypatch, signal.SIGTERM)
+    monkeypatch.undo()
+    assert sent == [signal.SIGTERM]
+    assert caught.value.signum == signal.SIGINT and scope.absorbed == [signal.SIGTERM]
+    assert {s: signal.getsignal(s) for s in STOPS} == dict.fromkeys(STOPS, signal.SIG_IGN)
+
+
+def test_a_signal_as_the_region_ends_is_raised_once_its_handlers_are_back(
+        monkeypatch, handlers_back):
+    with pytest.raises(signals.Interrupted) as caught, signals.stop_signals():
+        sent = _signal_at_the_first_call(monkeypatch, signal.SIGHUP)
+    monkeypatch.undo()
+    assert sent == [signal.SIGHUP] and caught.value.signum == signal.SIGHUP
+    assert {s: signal.getsignal(s) for s in STOPS} == handlers_back
+
+
+def test_a_signal_as_the_region_sets_its_handlers_is_the_regions(monkeypatch, handlers_back):
+    sent = _signal_at_the_first_call(monkeypatch, signal.SIGINT, after=True)
+    with pytest.raises(signals.Interrupted) as caught, signals.stop_signals():
+        pytest.fail("the region's body ran after a stop signal on the way in")
+    monkeypatch.undo()
+    assert sent == [signal.SIGINT] and caught.value.signum == signal.SIGINT
+    assert {s: signal.getsignal(s) for s in STOPS} == handlers_back
+
+
+def test_a_stop_raised_by_hand_ends_the_region_and_exiting_ignores_the_rest(handlers_back):
+    # As `spatialkey` raises a Ctrl-C noted in its imports, before its stop region began.
+    with pytest.raises(signals.Interrupted), signals.stop_signals(exiting=True):
+        raise signals.Interrupted(signal.SIGTERM)
+    assert {s: signal.getsignal(s) for s in STOPS} == dict.fromkeys(STOPS, signal.SIG_IGN)
+
+
 def test_a_terminal_that_hung_up_is_told_from_other_files(tmp_path):
     master, slave = os.openpty()
     try:
