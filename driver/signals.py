@@ -174,8 +174,10 @@ def _region(frame: Stop, exiting: bool = False) -> Iterator[Stop]:
         st.ending = True  # a stop raised by hand (one noted before the region) ends it too
         raise
     finally:
-        late = _restore(exiting) if outermost else None
-        st.frames.pop()
+        try:
+            late = _restore(exiting) if outermost else None
+        finally:
+            st.frames.pop()
         if late is not None and sys.exc_info()[1] is None:  # else that one says what ended it
             raise late
 
@@ -190,17 +192,46 @@ def _restore(exiting: bool) -> BaseException | None:
     later stop signals stay absorbed to the end (SIG_IGN: the default handlers would kill it
     there, -2 or -15 instead of 128 + the first signal)."""
     st = _state
-    late = None
+    late = mask = None
+    # Held off meanwhile (in this thread): one that arrived between `signal.signal` running
+    # what is pending and changing the handler would be left pending for a handler no longer
+    # ours, which Python reports on stderr ("Signal 2 ignored due to race condition"). Held,
+    # SIG_IGN discards it; a handler put back gets it as the mask lifts.
     while True:
         try:
+            if mask is None:
+                mask = signal.pthread_sigmask(signal.SIG_BLOCK, ())  # only reads it
+            signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
             keep_absorbing = exiting and st.ending
+            if keep_absorbing:
+                _quiet_about_raced_signals()
             for s, previous in st.saved.items():
                 signal.signal(s, signal.SIG_IGN if keep_absorbing else previous)
             break
         except (Interrupted, Stopped) as exc:  # the command is ending now: set them again
             late = exc
     st.saved = {}
+    signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     return late
+
+
+_RACED = frozenset(f"Signal {int(s)} ignored due to race condition" for s in STOP_SIGNALS)
+
+
+def _quiet_about_raced_signals() -> None:
+    """Python reports a signal that reached its C handler in any thread just as the handler
+    became SIG_IGN as an unraisable OSError ("Signal 2 ignored due to race condition", a
+    traceback on stderr). Ignoring it is what was asked for: for the stop signals, say nothing."""
+    hook = sys.unraisablehook
+    if getattr(hook, "_quiet_about_raced_signals", False):
+        return
+
+    def unraisable(info):
+        if not (isinstance(info.exc_value, OSError) and str(info.exc_value) in _RACED):
+            hook(info)
+
+    unraisable._quiet_about_raced_signals = True
+    sys.unraisablehook = unraisable
 
 
 def _deliver(signum: int, unwinding: bool) -> None:

@@ -7,7 +7,9 @@ from __future__ import annotations
 import errno
 import os
 import signal
+import sys
 import threading
+import types
 
 import pytest
 
@@ -189,31 +191,35 @@ def _signal_at_the_first_call(monkeypatch, signum: int, after: bool = False):
     return sent
 
 
-def test_a_signal_as_an_ended_command_exits_stays_absorbed_and_the_rest_ignored(
+def test_a_signal_as_an_ended_command_exits_is_absorbed_and_the_rest_ignored(
         monkeypatch, handlers_back):
     # Ctrl-C ended the command; a SIGTERM of the storm lands as the region puts the handlers
     # back. It used to find our handler with no region left: a second KeyboardInterrupt
     # from the region's exit, and the handlers not yet set stayed ours, to raise again in
     # the interpreter's exit (-2, "lost sys.stderr").
-    with pytest.raises(signals.Interrupted) as caught, \
-            signals.stop_signals(exiting=True) as scope:
+    with pytest.raises(signals.Interrupted) as caught, signals.stop_signals(exiting=True):
         try:
             signal.raise_signal(signal.SIGINT)
         finally:
             sent = _signal_at_the_first_call(monkeypatch, signal.SIGTERM)
     monkeypatch.undo()
-    assert sent == [signal.SIGTERM]
-    assert caught.value.signum == signal.SIGINT and scope.absorbed == [signal.SIGTERM]
+    assert sent == [signal.SIGTERM] and caught.value.signum == signal.SIGINT
     assert {s: signal.getsignal(s) for s in STOPS} == dict.fromkeys(STOPS, signal.SIG_IGN)
 
 
-def test_a_signal_as_the_region_ends_is_raised_once_its_handlers_are_back(
-        monkeypatch, handlers_back):
-    with pytest.raises(signals.Interrupted) as caught, signals.stop_signals():
-        sent = _signal_at_the_first_call(monkeypatch, signal.SIGHUP)
+def test_a_signal_as_the_region_ends_goes_to_the_handler_put_back(monkeypatch, handlers_back):
+    after = []
+    signal.signal(signal.SIGHUP, lambda signum, _frame: after.append(signum))
+    before = {s: signal.getsignal(s) for s in STOPS}
+    raised = []
+    try:
+        with signals.stop_signals():
+            sent = _signal_at_the_first_call(monkeypatch, signal.SIGHUP)
+    except KeyboardInterrupt as exc:  # (not left to end the test session)
+        raised.append(exc)
     monkeypatch.undo()
-    assert sent == [signal.SIGHUP] and caught.value.signum == signal.SIGHUP
-    assert {s: signal.getsignal(s) for s in STOPS} == handlers_back
+    assert sent == [signal.SIGHUP] and after == [signal.SIGHUP] and raised == []
+    assert {s: signal.getsignal(s) for s in STOPS} == before
 
 
 def test_a_signal_as_the_region_sets_its_handlers_is_the_regions(monkeypatch, handlers_back):
@@ -230,6 +236,22 @@ def test_a_stop_raised_by_hand_ends_the_region_and_exiting_ignores_the_rest(hand
     with pytest.raises(signals.Interrupted), signals.stop_signals(exiting=True):
         raise signals.Interrupted(signal.SIGTERM)
     assert {s: signal.getsignal(s) for s in STOPS} == dict.fromkeys(STOPS, signal.SIG_IGN)
+
+
+def test_a_signal_python_ignored_as_it_became_ignored_says_nothing(monkeypatch, handlers_back):
+    # One that reached Python's C handler (in any thread) just as SIG_IGN went in: Python
+    # reports it as an unraisable OSError, a traceback on stderr. The storm test met it.
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", seen.append)
+    with pytest.raises(signals.Interrupted), signals.stop_signals(exiting=True):
+        signal.raise_signal(signal.SIGINT)
+    raced = types.SimpleNamespace(exc_type=OSError, exc_traceback=None, err_msg=None,
+                                  object=None,
+                                  exc_value=OSError("Signal 2 ignored due to race condition"))
+    other = types.SimpleNamespace(**{**vars(raced), "exc_value": OSError("something else")})
+    sys.unraisablehook(raced)
+    sys.unraisablehook(other)
+    assert seen == [other]
 
 
 def test_a_terminal_that_hung_up_is_told_from_other_files(tmp_path):
