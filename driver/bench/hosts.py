@@ -105,91 +105,26 @@ def _configs(folder: Path) -> tuple[str, str]:
     return paths[0], paths[1]
 
 
-class _Polled:
-    """The Zenoh source, and when the loop polled it with how many samples taken."""
-
-    def __init__(self, source):
-        self.source, self.kind, self.description = source, source.kind, source.description
-        self.duration_s: float | None = None
-        self.polls: list[tuple[float, int]] = []
-
-    def poll(self, now_s):
-        state = self.source.poll(now_s)
-        self.polls.append((now_s, self.source.stats["samples"]))
-        return state
-
-    def close(self) -> None:
-        self.source.close()
-
-
-def _header(profile: Profile, keys):
-    from spatialkey.performance import RecordedLayer, new_header
-
-    return new_header(profile=profile.name, rate_hz=None,
-                      servos=[f"body:{s.id}" for s in profile.servos],
-                      layers=[RecordedLayer("bench", "bench", "0" * 64, keys.joints, "")])
-
-
 def _zenoh_run(profile: Profile, keys, configs: tuple[str, str], span_s: float,
                period_s: float | None) -> dict:
     """One --rate max run with the zenoh source; a client puts every `period_s` (None: no
     client). The loop rate, and with a client its samples' latencies and loss."""
-    from driver.bench._wiretap import TappedBus
-    from driver.bench.loop import INST_SYNC_WRITE, _latencies_ms
-    from driver.bus import RigBus
+    from driver.bench._remote import DELAY_S, remote_run
     from driver.input import open_source
-    from driver.live import Layer, LiveLoop
-    from driver.recorders import Recorder
     from driver.session import input_config
     from driver.zenoh import hosts, wire
-    from spatialkey.performance import PerformanceWriter, read_performance
 
-    delay_s = 1.0  # the client's start: the loop is running by then
-    servos = {s.id: s.model for s in profile.servos}
     config = dataclasses.replace(input_config(profile), figure=FIGURE, stale_after_s=0.0,
                                  tables={"zenoh": {"speed_box_per_s": 100.0}})
     hosts.configure(configs[0])
     try:
-        with TappedBus("dynamixel2", servos, baudrate=1_000_000, name="body") as sim, \
-                RigBus(profile.with_ports({"body": sim.port})) as bus, \
-                tempfile.TemporaryDirectory() as tmp, \
-                open_source("zenoh", config) as zsource:
-            source = _Polled(zsource)
-            client = None
-            if period_s is not None:
-                client = subprocess.Popen(
-                    [sys.executable, "-c", _CURSOR_CLIENT, configs[1],
-                     wire.key(FIGURE, wire.CURSOR), str(delay_s), str(period_s), str(span_s)],
-                    stdout=subprocess.PIPE, text=True)
-            record = Path(tmp) / "run.jsonl"
-            loop = LiveLoop(profile, bus, [Layer("bench", keys, "bench", source, "zenoh")],
-                            rate_hz=None, duration_s=delay_s + span_s + 0.3, feedback_every=4,
-                            observers=[Recorder(PerformanceWriter(record,
-                                                                  _header(profile, keys)))])
-            sim.requests()
-            result = loop.run()
-            requests = sim.requests()
-            sent_s = (np.array(json.loads(client.communicate(timeout=60)[0])) if client
-                      else None)
-            perf = read_performance(record)
-            goals, cursors = perf.goal_ticks(), perf.cursor_path()
-            stats = dict(zsource.stats)
+        with open_source("zenoh", config) as zsource:
+            client = None if period_s is None else [
+                sys.executable, "-c", _CURSOR_CLIENT, configs[1],
+                wire.key(FIGURE, wire.CURSOR), str(DELAY_S), str(period_s), str(span_s)]
+            return remote_run(profile, keys, zsource, "samples", client, span_s)
     finally:
         hosts.configure(None)
-    polls_s = np.array([t for t, _ in source.polls])
-    t0_s = polls_s[0] + delay_s
-    span = (polls_s >= t0_s) & (polls_s < t0_s + span_s - 0.05)
-    out = {"rate_hz": float(np.sum(span) / (span_s - 0.05)), "event": result.event,
-           "jitter_p99_ms": result.timing.jitter_p99_ms}
-    if sent_s is not None:
-        writes_s = np.array([t for inst, t, _ in requests if inst == INST_SYNC_WRITE])
-        writes_s = writes_s[writes_s >= polls_s[0]]
-        changed = np.r_[True, np.any(np.diff(goals, axis=0) != 0, axis=1)
-                        & np.any(np.diff(cursors, axis=0) != 0, axis=1)]
-        out["latency_ms"] = _latencies_ms(sent_s, source.polls, changed, writes_s)
-        out["sent"], out["received"] = len(sent_s), stats["samples"]
-        out["dropped"] = stats["skipped"]
-    return out
 
 
 def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
@@ -349,6 +284,7 @@ def _shift_s(a, b) -> float:
 
 
 def run(quick: bool = False) -> dict:
+    from driver.bench._remote import beside_hid, sustained
     from driver.bench.loop import _keys, _percentiles, _profile, _run_max
 
     span_s, repeats, trials = (1.0, 1, 12) if quick else (2.0, 3, 40)
@@ -372,23 +308,9 @@ def run(quick: bool = False) -> dict:
         skew = _cue_skew(folder / "skew", configs)
     out: dict = {"repeats": repeats, "load_avg_before": load_before,
                  "load_avg_after": os.getloadavg()[0]}
-    for name in ("hid", "zenoh"):
-        best = min(runs[name], key=lambda r: _percentiles(r["latency_ms"])[2])
-        out["zenoh_samples" if name == "zenoh" else "hid_reports"] = len(best["latency_ms"])
-        for q, value in zip(("p50", "p90", "p99"), _percentiles(best["latency_ms"]),
-                            strict=True):
-            out[f"{name}_{q}_ms"] = value
-    out["p99_over_hid_ms"] = out["zenoh_p99_ms"] - out["hid_p99_ms"]
-    idle = max(runs["idle"], key=lambda r: r["rate_hz"])
-    out["idle_rate_hz"], out["idle_jitter_p99_ms"] = idle["rate_hz"], idle["jitter_p99_ms"]
-    best = max(runs["busy"], key=lambda r: r["rate_hz"])
-    out["sustained_rate_hz"] = best["rate_hz"]
-    out["sustained_jitter_p99_ms"] = best["jitter_p99_ms"]
-    out["sustained_sent"] = sum(r["sent"] for r in runs["busy"])
+    beside_hid(out, runs, "zenoh", "zenoh_samples")
     # Not lost: a newer sample came before the poll took it (the newest only is kept).
-    out["sustained_superseded"] = sum(r["sent"] - r["received"] for r in runs["busy"])
-    out["sustained_dropped"] = sum(r["dropped"] for r in runs["busy"])
-    out["ratio"] = out["sustained_rate_hz"] / out["idle_rate_hz"] if out["idle_rate_hz"] else 0.0
+    sustained(out, runs, "sustained_superseded")
     out["estop_trials"], out["estop_stopped"] = trials, len(estop)
     for q, value in zip(("p50", "p90", "p99"), _percentiles([t for t, _ in estop]),
                         strict=True):
@@ -403,6 +325,7 @@ def run(quick: bool = False) -> dict:
 
 def headline(f: dict):
     from driver.bench import Headline, at_least, at_most, detail
+    from driver.bench._remote import latency_details
 
     return [
         Headline("Zenoh cursor sample → its SYNC_WRITE on the wire, p99, --rate max",
@@ -411,12 +334,7 @@ def headline(f: dict):
                  ratio_name="ms over HID's",
                  goal=at_most(1.0, on="ratio", source="a performer on another host as quick "
                                                       "as a device on this one"),
-                 details=[detail("p50 / p90 / p99, Zenoh",
-                                 f"{f['zenoh_p50_ms']:.2f} / {f['zenoh_p90_ms']:.2f} / "
-                                 f"{f['zenoh_p99_ms']:.2f} ms ({f['zenoh_samples']} samples)"),
-                          detail("p50 / p90 / p99, HID",
-                                 f"{f['hid_p50_ms']:.2f} / {f['hid_p90_ms']:.2f} / "
-                                 f"{f['hid_p99_ms']:.2f} ms ({f['hid_reports']} reports)")]),
+                 details=latency_details(f, "zenoh", "Zenoh", "zenoh_samples", "samples")),
         Headline(f"e-stop put on another process → last servo's torque off on the wire, "
                  f"p99, {ESTOP_RATE_HZ:g} Hz", f["estop_p99_ms"], "ms",
                  baseline=f["estop_waited_p99_ms"], baseline_name="waiting out the tick",
