@@ -1,7 +1,8 @@
 """Reading one table of a loaded TOML file with errors that name the file and the
 dotted key path: the unknown-key check (with a "did you mean" hint) and typed
 getters shared by every TOML table the driver reads (`driver.profile`, and the
-`[input]` table's parser may use it too).
+`[input]` table's parser may use it too); and `read_toml`, the file read with the errors
+every TOML file the driver reads shares (the profile, the show, lipsync settings).
 
 Hand-written because no schema library gives errors in terms of our keys and
 says what to do; it is a few dozen lines, and one copy keeps the messages uniform.
@@ -12,6 +13,8 @@ from __future__ import annotations
 import difflib
 import math
 import re
+import tomllib
+from pathlib import Path
 from typing import Any
 
 from driver.errors import ProfileError
@@ -107,3 +110,30 @@ def too_deep(where: str | None, text: str) -> ProfileError:
                 depth = max(0, depth - 1)
     return ProfileError(f"arrays or inline tables nested too deep ({deepest} levels, at line "
                         f"{line}); a rig profile needs two or three", path=where)
+
+
+def read_toml(path: str | Path, what: str, error: type[ProfileError] = ProfileError,
+              json_hint: str | None = None) -> dict:
+    """The TOML file at `path` (a `what` file: "profile", "show", ...) as a dict; each way
+    it cannot be read is an `error` naming the file and what to do. `json_hint` is the
+    message for a file that is JSON, not TOML (a keyframe file given in its place)."""
+    path = Path(path)
+    where = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+        return tomllib.loads(text)
+    except RecursionError:
+        raise too_deep(where, text) from None
+    except FileNotFoundError:
+        raise error(f"no such {what} file; check the path", path=where) from None
+    except UnicodeDecodeError as exc:
+        raise error(f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
+                    f"{exc.start}); save the file as UTF-8", path=where) from None
+    except OSError as exc:
+        raise error(f"cannot read the {what} ({exc.strerror or exc}); give the path of a "
+                    "TOML file you may read", path=where) from None
+    except tomllib.TOMLDecodeError as exc:
+        if json_hint is not None and (path.suffix.lower() == ".json" or path.read_text(
+                errors="replace").lstrip()[:1] == "{"):
+            raise error(json_hint, path=where) from None
+        raise error(f"not valid TOML: {exc}; fix the syntax there", path=where) from None

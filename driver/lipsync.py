@@ -19,7 +19,6 @@ file and key. scipy is imported when an `Envelope` is made, not with this module
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from driver._toml import Table, too_deep
+from driver._toml import Table, read_toml
 from driver.errors import InputError, ProfileError
 
 #: The sound files read (soundfile's formats).
@@ -99,34 +98,17 @@ def parse_settings(table: Mapping[str, Any] | None, where: str | None,
     return out
 
 
-def _read_toml(path: str | Path, what: str) -> dict:
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-        return tomllib.loads(text)
-    except RecursionError:
-        raise too_deep(str(path), text) from None
-    except FileNotFoundError:
-        raise ProfileError(f"no such {what}; check the path", path=str(path)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ProfileError(f"cannot read the {what} ({exc}); give a UTF-8 TOML file",
-                           path=str(path)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProfileError(f"not valid TOML: {exc}; fix the syntax there",
-                           path=str(path)) from None
-
-
 def profile_settings(profile_path: str | Path | None) -> LipsyncSettings:
     """The `[lipsync]` table of the rig profile at `profile_path` (None: the defaults)."""
     if profile_path is None:
         return LipsyncSettings()
-    raw = _read_toml(profile_path, "profile")
+    raw = read_toml(profile_path, "profile")
     return parse_settings(raw.get("lipsync"), str(profile_path))
 
 
 def file_settings(path: str | Path, base: LipsyncSettings = LipsyncSettings()) -> LipsyncSettings:
     """A ``--settings FILE``: a TOML file of one `[lipsync]` table, over `base`."""
-    raw = _read_toml(path, "settings file")
+    raw = read_toml(path, "settings")
     Table(str(path), "", raw, ("lipsync",))
     if "lipsync" not in raw:
         raise ProfileError("no [lipsync] table; a settings file holds one, e.g. "

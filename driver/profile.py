@@ -16,7 +16,6 @@ import dataclasses
 import functools
 import itertools
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from driver._toml import Table, too_deep
+from driver._toml import Table, read_toml
 from driver.errors import ProfileError
 from driver.events import EVENTS, OFFENDING
 from driver.input.config import parse_input_config
@@ -253,25 +252,9 @@ def load_profile(path: str | Path) -> Profile:
     """Read and validate the rig profile at `path`."""
     path = Path(path)
     where = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-        raw = tomllib.loads(text)
-    except RecursionError:
-        raise too_deep(where, text) from None
-    except FileNotFoundError:
-        raise ProfileError("no such profile file; check the path", path=where) from None
-    except UnicodeDecodeError as exc:
-        raise ProfileError(f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x} at offset "
-                           f"{exc.start}); save the file as UTF-8", path=where) from None
-    except OSError as exc:
-        raise ProfileError(f"cannot read the profile ({exc.strerror or exc}); give the path of "
-                           "a TOML file you may read", path=where) from None
-    except tomllib.TOMLDecodeError as exc:
-        if path.suffix.lower() == ".json" or path.read_text(errors="replace").lstrip()[:1] == "{":
-            raise ProfileError("this is JSON, not a rig profile (TOML): a keyframe file given "
-                               "as PROFILE? Give the profile first, then the keys: "
-                               "PROFILE.toml KEYS.json", path=where) from None
-        raise ProfileError(f"not valid TOML: {exc}; fix the syntax there", path=where) from None
+    raw = read_toml(path, "profile", json_hint=(
+        "this is JSON, not a rig profile (TOML): a keyframe file given as PROFILE? Give the "
+        "profile first, then the keys: PROFILE.toml KEYS.json"))
     top = Table(where, "", raw, ("name", "safety", "cursor", "buses", "servos", "joints",
                                  "root", "input", "figure", "lipsync"))
     name = top.get("name", str)

@@ -12,13 +12,12 @@ keys, the takes and the ramps between cues are checked by `driver.show.plan`, wh
 from __future__ import annotations
 
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 
-from driver._toml import Table, too_deep
+from driver._toml import Table, read_toml
 from driver.errors import ProfileError
 
 #: The longest a bumpless ramp to a cue's first pose may take, unless the file says.
@@ -119,20 +118,7 @@ def load_show(path: str | Path) -> Show:
     """Read and check the show file at `path` (see the module's docstring)."""
     path = Path(path)
     where = str(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-        raw = tomllib.loads(text)
-    except RecursionError:
-        raise too_deep(where, text) from None
-    except FileNotFoundError:
-        raise ShowError("no such show file; check the path", path=where) from None
-    except UnicodeDecodeError:
-        raise ShowError("not UTF-8 text; save the show file as UTF-8", path=where) from None
-    except OSError as exc:
-        raise ShowError(f"cannot read the show file ({exc.strerror or exc})",
-                        path=where) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ShowError(f"not valid TOML: {exc}; fix the syntax there", path=where) from None
+    raw = read_toml(path, "show", ShowError)
     folder = path.resolve().parent
     top = _Table(where, None, "", raw, _TOP_KEYS)
     name = top.get("name", str, default=path.stem)
