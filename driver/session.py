@@ -158,10 +158,9 @@ def layer_name(keys_path: str, taken: Sequence[str]) -> str:
 def recording_header(profile: Profile, layers: Sequence, rate_hz: float | None, sound=None):
     """The header of a recording of a run of `layers` (`driver.live.Layer`s), timed on
     `sound` (a `driver.sound.Sound`) if given."""
-    from spatialkey.performance import RecordedLayer, RecordedSound, file_sha256, new_header
+    from spatialkey.performance import RecordedLayer, file_sha256, new_header
 
-    timed = None if sound is None else RecordedSound(
-        sound.path, sound.sha256, sound.length_s, sound.sample_rate_hz, sound.info.channels)
+    timed = None if sound is None else sound.info.recorded()
     return new_header(
         profile=profile.name, profile_path=str(profile.path), rate_hz=rate_hz,
         servos=[servo_key(s.bus, s.id) for s in profile.servos], version=__version__,

@@ -26,7 +26,6 @@ recording being played) follow the sound's clock.
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import threading
@@ -37,13 +36,14 @@ from typing import Any
 
 from driver.errors import InputError
 from driver.observers import LoopObserver, Stop, Tick
+from spatialkey.performance import RecordedSound, file_sha256
 
 #: Frames the device callback fills each time: one block is the clock's anchor spacing
 #: and the most a sample waits in the callback (512 at 48 kHz: 10.7 ms).
 BLOCK_FRAMES = 512
 
 __all__ = ["BLOCK_FRAMES", "Sound", "SoundInfo", "SoundPlays", "open_sound", "read_info",
-           "sound_sha256", "timed_by"]
+           "timed_by"]
 
 
 @dataclass(frozen=True)
@@ -61,14 +61,10 @@ class SoundInfo:
     def length_s(self) -> float:
         return self.frames / self.sample_rate_hz
 
-
-def sound_sha256(path: str | os.PathLike) -> str:
-    """The SHA-256 of the file's bytes (read in chunks: a sound may be large)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
+    def recorded(self) -> RecordedSound:
+        """What a recording's header says of a take timed on this sound."""
+        return RecordedSound(self.path, self.sha256, self.length_s, self.sample_rate_hz,
+                             self.channels)
 
 
 def read_info(path: str | os.PathLike) -> SoundInfo:
@@ -82,7 +78,7 @@ def read_info(path: str | os.PathLike) -> SoundInfo:
                          if not os.path.exists(name) else f"{name}: not a file; give a sound file")
     try:
         info = soundfile.info(name)
-        sha = sound_sha256(name)
+        sha = file_sha256(name)
     except FileNotFoundError:
         raise InputError(f"{name}: no such sound file; check the path") from None
     except (soundfile.LibsndfileError, RuntimeError, OSError) as exc:

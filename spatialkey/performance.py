@@ -91,7 +91,12 @@ def servo_key(bus: str, servo_id: int) -> str:
 
 
 def file_sha256(path: str | os.PathLike) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    """The SHA-256 of the file's bytes, read in chunks (a sound file may be large)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
 
 
 def combined_sha256(hashes: Sequence[str]) -> str:

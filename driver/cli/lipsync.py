@@ -49,7 +49,6 @@ def _run(args) -> int:
         Columns,
         Performance,
         RecordedLayer,
-        RecordedSound,
         file_sha256,
         new_header,
         servo_key,
@@ -88,9 +87,7 @@ def _run(args) -> int:
     voice = read_info(args.voice)
     header = new_header(profile=profile.name, profile_path=str(profile.path),
                         rate_hz=args.rate, servos=[servo_key(s.bus, s.id) for s in servos],
-                        layers=[layer], version=__version__, sound=RecordedSound(
-                            voice.path, voice.sha256, voice.length_s, voice.sample_rate_hz,
-                            voice.channels))
+                        layers=[layer], version=__version__, sound=voice.recorded())
     # The goals the keys give along the cursor, as play --export renders them.
     cursor_only = Performance(args.out, header, Columns(
         t_s=t_s, cursors=cursors, buttons=np.zeros((n, 1), dtype=np.int64),
@@ -101,7 +98,7 @@ def _run(args) -> int:
     index = [list(profile.servos).index(s) for s in servos]
     ticks = np.rint(profile.servo_arrays.angles_to_ticks(angles)[:, index]).astype(np.int64)
     header = dataclasses.replace(header, extra={"lipsync": {
-        "voice": args.voice, "voice_sha256": file_sha256(args.voice),
+        "voice": args.voice, "voice_sha256": voice.sha256,
         "sample_rate_hz": rate_hz, "length_s": round(len(samples) / rate_hz, 6),
         "settings": settings.table(), "settings_from": settings.source}})
     write_performance(args.out, header, t_s, cursors, ticks,
