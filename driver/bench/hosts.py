@@ -136,6 +136,7 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
     from driver.bench._wiretap import TappedBus
     from driver.bench.loop import INST_SYNC_WRITE
     from driver.bus import RigBus
+    from driver.hosts.run import with_estops
     from driver.input import open_source
     from driver.live import Layer, LiveLoop
     from driver.protocols import get_protocol
@@ -162,7 +163,7 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
                 try:
                     with open_source("figure8", input_config(profile)) as fig8:
                         loop = LiveLoop(profile, bus, [Layer("bench", keys, "bench",
-                                                             watch.wrap([fig8])[0], "figure8")],
+                                                             with_estops(watch, [fig8])[0], "figure8")],
                                         rate_hz=ESTOP_RATE_HZ, duration_s=5.0, feedback_every=4,
                                         sleep=watch.sleep if cut_short else time.sleep)
                         sim.packets()

@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import time
 import warnings
+from typing import TYPE_CHECKING
 
 from driver.zenoh import hosts, wire
+
+if TYPE_CHECKING:
+    from driver.zenoh.estop import EstopWatch
 
 #: A show's pre-roll: a GO's cue starts on every host this long after it (`driver.hosts.cues`).
 PREROLL_S = 0.5
@@ -60,7 +64,7 @@ class RunHosts:
         self._observers: list = []
 
     def wrap(self, sources: list) -> list:
-        return self.estops.wrap(sources)
+        return with_estops(self.estops, sources)
 
     @property
     def sleep(self):
@@ -101,3 +105,12 @@ def hosts_for(stack, args, figure: str) -> RunHosts | None:
 def loop_sleep(run_hosts: RunHosts | None):
     """The sleep a loop waits with: cut short by an e-stop when on Zenoh."""
     return time.sleep if run_hosts is None else run_hosts.sleep
+
+
+def with_estops(watch: EstopWatch, sources: list) -> list:
+    """Each source (one wrapper per shared source) with `watch`'s e-stop among its actions."""
+    from driver.input.base import WithAction
+
+    wrapped = {id(s): WithAction(s, "estop", watch.event.is_set,
+                                 lambda: f"Zenoh {watch.origin}") for s in sources}
+    return [wrapped[id(s)] for s in sources]

@@ -92,6 +92,32 @@ class InputSource:
         return out
 
 
+class WithAction:
+    """An input source, and `action` among its actions at each poll while `pressed()` says
+    so (the terminal's q as ``quit``, a remote e-stop as ``estop``); everything else is the
+    source's. `pressed_description()`, if given, is its description once pressed."""
+
+    def __init__(self, source, action: str, pressed: Callable[[], bool],
+                 pressed_description: Callable[[], str] | None = None):
+        self._source, self._action, self._pressed = source, action, pressed
+        self._pressed_description = pressed_description
+
+    def __getattr__(self, name):
+        return getattr(self._source, name)
+
+    @property
+    def description(self) -> str:
+        if self._pressed_description is not None and self._pressed():
+            return self._pressed_description()
+        return self._source.description
+
+    def poll(self, now_s: float) -> InputState:
+        state = self._source.poll(now_s)
+        if self._pressed():
+            return InputState(state.cursor, state.buttons, (*state.actions, self._action))
+        return state
+
+
 class PathSource(InputSource):
     """A cursor that is a function of time; buttons still fire actions.
 

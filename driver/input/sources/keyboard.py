@@ -16,7 +16,7 @@ import numpy as np
 
 from driver.errors import InputError
 from driver.input import mapping
-from driver.input.base import InputSource, InputState
+from driver.input.base import InputSource, InputState, WithAction
 from driver.input.config import InputConfig
 
 SPEC = "keyboard"
@@ -193,7 +193,7 @@ class QuitKey:
 
     def wrap(self, source):
         """`source` with ``quit`` among its actions when q is pressed."""
-        return _WithQuitKey(source, self)
+        return _WithQuitKey(source, "quit", self.pressed)
 
     def close(self) -> None:
         if self._saved is not None:
@@ -208,19 +208,7 @@ class QuitKey:
         self.close()
 
 
-class _WithQuitKey:
+class _WithQuitKey(WithAction):
     """An input source, and the terminal's q (`QuitKey`) as its ``quit`` action."""
 
     quit_key = True
-
-    def __init__(self, source, keys: QuitKey):
-        self._source, self._keys = source, keys
-
-    def __getattr__(self, name):
-        return getattr(self._source, name)
-
-    def poll(self, now_s: float) -> InputState:
-        state = self._source.poll(now_s)
-        if self._keys.pressed():
-            return InputState(state.cursor, state.buttons, (*state.actions, "quit"))
-        return state
