@@ -285,7 +285,7 @@ class TeachFeedback:
         if now_s >= self._due_s:
             self._due_s = max(self._due_s + self.out.period_s, now_s + self.out.period_s / 2)
             try:
-                present = self.session.bus.read_positions()
+                present = self.session.watched_positions(now_s, self.out.period_s)
             except ServoTimeoutError:  # teach's own reads (a capture) still say so
                 return state
             self.out.frame(np.array([present[n] for n in self.names], dtype=float),

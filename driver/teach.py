@@ -155,6 +155,19 @@ class TeachSession:
         #: Told of every edit once saved: (its kind: capture, replace, delete, move, rename,
         #: undo; the key's name, None for an undo; what it was, as undo names it).
         self.on_edit: list[Callable[[str, str | None, str], None]] = []
+        self._watched: tuple[float, dict[str, int]] | None = None  # (when, the last read)
+
+    def watched_positions(self, now_s: float, max_age_s: float) -> dict[str, int]:
+        """Present positions for what watches the session (the stage, ``--osc-out``,
+        ``--zenoh``): the last such read if under `max_age_s` old at `now_s`, else a new
+        one, so watchers whose frames fall together share a read. Raises as
+        `read_positions` does (a ServoTimeoutError a busy host caused)."""
+        last = self._watched
+        if last is not None and 0.0 <= now_s - last[0] < max_age_s:
+            return last[1]
+        present = self.bus.read_positions()
+        self._watched = (now_s, present)
+        return present
 
     def begin(self) -> None:
         """Torque off on the taught joints (back-drivable); the others hold where they are

@@ -67,7 +67,7 @@ class TeachPublisher:
         if now_s >= self._due_s:
             self._due_s = max(self._due_s + self.period_s, now_s + self.period_s / 2)
             try:
-                present = self.session.bus.read_positions()
+                present = self.session.watched_positions(now_s, self.period_s)
             except ServoTimeoutError:  # teach's own reads (a capture) still say so
                 present = None
             if present is not None:

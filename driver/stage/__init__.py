@@ -208,7 +208,7 @@ class _TeachStage:
         if now_s - self._read_s >= TEACH_READ_EVERY_S:
             self._read_s = now_s
             try:
-                present = self.session.bus.read_positions()
+                present = self.session.watched_positions(now_s, TEACH_READ_EVERY_S)
             except ServoTimeoutError:
                 # A read for the view that a busy host let time out: the next one will do.
                 # Teach's own reads (a capture) still fail as they always did.
