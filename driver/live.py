@@ -180,7 +180,8 @@ class LiveLoop:
     loop's own checks (the duration, the safety timeouts) keep the loop's clock.
     ``priority`` is the loop thread's scheduling for the run (`driver.realtime`:
     "auto" takes real-time priority where permitted); ``announce(text)`` is told once,
-    as the run starts, what it got (and, short of real-time, how to allow it).
+    as the loop starts (after the bumpless start has switched torque on), what it got
+    (and, short of real-time, how to allow it).
     """
 
     def __init__(self, profile: Profile, bus, layers: Sequence[Layer], *, rate_hz: float | None = 100.0,
@@ -198,6 +199,7 @@ class LiveLoop:
             raise ValueError(f"priority {priority!r}: choose {' or '.join(realtime.MODES)}")
         check_timing(profile, rate_hz, feedback_every, feedback_group)
         self.priority, self.announce = priority, announce
+        self._priority_text = ""  # what `realtime.loop_priority` got, set by `run`
         self.profile, self.bus, self.layers = profile, bus, tuple(layers)
         self.rig = make_tick_math(profile, [la.keys for la in self.layers],
                             [la.keys_path for la in self.layers])
@@ -251,8 +253,7 @@ class LiveLoop:
         cause: BaseException | None = None  # the exception that ended the run, if one did
         with signals.as_flag(self.interrupted) as stop, _gc_frozen(), \
                 realtime.loop_priority(self.priority) as priority:
-            if self.announce is not None:
-                self.announce(priority.text)
+            self._priority_text = priority.text  # announced once torque is on (`_loop`)
             offending: tuple[str, ...] = ()  # the servos the stop is about
             try:
                 self._tell_start()
@@ -349,6 +350,8 @@ class LiveLoop:
         allows. A hardware error or a silent servo found in a read stops the run one
         write later than a read that blocked would (a tick: 0.5 to 10 ms)."""
         ticker = Ticker(self.rig, self._start())
+        if self.announce is not None:  # the loop runs from here: a stop now is the loop's
+            self.announce(self._priority_text)
         # The tick's code was compiled before the bus opened (`connected_rig`); this first
         # call only touches its buffers before timing starts (microseconds, nothing compiles).
         ticker.touch(self.cursors)
