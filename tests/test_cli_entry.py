@@ -76,3 +76,30 @@ def test_play_usage_reads_as_its_files_are_given():
     positionals = {a.metavar for cmd in sub.choices.values() for a in cmd._actions
                    if not a.option_strings and a.help}
     assert {"KEYFILE", "IN.txt", "OUT.json"} <= positionals
+
+
+#: A command whose start is cut by SIGTERM inside an import that a C extension makes
+#: (numpy's takes Python's datetime): the KeyboardInterrupt is swallowed there and an
+#: ImportError comes out instead.
+_STOPPED_IN_AN_IMPORT = """
+import os, signal, sys, time
+import driver.cli.sim as sim
+
+def serve(args):
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+    except KeyboardInterrupt:
+        raise ImportError('PyCapsule_Import could not import module "datetime"') from None
+
+sim._serve = serve
+from driver.cli import main
+sys.exit(main(["sim", "serve"]))
+"""
+
+
+def test_a_stop_that_cuts_an_import_short_is_the_stop_not_a_traceback():
+    out = subprocess.run([sys.executable, "-c", _STOPPED_IN_AN_IMPORT], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 128 + 15, out.stderr
+    assert out.stderr.strip().splitlines() == ["spatialkey: interrupted (SIGTERM)"], out.stderr

@@ -109,6 +109,15 @@ def main(argv: list[str] | None = None) -> int:
         stop = signals.describe(getattr(exc, "signum", signal.SIGINT))
         signals.printed(f"spatialkey: interrupted ({stop})", file=sys.stderr)
         return signals.exit_status(exc)
+    except ImportError:
+        # A stop signal raised inside a C extension's import (numpy's, as a command starts)
+        # comes out as an ImportError: it is the stop's, not a broken install.
+        signum = signals.received()
+        if signum is None:
+            raise
+        signals.printed(f"spatialkey: interrupted ({signals.describe(signum)})",
+                        file=sys.stderr)
+        return signals.exit_status(signum)
     except BrokenPipeError as exc:
         if not _stdout_closed():
             print(f"{who}: error: {exc}", file=sys.stderr)
