@@ -343,12 +343,15 @@ class LiveLoop:
 
         A feedback read is split in two (`RigBus.begin_feedback`): its request goes out
         after the write of the tick before, timed so that its replies end as the tick
-        starts (at ``max``: at once, queued behind that write), and the tick polls the
-        input and computes its goals while they come in; its write takes them in and
-        goes out, and only then are they decoded and checked. So the wire never waits
-        for the host's compute, and the input is still polled as late as the write
-        allows. A hardware error or a silent servo found in a read stops the run one
-        write later than a read that blocked would (a tick: 0.5 to 10 ms)."""
+        starts (at ``max``: at once, queued behind that write), and only after the tick's
+        write are they decoded and checked. At ``max`` the tick takes them in first
+        (`RigBus.collect_feedback`: the line is the servos' until they are done), then
+        polls the input and computes, and its write goes out at once: a report that
+        comes while the replies do still makes that tick's write. At a fixed rate the
+        tick polls and computes while they come in, and its write takes them in and goes
+        out on its slot: the schedule is the write's, so nothing lands between the last
+        reply and the write. A hardware error or a silent servo found in a read stops the
+        run one write later than a read that blocked would (a tick: 0.5 to 10 ms)."""
         ticker = Ticker(self.rig, self._start())
         if self.announce is not None:  # the loop runs from here: a stop now is the loop's
             self.announce(self._priority_text)
@@ -372,18 +375,28 @@ class LiveLoop:
         buttons = tick.buttons
         every_tick, in_slack = observer_lists(self.observers)
         timebase = self.timebase
+        collect_first = period_s is None  # see above
         group = self._begin_feedback(pacer, read_wire_s)
+        polled_s = None  # when the tick before polled its input
         while True:
             if self.interrupted.is_set():
                 return "interrupt", "interrupted (Ctrl-C)"
-            watchdog, dt_s = watchdog.tick(self.bus_s, self.late_servos)
+            watchdog, _ = watchdog.tick(self.bus_s, self.late_servos)
             self.bus_s = 0.0
-            now_s = watchdog.last_s
+            woke_s = now_s = watchdog.last_s
             self.t_s = now_s - t0_s
             if now_s > self.feedback_due_s:
                 raise self._feedback_lost(now_s)
             if end_s is not None and self.t_s > end_s:
                 return "exit", f"ran its {round(end_s, 2):g} s"
+            read = group is not None
+            collected = read and collect_first
+            if collected:  # the replies first; the input is polled once they are in
+                self.bus.collect_feedback()
+                now_s = self.clock()
+                self.bus_s = now_s - woke_s
+                self.t_s = now_s - t0_s
+                pacer.idle(now_s)
             inputs = [src.poll(now_s) for src in sources]
             for src, inp in zip(sources, inputs, strict=True):
                 if "estop" in inp.actions:
@@ -399,23 +412,25 @@ class LiveLoop:
             for i, k in enumerate(which):
                 self.cursors[i] = inputs[k].cursor
                 buttons[i] = inputs[k].buttons
+            # The speed clamp's time: since the last poll (each write follows its poll).
+            dt_s = 0.0 if polled_s is None else now_s - polled_s
+            polled_s = now_s
             state = ticker.step(self.cursors, dt_s)
-            # The write takes in the read's replies first (the line is the servos' until
-            # they are done), then goes out at once; decoding them waits until after.
-            read = group is not None
             write_s = self.clock()
             self.bus.write_goals(dict(zip(self.names, state.command_ticks.tolist(),
                                           strict=True)))
-            pacer.wrote(now_s, write_s, learn=not read)
+            # A write that waited for a read's replies took longer than its compute.
+            pacer.wrote(now_s, write_s, learn=not read or collected)
             present = None
-            if read:
-                pacer.idle(write_s)
+            if read:  # decoded and checked after the write
+                if not collected:
+                    pacer.idle(write_s)
                 got = self._finish_feedback()
                 present = None if got is None else self._track(group, got)
             self.command_ticks = state.command_ticks
             done_s = self.clock()
             self.bus_s += done_s - write_s
-            self.stats.add(now_s, done_s - now_s, read, due_s, write_s)
+            self.stats.add(woke_s, done_s - woke_s, read, due_s, write_s)
             self.ticks += 1
             group = self._begin_feedback(pacer, read_wire_s)
             tick.now_s, tick.ticks, tick.actions = now_s, self.ticks, actions

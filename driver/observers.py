@@ -44,7 +44,7 @@ class Tick:
     def __init__(self, keys: tuple[str, ...], cursors: np.ndarray, buttons: list[int],
                  command_ticks: np.ndarray, goal_at_read_ticks: np.ndarray, feedback: dict,
                  stats: TickStats):
-        self.now_s = 0.0  # the tick's start on the loop's clock
+        self.now_s = 0.0  # when the tick polled its input, on the loop's clock
         self.t_s = 0.0  # the run's time: since its first tick, or the loop's timebase's
         #                 (a sound's position); at the stop, the last tick's
         self.ticks = 0  # ticks run so far, this one included

@@ -348,15 +348,23 @@ class ServoBus:
     def begin_feedback(self, ids: Sequence[int] | None = None,
                        deadline_s: float = math.inf) -> None:
         """The first half of `read_feedback`: send its sync read request and return while
-        the replies come in (the live loop computes its next tick meanwhile). Any other
-        call on the bus first collects them, since the line is the servos' until they
-        are done; `finish_feedback` returns them. Servos that miss it are retried only
+        the replies come in (the live loop tells its observers of the tick meanwhile).
+        Any other call on the bus first collects them, since the line is the servos' until
+        they are done; `finish_feedback` returns them. Servos that miss it are retried only
         as long as each retry can end by `deadline_s` (monotonic), then reported missing."""
         ids = self._ids(ids)
         at, size = self._fb_at, self._fb_layout.size
         with self._lock:
             self._require_connected()
             self._link.begin_sync_read(at, size, ids, deadline_s)
+
+    def collect_feedback(self) -> None:
+        """Take in the replies of the read `begin_feedback` sent (the line is the servos'
+        until they are done) and leave them for `finish_feedback` to decode and check: the
+        next write then goes out with no wait."""
+        with self._lock:
+            self._require_connected()
+            self._link.collect_pending()
 
     def feedback_wire_s(self, n_servos: int) -> float:
         """Wire time of one feedback read of `n_servos`: request, then replies."""

@@ -138,6 +138,12 @@ class RigBus:
     def _begin_on(self, bus: str, ids: list[int]) -> None:
         self.buses[bus].begin_feedback(ids, self._deadline_s)
 
+    def collect_feedback(self) -> None:
+        """Take in the replies of the `begin_feedback` read on every bus, each as soon as its
+        line holds them all (`ServoBus.collect_feedback`), undecoded: the live loop polls
+        its input after this, and the write computed from it goes out at once."""
+        self._run({b: self.buses[b].collect_feedback for b in self._in_flight}, self._as_ready)
+
     def finish_feedback(self) -> dict[str, Feedback]:
         buses, self._in_flight = self._in_flight, []
         self._read_buses = buses

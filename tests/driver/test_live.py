@@ -303,3 +303,54 @@ def test_tick_stats_over_the_last_ticks_are_those_ticks_own_after_the_ring_wraps
         for k in range(n - window, n):
             whole.add(start[k], busy[k], read[k], start[k], start[k] + late[k])
         assert ring.summary() == ring.summary(window) == whole.summary()
+
+
+def test_at_rate_max_a_tick_that_collects_a_read_polls_its_input_after_the_replies_are_in(
+        tmp_path):
+    # The replies hold the line until their last byte, so the tick's write cannot go out
+    # before then: at --rate max the input is polled after they are in (the simulator
+    # hands a client no reply before its last byte would be off the wire), never while
+    # they come in. (At a fixed rate the write keeps its slot: it polls while they come.)
+    import time
+
+    from driver.bench._wiretap import TappedBus
+    from driver.bench.loop import INST_SYNC_WRITE, _keys, _profile
+    from driver.bus import RigBus
+    from driver.input import open_source
+    from driver.live import Layer, LiveLoop
+
+    profile = _profile(tmp_path, 4)
+    polls_s = []
+
+    class Watched:
+        """figure8, noting when the loop polled it (the clock the wire log keeps)."""
+
+        def __init__(self, source):
+            self.source, self.kind, self.description = source, source.kind, ""
+
+        def poll(self, now_s):
+            polls_s.append(time.monotonic())
+            return self.source.poll(now_s)
+
+    with TappedBus("dynamixel2", {s.id: s.model for s in profile.servos},
+                   baudrate=1_000_000, name="body") as sim, \
+            RigBus(profile.with_ports({"body": sim.port})) as bus:
+        source = Watched(open_source("figure8", input_config(profile), time.monotonic))
+        loop = LiveLoop(profile, bus, [Layer("k", _keys(profile), "k", source, "figure8")],
+                        rate_hz=None, duration_s=0.3, feedback_every=2)
+        sim.requests()
+        result = loop.run()
+        assert result.event == "exit"
+        requests = sim.requests()
+        # Each feedback read (the requests between two goal writes), and the first poll
+        # after its request went out: that of the tick that collected it.
+        reads = [(start, end) for (prev, *_), (inst, start, end), (nxt, *_)
+                 in zip(requests, requests[1:], requests[2:], strict=False)
+                 if inst != INST_SYNC_WRITE and prev == nxt == INST_SYNC_WRITE]
+        assert len(reads) >= 10, len(reads)
+        polled = np.searchsorted(polls_s, [start for start, _ in reads])
+        early = [(polls_s[k] - end) * 1e3 for k, (_, end) in zip(polled, reads, strict=True)
+                 if k < len(polls_s) and polls_s[k] < end]
+        assert not early, (f"{len(early)} of {len(reads)} reads' ticks "
+                           f"polled before the replies were in, by "
+                           f"{-min(early):.3f} ms at most")
