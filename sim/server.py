@@ -665,7 +665,15 @@ def main(argv: list[str]) -> int:
 
 
 def _main(argv: list[str]) -> int:
-    config = json.loads(argv[0])
+    try:
+        config = json.loads(argv[0]) if len(argv) == 1 else None
+    except json.JSONDecodeError:
+        config = None
+    if not isinstance(config, dict):  # a person, not `SimulatedBus`: point them at the CLI
+        print("python -m sim takes one JSON bus configuration from `sim.SimulatedBus`; "
+              "to serve simulated buses yourself, run `spatialkey sim serve --help`",
+              file=sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, _on_term)
     specs = config.get("buses", [config])
     servers = []

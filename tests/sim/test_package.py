@@ -27,3 +27,12 @@ def test_unknown_attribute_is_an_attribute_error():
     import sim
 
     assert not hasattr(sim, "no_such_thing")
+
+
+def test_python_m_sim_without_its_json_points_a_person_at_sim_serve(capsys):
+    # `python -m sim serve --help` used to end in a JSONDecodeError traceback.
+    from sim.server import main
+
+    for argv in (["serve", "--help"], [], ["[1, 2]"]):
+        assert main(argv) == 2, argv
+        assert "spatialkey sim serve --help" in capsys.readouterr().err, argv
