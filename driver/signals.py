@@ -105,6 +105,7 @@ class _State:
         self.saved: dict[int, object] = {}
         self.ending = False  # a stop signal has raised or set a flag: absorb the rest
         self.first: int | None = None
+        self.setting = False  # a region's flag is being set (`_set_flag`): its lock is held
 
 
 _state = _State()
@@ -130,8 +131,8 @@ def _on_signal(signum, _frame) -> None:
     top = st.frames[-1]
     if st.ending:
         top.absorbed.append(signum)
-        if top.kind == "flag" and top.flag is not None:
-            top.flag.set()  # harmless, and a loop that has not seen it yet still stops
+        if top.kind == "flag" and top.flag is not None and not top.flag.is_set():
+            _set_flag(top.flag)  # a loop that has not seen the stop yet still stops
         return
     for frame in st.frames:
         if frame.kind == "at_once":  # whatever region is innermost
@@ -143,11 +144,28 @@ def _on_signal(signum, _frame) -> None:
         top.absorbed.append(signum)
     if top.kind == "flag":
         st.ending = True
-        top.flag.set()
+        _set_flag(top.flag)
     elif top.kind == "raise":
         st.ending = True
         raise Interrupted(signum)
     # "hold": acts when the region ends (`_deliver`)
+
+
+def _set_flag(flag: threading.Event) -> None:
+    """Set a region's flag, the command ending (`_State.ending` already True). A signal that
+    lands meanwhile (in this handler, or in `_deliver`) runs its handler right here, with the
+    flag's lock held by the set it cut into: the handler only notes it (`_on_signal`), as
+    setting the flag again would wait on that lock forever, each later signal nesting one
+    handler deeper, until a RecursionError cuts through whatever the signal landed in (the
+    torque policy)."""
+    st = _state
+    if st.setting:
+        return
+    st.setting = True
+    try:
+        flag.set()
+    finally:
+        st.setting = False
 
 
 def _main_thread() -> bool:
@@ -246,7 +264,7 @@ def _deliver(signum: int, unwinding: bool) -> None:
         outer.signum = signum
     if outer.kind == "flag":
         st.ending = True
-        outer.flag.set()
+        _set_flag(outer.flag)
     elif outer.kind == "raise" and not unwinding:
         # Not while another exception is on its way out: it says what went wrong first,
         # and the exit status still shows the signal arrived (`received`).

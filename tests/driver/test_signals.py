@@ -292,3 +292,61 @@ def test_printed_drops_a_line_for_a_gone_terminal_and_raises_anything_else(tmp_p
     with open(out, "w") as f:
         assert signals.printed("summary", file=f) is True
     assert out.read_text() == "summary\n"
+
+
+# --- a signal while a handler sets the flag -----------------------------------------------------
+# A storm lands in a handler too: in `threading.Event.set`, its lock held. The handler it runs
+# there must not set the flag again (it would wait on that lock for good, each later signal
+# one handler deeper, until a RecursionError cut through the torque policy).
+
+class _SignalInsideSet(threading.Event):
+    """An Event whose `set` sends `signum` to this process while it holds its lock, as
+    `threading.Event.set` holds its Condition's (the handler runs before `os.kill` returns)."""
+
+    def __init__(self, signum: int):
+        super().__init__()
+        self.lock = threading.Lock()
+        self.pending = [signum]
+
+    def set(self):
+        with self.lock:
+            if self.pending:
+                os.kill(os.getpid(), self.pending.pop())
+            super().set()
+
+
+class _Hung(Exception):
+    pass
+
+
+@pytest.fixture
+def no_hang():
+    """Fail a test whose handler waits on a lock its own thread holds (SIGALRM interrupts
+    the wait) instead of hanging the run."""
+    def hung(_signum, _frame):
+        raise _Hung("a stop signal's handler waited on the flag's lock its own thread held")
+
+    before = signal.signal(signal.SIGALRM, hung)
+    signal.setitimer(signal.ITIMER_REAL, 5.0)
+    yield
+    signal.setitimer(signal.ITIMER_REAL, 0)
+    signal.signal(signal.SIGALRM, before)
+
+
+def test_a_signal_while_the_first_stop_sets_the_flag_is_absorbed(no_hang):
+    flag = _SignalInsideSet(signal.SIGTERM)
+    with signals.stop_signals(), signals.as_flag(flag) as stop:
+        signal.raise_signal(signal.SIGINT)
+        assert flag.is_set()
+    assert stop.signum == signal.SIGINT and stop.absorbed == [signal.SIGTERM]
+
+
+def test_a_signal_while_a_held_stop_sets_the_flag_is_absorbed(no_hang):
+    # The flag set as a held region ends (`holding` in the loop's ending), from the region's
+    # code, not a handler: the signal landing there is absorbed all the same.
+    flag = _SignalInsideSet(signal.SIGINT)
+    with signals.as_flag(flag) as stop:
+        with signals.holding() as held:
+            signal.raise_signal(signal.SIGTERM)
+        assert flag.is_set()
+    assert held.signum == stop.signum == signal.SIGTERM and stop.absorbed == [signal.SIGINT]
