@@ -27,6 +27,9 @@ Once one stop signal has raised or set a flag, the command is ending: later
 stop signals are counted and absorbed, so a second Ctrl-C cannot cut the
 torque policy or the recording's stop line short, and (`stop_signals(exiting=True)`,
 as `spatialkey` runs every command) they stay absorbed through the process's exit.
+A signal that cuts into a stop handler still running, or into a flag being set, is
+only counted: under a storm of signals handlers never nest deeper, and a later signal
+never takes the stop from the first.
 (SIGKILL still ends the process at once, as it must.) The exit status follows the shell: 128 + the
 signal's number (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP), `exit_status`.
 
@@ -50,6 +53,7 @@ import signal
 import sys
 import termios
 import threading
+import types
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -105,7 +109,6 @@ class _State:
         self.saved: dict[int, object] = {}
         self.ending = False  # a stop signal has raised or set a flag: absorb the rest
         self.first: int | None = None
-        self.setting = False  # a region's flag is being set (`_set_flag`): its lock is held
 
 
 _state = _State()
@@ -122,8 +125,17 @@ def ending() -> bool:
     return bool(_state.frames) and _state.ending
 
 
-def _on_signal(signum, _frame) -> None:
+def _on_signal(signum, frame) -> None:
     st = _state
+    if _within_ours(frame):
+        # It cut into a handler of ours still running, or a flag being set: that one acts
+        # and this one is only counted. Acting here would take the stop from the one it cut
+        # into (at its first line: a later signal taken for the first), or set the flag
+        # inside the set that holds its lock (waiting on it for good, each later signal one
+        # handler deeper, until a RecursionError cut through the torque policy).
+        if st.frames:
+            st.frames[-1].absorbed.append(signum)
+        return
     if not st.frames:  # a handler left behind by a region that did not unwind: be Ctrl-C
         raise Interrupted(signum)
     if st.first is None:
@@ -152,20 +164,22 @@ def _on_signal(signum, _frame) -> None:
 
 
 def _set_flag(flag: threading.Event) -> None:
-    """Set a region's flag, the command ending (`_State.ending` already True). A signal that
-    lands meanwhile (in this handler, or in `_deliver`) runs its handler right here, with the
-    flag's lock held by the set it cut into: the handler only notes it (`_on_signal`), as
-    setting the flag again would wait on that lock forever, each later signal nesting one
-    handler deeper, until a RecursionError cuts through whatever the signal landed in (the
-    torque policy)."""
-    st = _state
-    if st.setting:
-        return
-    st.setting = True
-    try:
-        flag.set()
-    finally:
-        st.setting = False
+    """Set a region's flag (`threading.Event.set`, which holds the Event's lock meanwhile):
+    a stop signal landing in here is only counted (`_within_ours`)."""
+    flag.set()
+
+
+def _within_ours(frame: types.FrameType | None) -> bool:
+    """True if `frame`, the code a signal cut into, runs within a stop handler or a flag
+    being set (`_OURS`)."""
+    while frame is not None:
+        if frame.f_code in _OURS:
+            return True
+        frame = frame.f_back
+    return False
+
+
+_OURS = frozenset({_on_signal.__code__, _set_flag.__code__})
 
 
 def _main_thread() -> bool:

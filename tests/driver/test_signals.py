@@ -350,3 +350,29 @@ def test_a_signal_while_a_held_stop_sets_the_flag_is_absorbed(no_hang):
             signal.raise_signal(signal.SIGTERM)
         assert flag.is_set()
     assert held.signum == stop.signum == signal.SIGTERM and stop.absorbed == [signal.SIGINT]
+
+
+def test_a_signal_landing_as_the_first_stops_handler_begins_does_not_overtake_it(no_hang):
+    # Ctrl-C, then at once a SIGTERM of the storm: it lands as the Ctrl-C's handler begins,
+    # before its first line (sent from a trace hook there), and runs its handler first. It
+    # used to take the stop for its own: 143, "interrupted (SIGTERM)", after a Ctrl-C.
+    flag = threading.Event()
+    sent = []
+
+    def trace(frame, event, _arg):
+        if event == "call" and frame.f_code is signals._on_signal.__code__ and not sent:
+            sent.append(signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGTERM)  # its handler runs before kill returns
+        return None
+
+    before = sys.gettrace()
+    with signals.stop_signals(), signals.as_flag(flag) as stop:
+        sys.settrace(trace)
+        try:
+            signal.raise_signal(signal.SIGINT)
+        finally:
+            sys.settrace(before)
+        assert flag.is_set()
+    assert sent == [signal.SIGTERM]
+    assert stop.signum == signals.received() == signal.SIGINT
+    assert stop.absorbed == [signal.SIGTERM]
