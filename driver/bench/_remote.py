@@ -3,12 +3,16 @@
 wiretapped simulator, a feedback read every 4th tick) with an open source as its layer's
 input and a client process feeding it, and the figures those runs reduce to.
 
-The client starts after ``delay_s``, sends for ``span_s`` and prints the monotonic time of
-each send as JSON; the loop's rate is counted over the same span, with or without one.
+The client is started while the simulator starts; it prints ``ready`` once it can send,
+then waits for a line on its stdin, put there at the loop's first poll; ``delay_s`` after
+that line it sends for ``span_s`` and prints the monotonic time of each send as JSON. The
+loop's rate is counted over the same span (from ``delay_s`` after its first poll), with
+or without a client.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import tempfile
@@ -21,22 +25,26 @@ import numpy as np
 if TYPE_CHECKING:
     from driver.profile import Profile
 
-DELAY_S = 1.0  # the client's start: the loop is running by then
+DELAY_S = 0.2  # from the loop's first poll to the client's first send: the loop warmed up
 
 
 class Polled:
-    """A source, and when the loop polled it with how many messages (its `counter` stat)
-    it had taken by then."""
+    """A source, and when the loop polled it with how many messages (its `counter` stat;
+    None: none kept) it had taken by then; `on_first()` is called at the first poll."""
 
-    def __init__(self, source, counter: str):
+    def __init__(self, source, counter: str | None, on_first=None):
         self.source, self.kind, self.description = source, source.kind, source.description
-        self.counter = counter
+        self.counter, self.on_first = counter, on_first
         self.duration_s: float | None = None
         self.polls: list[tuple[float, int]] = []
 
     def poll(self, now_s):
+        if self.on_first is not None:  # the first poll: the loop runs
+            self.on_first, on_first = None, self.on_first
+            on_first()
         state = self.source.poll(now_s)
-        self.polls.append((now_s, self.source.stats[self.counter]))
+        if self.counter is not None:
+            self.polls.append((now_s, self.source.stats[self.counter]))
         return state
 
     def close(self) -> None:
@@ -44,10 +52,23 @@ class Polled:
 
 
 def remote_run(profile: Profile, keys, opened, counter: str, client: Sequence[str] | None,
-               span_s: float, delay_s: float = DELAY_S) -> dict:
+               span_s: float, delay_s: float = DELAY_S, sim=None) -> dict:
     """One run with the open source `opened` as the input, and the `client` command (None:
     no client) started beside it: the loop rate over the client's span, the tick jitter,
-    and with a client each message's latency to the wire, sent, received and dropped."""
+    and with a client each message's latency to the wire, sent, received and dropped. On
+    the wiretapped simulator `sim` (a `TappedBus` of the profile's servos), or one of its own."""
+    process = None if client is None else subprocess.Popen(
+        list(client), stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        return _run(profile, keys, opened, counter, process, span_s, delay_s, sim)
+    finally:
+        if process is not None and process.poll() is None:
+            process.kill()
+            process.communicate()
+
+
+def _run(profile: Profile, keys, opened, counter: str, process: subprocess.Popen | None,
+         span_s: float, delay_s: float, sim) -> dict:
     from driver.bench._wiretap import TappedBus
     from driver.bench.loop import INST_SYNC_WRITE, _latencies_ms
     from driver.bus import RigBus
@@ -61,12 +82,21 @@ def remote_run(profile: Profile, keys, opened, counter: str, client: Sequence[st
     )
 
     servos = {s.id: s.model for s in profile.servos}
-    with TappedBus("dynamixel2", servos, baudrate=1_000_000, name="body") as sim, \
+    with (contextlib.nullcontext(sim) if sim is not None
+          else TappedBus("dynamixel2", servos, baudrate=1_000_000, name="body")) as sim, \
             RigBus(profile.with_ports({"body": sim.port})) as bus, \
             tempfile.TemporaryDirectory() as tmp:
-        source = Polled(opened, counter)
-        process = None if client is None else subprocess.Popen(
-            list(client), stdout=subprocess.PIPE, text=True)
+        go = None
+        if process is not None:
+            assert process.stdin is not None and process.stdout is not None
+            if process.stdout.readline().strip() != "ready":
+                raise RuntimeError(f"the client exited ({process.wait()}) before it was ready")
+
+            def go(stdin=process.stdin) -> None:
+                stdin.write("go\n")
+                stdin.flush()
+
+        source = Polled(opened, counter, go)
         record = Path(tmp) / "run.jsonl"
         header = new_header(profile=profile.name, rate_hz=None,
                             servos=[f"body:{s.id}" for s in profile.servos],

@@ -47,16 +47,20 @@ TITLE = ("Zenoh: remote cursor â†’ SYNC_WRITE on the wire, beside HID; e-stop â†
 LATENCY_EVERY_S = 0.0137  # as the HID reports of driver.bench.loop: unrelated to any tick
 SUSTAINED_EVERY_S = 0.001
 ESTOP_RATE_HZ = 100.0
+ESTOP_AFTER_S = 0.1  # an e-stop's put after its run's first tick (and up to 50 ms more)
 INST_WRITE = 0x03
 FIGURE = "bench"
 
-#: The cursor client: after a start delay, puts a far cursor every PERIOD for SPAN
-#: seconds, then prints the monotonic time of each put as JSON.
+#: The cursor client (`driver.bench._remote`'s): ready, then a line on stdin and a start
+#: delay, puts a far cursor every PERIOD for SPAN seconds, then prints the monotonic time
+#: of each put as JSON.
 _CURSOR_CLIENT = """
 import json, sys, time, zenoh
 config, key, delay_s, period_s, span_s = sys.argv[1], sys.argv[2], *map(float, sys.argv[3:6])
 session = zenoh.open(zenoh.Config.from_file(config))
 pub = session.declare_publisher(key, express=True)
+print("ready", flush=True)
+sys.stdin.readline()  # the loop's first poll
 time.sleep(delay_s)
 sent, start = [], time.monotonic()
 for k in range(int(span_s / period_s)):
@@ -70,8 +74,9 @@ for k in range(int(span_s / period_s)):
 print(json.dumps(sent), flush=True)
 session.close()
 """
-#: The e-stop client: for each line "DELAY" on stdin, waits DELAY seconds, puts an
-#: e-stop on spatialkey/estop and prints the monotonic time just before the put.
+#: The e-stop client: for each line "DELAY" on stdin (put there at a run's first tick),
+#: waits DELAY seconds, puts an e-stop on spatialkey/estop and prints the monotonic time
+#: just before the put.
 _ESTOP_CLIENT = """
 import sys, time, zenoh
 session = zenoh.open(zenoh.Config.from_file(sys.argv[1]))
@@ -106,9 +111,10 @@ def _configs(folder: Path) -> tuple[str, str]:
 
 
 def _zenoh_run(profile: Profile, keys, configs: tuple[str, str], span_s: float,
-               period_s: float | None) -> dict:
-    """One --rate max run with the zenoh source; a client puts every `period_s` (None: no
-    client). The loop rate, and with a client its samples' latencies and loss."""
+               period_s: float | None, sim=None) -> dict:
+    """One --rate max run with the zenoh source (on the wiretapped simulator `sim`, if
+    given); a client puts every `period_s` (None: no client). The loop rate, and with a
+    client its samples' latencies and loss."""
     from driver.bench._remote import DELAY_S, remote_run
     from driver.input import open_source
     from driver.session import input_config
@@ -122,7 +128,7 @@ def _zenoh_run(profile: Profile, keys, configs: tuple[str, str], span_s: float,
             client = None if period_s is None else [
                 sys.executable, "-c", _CURSOR_CLIENT, configs[1],
                 wire.key(FIGURE, wire.CURSOR), str(DELAY_S), str(period_s), str(span_s)]
-            return remote_run(profile, keys, zsource, "samples", client, span_s)
+            return remote_run(profile, keys, zsource, "samples", client, span_s, sim=sim)
     finally:
         hosts.configure(None)
 
@@ -133,6 +139,7 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
     the time from its put to the wire start of the packet that turned the last servo's
     torque off (the sync write of torque off; without one, the last servo's own write),
     and to the last servo's own torque-off write (its confirmation), in ms."""
+    from driver.bench._remote import Polled
     from driver.bench._wiretap import TappedBus
     from driver.bench.loop import INST_SYNC_WRITE
     from driver.bus import RigBus
@@ -157,18 +164,24 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
         with hosts.open_host(configs[0]) as host, \
                 TappedBus("dynamixel2", servos, baudrate=1_000_000, name="body") as sim, \
                 RigBus(profile.with_ports({"body": sim.port})) as bus:
-            time.sleep(0.5)  # the client's link up
+            _linked(host.session)
             for _ in range(trials):
                 watch = EstopWatch(host.session, FIGURE)
+                delay = f"{ESTOP_AFTER_S + rng.uniform(0.0, 0.05):.4f}\n"
+
+                def put(delay=delay) -> None:  # at the loop's first poll: it runs
+                    client.stdin.write(delay)
+                    client.stdin.flush()
+
                 try:
                     with open_source("figure8", input_config(profile)) as fig8:
+                        polled = Polled(fig8, None, put)
                         loop = LiveLoop(profile, bus, [Layer("bench", keys, "bench",
-                                                             with_estops(watch, [fig8])[0], "figure8")],
+                                                             with_estops(watch, [polled])[0],
+                                                             "figure8")],
                                         rate_hz=ESTOP_RATE_HZ, duration_s=5.0, feedback_every=4,
                                         sleep=watch.sleep if cut_short else time.sleep)
                         sim.packets()
-                        client.stdin.write(f"{0.3 + rng.uniform(0.0, 0.05):.4f}\n")
-                        client.stdin.flush()
                         result = loop.run()
                     put_s = float(client.stdout.readline())
                 finally:
@@ -187,6 +200,15 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
     return out
 
 
+def _linked(session, timeout_s: float = 30.0) -> None:
+    """Returns once `session` has a link to another peer (the client's), within `timeout_s`."""
+    end_s = time.monotonic() + timeout_s
+    while not list(session.info.peers_zid()):
+        if time.monotonic() > end_s:
+            raise RuntimeError(f"the e-stop client did not link up within {timeout_s:g} s")
+        time.sleep(0.01)
+
+
 def _estop_profile(folder: Path):
     """`driver.bench.loop`'s six-servo rig with on_fault = torque_off."""
     from driver.bench.loop import _profile
@@ -197,6 +219,31 @@ def _estop_profile(folder: Path):
     path = folder / "estop.toml"
     path.write_text(text)
     return load_profile(path)
+
+
+def _record_take(profile: Profile, keys_path: Path, take: Path, duration_s: float = 1.0) -> None:
+    """What ``perform PROFILE KEYS --sim --input figure8 --duration 1 --record TAKE`` records
+    (a 100 Hz run, its recording header), run in this process on a simulated bus."""
+    from driver.bus import RigBus
+    from driver.input import open_source
+    from driver.live import Layer, LiveLoop
+    from driver.recorders import Recorder
+    from driver.session import input_config, layer_name, recording_header
+    from sim import SimulatedBus
+    from spatialkey import KeyframeSet
+    from spatialkey.performance import PerformanceWriter
+
+    servos = {s.id: s.model for s in profile.servos}
+    keys = KeyframeSet.load(keys_path)
+    with SimulatedBus("dynamixel2", servos, baudrate=1_000_000, name="body") as sim, \
+            RigBus(profile.with_ports({"body": sim.port})) as bus, \
+            open_source("figure8", input_config(profile)) as fig8:
+        layers = [Layer(layer_name(str(keys_path), []), keys, str(keys_path), fig8, "figure8")]
+        header = recording_header(profile, layers, 100.0)
+        result = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=duration_s,
+                          observers=[Recorder(PerformanceWriter(take, header))]).run()
+    if result.event != "exit":
+        raise RuntimeError(f"the show's take could not be recorded: {result.message}")
 
 
 SKEW_FIGURES = 4
@@ -213,13 +260,7 @@ def _cue_skew(folder: Path, configs: tuple[str, str], n_figures: int = SKEW_FIGU
 
     six = _profile(folder, 6)
     _keys(six).save(folder / "keys.json")
-    take = folder / "take.jsonl"
-    ran = subprocess.run([sys.executable, "-m", "driver.cli", "perform", str(six.path),
-                          str(folder / "keys.json"), "--sim", "--input", "figure8", "--duration",
-                          "1", "--record", str(take), "--status", "off", "--priority", "normal"],
-                         capture_output=True, text=True, timeout=300)
-    if ran.returncode != 0:
-        raise RuntimeError(f"the show's take could not be recorded: {ran.stderr[-500:]}")
+    _record_take(six, folder / "keys.json", folder / "take.jsonl")
     names = [f"f{k + 1}" for k in range(n_figures)]
     figures = "".join(f'[[figure]]\nname = "{n}"\nprofile = "{six.path.name}"\n'
                       f'keys = ["keys.json"]\n\n' for n in names)
@@ -286,6 +327,7 @@ def _shift_s(a, b) -> float:
 
 def run(quick: bool = False) -> dict:
     from driver.bench._remote import beside_hid, sustained
+    from driver.bench._wiretap import TappedBus
     from driver.bench.loop import _keys, _percentiles, _profile, _run_max
 
     span_s, repeats, trials = (1.0, 1, 12) if quick else (2.0, 3, 40)
@@ -296,11 +338,15 @@ def run(quick: bool = False) -> dict:
         configs = _configs(folder)
         six = _profile(folder, 6)
         keys = _keys(six)
-        for _ in range(repeats):  # interleaved: a busy spell hits every configuration
-            runs["hid"].append(_run_max(six, keys, span_s, with_input=True))
-            runs["zenoh"].append(_zenoh_run(six, keys, configs, span_s, LATENCY_EVERY_S))
-            runs["idle"].append(_zenoh_run(six, keys, configs, span_s, None))
-            runs["busy"].append(_zenoh_run(six, keys, configs, span_s, SUSTAINED_EVERY_S))
+        with TappedBus("dynamixel2", {s.id: s.model for s in six.servos},
+                       baudrate=1_000_000, name="body") as sim:  # one simulator for every run
+            for _ in range(repeats):  # interleaved: a busy spell hits every configuration
+                runs["hid"].append(_run_max(six, keys, span_s, with_input=True, sim=sim))
+                runs["zenoh"].append(_zenoh_run(six, keys, configs, span_s, LATENCY_EVERY_S,
+                                                sim))
+                runs["idle"].append(_zenoh_run(six, keys, configs, span_s, None, sim))
+                runs["busy"].append(_zenoh_run(six, keys, configs, span_s, SUSTAINED_EVERY_S,
+                                               sim))
         stop_profile = _estop_profile(folder)
         estop = _estop_trials(stop_profile, keys, configs, trials, cut_short=True)
         waited = _estop_trials(stop_profile, keys, configs, max(4, trials // 4),

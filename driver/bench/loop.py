@@ -46,6 +46,7 @@ Each figure is the best of 3 interleaved runs (the machine is shared and noisy).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
 import tempfile
@@ -194,7 +195,9 @@ def _run_fixed(profile: Profile, keys, duration_s: float, priority: str) -> dict
 
 
 def _run_max(profile: Profile, keys, duration_s: float, with_input: bool,
-             feedback_group: int | None = None, priority: str = "auto") -> dict:
+             feedback_group: int | None = None, priority: str = "auto", sim=None) -> dict:
+    """One --rate max run of `profile` on a wiretapped simulator (`sim`, a `TappedBus`
+    of its servos, if given; else one of its own)."""
     from driver.bench._wiretap import TappedBus
     from driver.bus import RigBus
     from driver.input import open_source
@@ -209,7 +212,8 @@ def _run_max(profile: Profile, keys, duration_s: float, with_input: bool,
     )
 
     servos = {s.id: s.model for s in profile.servos}
-    with TappedBus("dynamixel2", servos, baudrate=BAUDRATE, name="body") as sim, \
+    with (contextlib.nullcontext(sim) if sim is not None
+          else TappedBus("dynamixel2", servos, baudrate=BAUDRATE, name="body")) as sim, \
             RigBus(profile.with_ports({"body": sim.port})) as bus, \
             tempfile.TemporaryDirectory() as tmp:
         clock = time.monotonic

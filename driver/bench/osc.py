@@ -28,13 +28,16 @@ TITLE = "OSC input: datagram → SYNC_WRITE on the wire, beside HID; 1000 datagr
 
 LATENCY_EVERY_S = 0.0137  # as the HID reports of driver.bench.loop: unrelated to any tick
 SUSTAINED_EVERY_S = 0.001
-#: The client: after a start delay, sends a far cursor every PERIOD for SPAN seconds,
-#: then prints the monotonic time of each send as JSON.
+#: The client (`driver.bench._remote`'s): ready, then a line on stdin and a start delay,
+#: sends a far cursor every PERIOD for SPAN seconds, then prints the monotonic time of each
+#: send as JSON.
 _CLIENT = """
 import json, sys, time
 from pythonosc.udp_client import SimpleUDPClient
 port, delay_s, period_s, span_s = int(sys.argv[1]), *map(float, sys.argv[2:5])
 client = SimpleUDPClient("127.0.0.1", port)
+print("ready", flush=True)
+sys.stdin.readline()  # the loop's first poll
 time.sleep(delay_s)
 sent, start = [], time.monotonic()
 for k in range(int(span_s / period_s)):
@@ -49,9 +52,10 @@ print(json.dumps(sent))
 """
 
 
-def _osc_run(profile: Profile, keys, span_s: float, period_s: float | None) -> dict:
-    """One --rate max run with the OSC source; a client sends every `period_s` (None:
-    no client). The loop rate, and with a client its datagrams' latencies and loss."""
+def _osc_run(profile: Profile, keys, span_s: float, period_s: float | None, sim=None) -> dict:
+    """One --rate max run with the OSC source (on the wiretapped simulator `sim`, if given);
+    a client sends every `period_s` (None: no client). The loop rate, and with a client its
+    datagrams' latencies and loss."""
     from driver.bench._remote import DELAY_S, remote_run
     from driver.input import open_source
     from driver.session import input_config
@@ -62,11 +66,12 @@ def _osc_run(profile: Profile, keys, span_s: float, period_s: float | None) -> d
         client = None if period_s is None else [
             sys.executable, "-c", _CLIENT, str(osc.port), str(DELAY_S), str(period_s),
             str(span_s)]
-        return remote_run(profile, keys, osc, "reports", client, span_s)
+        return remote_run(profile, keys, osc, "reports", client, span_s, sim=sim)
 
 
 def run(quick: bool = False) -> dict:
     from driver.bench._remote import beside_hid, sustained
+    from driver.bench._wiretap import TappedBus
     from driver.bench.loop import _keys, _profile, _run_max
 
     span_s, repeats = (1.0, 1) if quick else (2.0, 3)
@@ -75,11 +80,13 @@ def run(quick: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         six = _profile(Path(tmp), 6)
         keys = _keys(six)
-        for _ in range(repeats):  # interleaved: a busy spell hits every configuration
-            runs["hid"].append(_run_max(six, keys, span_s, with_input=True))
-            runs["osc"].append(_osc_run(six, keys, span_s, LATENCY_EVERY_S))
-            runs["idle"].append(_osc_run(six, keys, span_s, None))
-            runs["busy"].append(_osc_run(six, keys, span_s, SUSTAINED_EVERY_S))
+        with TappedBus("dynamixel2", {s.id: s.model for s in six.servos},
+                       baudrate=1_000_000, name="body") as sim:  # one simulator for every run
+            for _ in range(repeats):  # interleaved: a busy spell hits every configuration
+                runs["hid"].append(_run_max(six, keys, span_s, with_input=True, sim=sim))
+                runs["osc"].append(_osc_run(six, keys, span_s, LATENCY_EVERY_S, sim))
+                runs["idle"].append(_osc_run(six, keys, span_s, None, sim))
+                runs["busy"].append(_osc_run(six, keys, span_s, SUSTAINED_EVERY_S, sim))
     out: dict = {"repeats": repeats, "load_avg_before": load_before,
                  "load_avg_after": os.getloadavg()[0]}
     beside_hid(out, runs, "osc", "osc_datagrams")
