@@ -1,19 +1,36 @@
 """The markers `make test-fast` leaves out (pyproject.toml): ``e2e`` by place, ``browser``
 by the ``chromium`` fixture (tests/conftest.py), ``slow`` on the tests themselves."""
 
-import subprocess
-import sys
+import contextlib
+import io
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+class _Selected:
+    """A plugin keeping the ids of the tests a session selected (after ``-m``)."""
+
+    def __init__(self):
+        self.ids: list[str] = []
+
+    def pytest_collection_finish(self, session):
+        self.ids = [item.nodeid for item in session.items]
+
+
 def selected(marks: str, *paths: str) -> list[str]:
-    out = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-m", marks,
-                          "-p", "no:cacheprovider", *paths],
-                         capture_output=True, text=True, cwd=ROOT, timeout=120)
-    assert out.returncode in (0, 5), out.stdout + out.stderr  # 5: none selected
-    return [line for line in out.stdout.splitlines() if "::" in line]
+    """The test ids ``pytest --collect-only -m MARKS PATHS`` selects, run in this process
+    (a session of its own, on the project's configuration)."""
+    kept, out = _Selected(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(out):
+        code = pytest.main(["--collect-only", "-q", "-m", marks, "-p", "no:cacheprovider",
+                            "-p", "no:xdist", "-p", "no:faulthandler", "--rootdir", str(ROOT),
+                            "-c", str(ROOT / "pyproject.toml"),
+                            *(str(ROOT / p) for p in paths)], plugins=[kept])
+    assert code in (0, 5), out.getvalue()  # 5: none selected
+    return kept.ids
 
 
 def test_the_fast_set_leaves_out_e2e_browser_and_slow_tests():
