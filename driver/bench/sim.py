@@ -253,37 +253,48 @@ PRIORITIES = ("auto", "normal")
 
 
 @contextlib.contextmanager
-def _sim_serve(protocol: str, model: str, priority: str, control: str):
-    """``spatialkey sim serve`` of `SERVO_COUNT` servos, as an outside user starts it: the
-    port path, while it runs."""
+def _sim_serves(specs):
+    """``spatialkey sim serve`` of `SERVO_COUNT` servos for each (protocol, model, priority,
+    control socket) of `specs`, as an outside user starts it, all started together: their
+    port paths, in order, while they run."""
     import select
     import subprocess
     import sys
     from pathlib import Path
 
     root = str(Path(__file__).resolve().parents[2])
-    command = [sys.executable, "-m", "driver.cli", "sim", "serve", "--protocol", protocol,
-               "--baud", str(OUTSIDE_BAUD), "--priority", priority, "--control", control,
-               *(f"--servo={i}:{model}" for i in range(1, SERVO_COUNT + 1))]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         p for p in (root, os.environ.get("PYTHONPATH")) if p))
-    proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, env=env)
+    procs = []
     try:
-        if not select.select([proc.stdout], [], [], 60.0)[0]:
-            raise RuntimeError("bench: sim serve did not report its port within 60 s")
-        line = proc.stdout.readline().decode().split()
-        if len(line) != 2:
-            raise RuntimeError(f"bench: sim serve exited (code {proc.wait()}) before its port")
-        yield line[1]
+        for protocol, model, priority, control in specs:
+            command = [sys.executable, "-m", "driver.cli", "sim", "serve", "--protocol",
+                       protocol, "--baud", str(OUTSIDE_BAUD), "--priority", priority,
+                       "--control", control,
+                       *(f"--servo={i}:{model}" for i in range(1, SERVO_COUNT + 1))]
+            procs.append(subprocess.Popen(command, stdin=subprocess.DEVNULL,
+                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                          env=env))
+        ports = []
+        end_s = time.monotonic() + 60.0
+        for proc in procs:
+            if not select.select([proc.stdout], [], [], max(0.0, end_s - time.monotonic()))[0]:
+                raise RuntimeError("bench: sim serve did not report its port within 60 s")
+            line = proc.stdout.readline().decode().split()
+            if len(line) != 2:
+                raise RuntimeError(f"bench: sim serve exited (code {proc.wait()}) before its port")
+            ports.append(line[1])
+        yield ports
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        proc.stdout.close()
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            proc.stdout.close()
 
 
 class _Outside:
@@ -375,45 +386,54 @@ def outside_clients_loaded(blocks: int, cycles: int, quick: bool = False) -> dic
     load = machine_load(1, hog=False) if quick else machine_load()
     with tempfile.TemporaryDirectory(prefix="skb") as tmp, load as load_procs:
         figures["loaded_load_procs"] = load_procs
-        for sdk_key, spec in OUTSIDE.items():
-            protocol, model = spec[0], spec[3]
-            with contextlib.ExitStack() as stack:
-                clients = {}
-                for priority in PRIORITIES:
-                    control = os.path.join(tmp, f"{sdk_key}-{priority}.sock")
-                    port = stack.enter_context(_sim_serve(protocol, model, priority, control))
-                    clients[priority] = _Outside(sdk_key, port, control)
-                    stack.callback(clients[priority].close)
-                rows: dict[str, list[dict]] = {p: [] for p in PRIORITIES}
-                for b in range(blocks):
-                    for priority in PRIORITIES:
-                        client = clients[priority]
-                        rows[priority] += [client.cycle(b * cycles + k) for k in range(cycles)]
-                        time.sleep(OUTSIDE_PAUSE_S)
-                for priority, got in rows.items():
-                    timeout_ms = clients[priority].timeout_ms
-                    answered = sorted(r["wall_ms"] for r in got if r["ok"])
-                    written = sorted(r["written_ms"] for r in got)
-                    key = f"outside_{sdk_key}_{priority}"
-                    figures.update({
-                        f"{key}_reads": len(got),
-                        f"{key}_sdk_timeouts": sum(not r["ok"] for r in got),
-                        f"{key}_sdk_timeouts_reply_waiting": sum(
-                            not r["ok"] and r["waiting"] > 0 for r in got),
-                        f"{key}_sim_misses": sum(w > timeout_ms for w in written),
-                        f"{key}_p99_ms": _quantile(answered, 0.99),
-                        f"{key}_worst_ms": answered[-1] if answered else float("nan"),
-                        f"{key}_written_p99_ms": _quantile(written, 0.99),
-                        f"{key}_written_fastest_ms": written[0],
-                        f"{key}_written_worst_ms": written[-1],
-                        f"{key}_request_worst_ms": max(r["request_ms"] for r in got),
-                        f"{key}_own_worst_ms": max(r["own_ms"] for r in got),
-                        f"{key}_own_fastest_ms": min(r["own_ms"] for r in got),
-                        f"{key}_realtime": float(clients[priority].scheduling.startswith("SCHED_")),
-                    })
-                figures[f"outside_{sdk_key}_timeout_ms"] = clients["auto"].timeout_ms
-                figures[f"outside_{sdk_key}_wire_ms"] = clients["auto"].wire_ms
+        runs = [(sdk_key, priority, os.path.join(tmp, f"{sdk_key}-{priority}.sock"))
+                for sdk_key in OUTSIDE for priority in PRIORITIES]
+        with _sim_serves([(OUTSIDE[k][0], OUTSIDE[k][3], p, c) for k, p, c in runs]) as ports:
+            served = {(k, p): (port, c) for (k, p, c), port in zip(runs, ports, strict=True)}
+            for sdk_key in OUTSIDE:
+                figures.update(_outside_figures(sdk_key, served, blocks, cycles))
         figures["loaded_load_avg_1min"] = os.getloadavg()[0]
+    return figures
+
+
+def _outside_figures(sdk_key: str, served: dict, blocks: int, cycles: int) -> dict:
+    """`outside_clients_loaded`'s figures of one SDK, its clients on the `served`
+    simulators ({(sdk_key, priority): (port, control socket)})."""
+    figures: dict[str, float] = {}
+    with contextlib.ExitStack() as stack:
+        clients = {}
+        for priority in PRIORITIES:
+            clients[priority] = _Outside(sdk_key, *served[sdk_key, priority])
+            stack.callback(clients[priority].close)
+        rows: dict[str, list[dict]] = {p: [] for p in PRIORITIES}
+        for b in range(blocks):
+            for priority in PRIORITIES:
+                client = clients[priority]
+                rows[priority] += [client.cycle(b * cycles + k) for k in range(cycles)]
+                time.sleep(OUTSIDE_PAUSE_S)
+        for priority, got in rows.items():
+            timeout_ms = clients[priority].timeout_ms
+            answered = sorted(r["wall_ms"] for r in got if r["ok"])
+            written = sorted(r["written_ms"] for r in got)
+            key = f"outside_{sdk_key}_{priority}"
+            figures.update({
+                f"{key}_reads": len(got),
+                f"{key}_sdk_timeouts": sum(not r["ok"] for r in got),
+                f"{key}_sdk_timeouts_reply_waiting": sum(
+                    not r["ok"] and r["waiting"] > 0 for r in got),
+                f"{key}_sim_misses": sum(w > timeout_ms for w in written),
+                f"{key}_p99_ms": _quantile(answered, 0.99),
+                f"{key}_worst_ms": answered[-1] if answered else float("nan"),
+                f"{key}_written_p99_ms": _quantile(written, 0.99),
+                f"{key}_written_fastest_ms": written[0],
+                f"{key}_written_worst_ms": written[-1],
+                f"{key}_request_worst_ms": max(r["request_ms"] for r in got),
+                f"{key}_own_worst_ms": max(r["own_ms"] for r in got),
+                f"{key}_own_fastest_ms": min(r["own_ms"] for r in got),
+                f"{key}_realtime": float(clients[priority].scheduling.startswith("SCHED_")),
+            })
+        figures[f"outside_{sdk_key}_timeout_ms"] = clients["auto"].timeout_ms
+        figures[f"outside_{sdk_key}_wire_ms"] = clients["auto"].wire_ms
     return figures
 
 
