@@ -2,8 +2,8 @@
 
 The shipped figure (9 Dynamixel servos at 1 Mbps, ``stall_timeout_ms`` 250,
 ``on_fault = "hold"``) performs figure8 at 100 Hz in this process, against a
-simulator with the product's own reply timeouts; 1 s into the run servo 1 is made
-``absent`` (no replies) or ``delay_reply`` 0.1 s (every reply past its timeout).
+simulator with the product's own reply timeouts; 0.3 s after the run's first tick servo 1
+is made ``absent`` (no replies) or ``delay_reply`` 0.1 s (every reply past its timeout).
 ``*_stop_ms`` is the worst, over the runs, of the time from that moment to the end
 of the run (the hold policy sends nothing, so this is the stop itself); against it
 the figure the README promises (Safety, Watchdog): the stall timeout plus one read
@@ -24,7 +24,7 @@ TITLE = "A servo gone silent or late mid-run: fault to the figure stopped, again
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
 RATE_HZ = 100.0
-FAULT_AT_S = 1.0
+FAULT_AT_S = 0.3  # after the run's first tick
 FAULTS = {"absent": {}, "late": {"delay_s": 0.1}}  # kind -> the simulator's fault params
 
 
@@ -32,6 +32,7 @@ def _stop_once(kind: str) -> tuple[float, str]:
     """(ms from the fault to the end of the run, the stop event)."""
     from importlib.resources import files
 
+    from driver.bench._remote import Polled
     from driver.bus import RigBus
     from driver.input import open_source
     from driver.live import Layer, LiveLoop
@@ -49,8 +50,6 @@ def _stop_once(kind: str) -> tuple[float, str]:
                       baudrate=bus.baudrate, name=bus.name) as sim, \
             RigBus(profile.with_ports({bus.name: sim.port})) as rig, \
             open_source("figure8", input_config(profile)) as src:
-        loop = LiveLoop(profile, rig, [Layer("keys", keys, str(keys_path), src, src.kind)],
-                        rate_hz=RATE_HZ, duration_s=FAULT_AT_S + 10.0)
         faulted_s: list[float] = []
 
         def inject() -> None:
@@ -58,7 +57,9 @@ def _stop_once(kind: str) -> tuple[float, str]:
             sim.inject(fault, servo_id=1, **FAULTS[kind])
 
         timer = threading.Timer(FAULT_AT_S, inject)
-        timer.start()
+        polled = Polled(src, None, timer.start)  # timed from the run's first tick
+        loop = LiveLoop(profile, rig, [Layer("keys", keys, str(keys_path), polled, src.kind)],
+                        rate_hz=RATE_HZ, duration_s=FAULT_AT_S + 10.0)
         try:
             result = loop.run()
         finally:

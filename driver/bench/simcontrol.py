@@ -41,6 +41,8 @@ with SimControl(sys.argv[1]) as sim:
     while True:
         sim.move(1, 1000 + 2000 * (count % 2))
         count += 1
+        if count == 1:
+            print("ready", flush=True)
 """
 
 
@@ -103,7 +105,8 @@ def run(quick: bool = False) -> dict:
                                       env=dict(os.environ, PYTHONPATH=os.pathsep.join(
                                           p for p in (str(Path(__file__).parents[2]),
                                                       os.environ.get("PYTHONPATH")) if p)))
-            time.sleep(1.0)  # let it connect and settle
+            if hammer.stdout.readline().strip() != "ready":  # connected: its first move made
+                raise RuntimeError(f"bench: the busy client exited ({hammer.wait()}) at its start")
             phases: dict[str, list[float]] = {"quiet": [], "busy": []}
             late = {"quiet": [0.0, 0], "busy": [0.0, 0]}  # end-late seconds, transactions
             failed = {"quiet": 0, "busy": 0}

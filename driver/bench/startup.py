@@ -2,7 +2,7 @@
 (nothing compiled: an empty cache) and warm (the cache from the cold run), and the tick.
 
 Each run is a real ``python -m driver.cli perform`` process for the shipped Dynamixel
-figure and its example keys (``--input figure8 --duration 0.5``), its port a simulator
+figure and its example keys (``--input figure8 --duration 0.1``), its port a simulator
 pty that logs when every request's first byte reached the wire (`driver.bench._wiretap`,
 the same monotonic clock as this process). Time to the first goal: from just before the
 process is started to the wire start of its first SYNC_WRITE (the bumpless start's
@@ -128,7 +128,7 @@ def run(quick: bool = False) -> dict:
         env = dict(os.environ, NUMBA_CACHE_DIR=str(Path(tmp) / "jit"),
                    PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
         perform = [sys.executable, "-m", "driver.cli", "perform", str(profile_path), str(KEYS),
-                   "--input", "figure8", "--duration", "0.5", "--status", "off"]
+                   "--input", "figure8", "--duration", "0.1", "--status", "off"]
         baseline = [sys.executable, "-c", _BASELINE, sim.port, str(bus_spec.baudrate),
                     *map(str, servos)]
         base_s = min(_first_goals(sim, baseline, env)[0] for _ in range(1 if quick else 3))
