@@ -86,9 +86,9 @@ def _rig(layout: dict[str, int], tmp: Path, baudrate: int = BAUDRATE, together: 
     try:
         if together:  # one process for the figure's buses, as `sim serve PROFILE` runs them
             SimulatedBus.start_together(sims)
-        else:
-            for sim in sims:
-                sim.start()
+        else:  # a process each, started together
+            with ThreadPoolExecutor(len(sims)) as pool:
+                list(pool.map(SimulatedBus.start, sims))
         profile = load_profile(path).with_ports({s.name: s.port for s in sims})
         with RigBus(profile, timeout_slack_ms=SLACK_MS) as rig:
             yield rig, sims
