@@ -37,11 +37,15 @@ def hold(tmp_path, cursor, seconds: float = 600.0) -> str:
 
 
 def stage_manager(config: str, key: str = "spatialkey/estop") -> subprocess.CompletedProcess:
-    """A third process, plain Zenoh (none of spatialkey's code), that puts one e-stop."""
+    """A third process, plain Zenoh (none of spatialkey's code), that puts one e-stop once
+    a subscriber to it is known (its links up)."""
     code = ("import sys, time, zenoh\n"
             "s = zenoh.open(zenoh.Config.from_file(sys.argv[1]))\n"
-            "time.sleep(1.0)\n"  # its links up
-            "s.put(sys.argv[2], '{\"from\": \"stage manager\"}')\n"
+            "p = s.declare_publisher(sys.argv[2])\n"
+            "end = time.monotonic() + 30\n"
+            "while not p.matching_status.matching and time.monotonic() < end:\n"
+            "    time.sleep(0.02)\n"
+            "p.put('{\"from\": \"stage manager\"}')\n"
             "time.sleep(0.5)\n"
             "s.close()\n")
     return subprocess.run([sys.executable, "-c", code, config, key], capture_output=True,
@@ -60,6 +64,12 @@ def at_target(record):
     return ticks and np.allclose(ticks[-1]["cursor"], TARGET, atol=1e-6) and ticks
 
 
+def moved_since_start(record) -> set[str]:
+    """The servos whose goals differ from the recording's first tick's now."""
+    ticks = ticks_so_far(record)
+    return {k for k, v in ticks[-1]["goals"].items() if v != ticks[0]["goals"][k]}
+
+
 def test_a_remote_input_drives_the_figure_and_a_third_process_estops_it(tmp_path):
     hub = free_port()
     record = tmp_path / "take.jsonl"
@@ -68,10 +78,11 @@ def test_a_remote_input_drives_the_figure_and_a_third_process_estops_it(tmp_path
     performer = spawn("input", "publish", f"script:{hold(tmp_path, TARGET)}", "--figure",
                       "dxl_figure", "--zenoh", config_file(tmp_path, "performer", None, (hub,)))
     try:
-        ticks = until(lambda: at_target(record), lambda: None, process=figure)
-        first = ticks_so_far(record)[0]
-        moved = {k for k, v in ticks[-1]["goals"].items() if v != first["goals"][k]}
-        assert len(moved) > 3  # the figure followed the remote cursor
+        # The figure follows the remote cursor (a performer up first finds it there at
+        # once: its goals then follow within the speed limit).
+        until(lambda: at_target(record) and len(moved_since_start(record)) > 3,
+                      lambda: None, process=figure)
+        assert len(moved_since_start(record)) > 3
         stopped = stage_manager(config_file(tmp_path, "manager", None, (hub,)))
         assert stopped.returncode == 0, stopped.stderr
         _, err = figure.communicate(timeout=60)

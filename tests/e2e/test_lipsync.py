@@ -28,7 +28,9 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def voice(tmp_path_factory):
-    return speech(tmp_path_factory.mktemp("voice"))
+    """Two phrases in pauses long enough to see the jaw shut (the runs that play it are
+    real time: the pauses are no longer than that)."""
+    return speech(tmp_path_factory.mktemp("voice"), pause_s=0.6)
 
 
 @pytest.fixture(scope="module")

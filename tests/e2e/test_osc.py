@@ -168,17 +168,19 @@ def test_ten_thousand_malformed_datagrams_move_no_servo_past_its_limits(tmp_path
     keys = [str(ROOT / "spatialkey" / "examples" / "figure_keys.json")]
     port = free_port()
     record = tmp_path / "take.jsonl"
-    run = perform(tmp_path, keys, port, "--input", f"osc:{port}", "--duration", "8",
+    fuzz = list(fuzz_datagrams(10_000))  # made before the run: its seconds are the sends'
+    # The run outlasts the ~2 s the sends take, with room for a busy machine.
+    run = perform(tmp_path, keys, port, "--input", f"osc:{port}", "--duration", "5",
                   "--rate", "200")
     try:
         until(lambda: len(ticks_so_far(record)) > 5, lambda: None, process=run)
         started = time.monotonic()
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
-            for i, data in enumerate(fuzz_datagrams(10_000)):
+            for i, data in enumerate(fuzz):
                 out.sendto(data, ("127.0.0.1", port))
                 if i % 50 == 49:
                     time.sleep(0.01)  # ~5000 a second: no kernel buffer overflows
-        assert time.monotonic() - started < 7.0, "the fuzz outlasted the run"
+        assert time.monotonic() - started < 4.5, "the fuzz outlasted the run"
         out, err = run.communicate(timeout=120)
     finally:
         if run.poll() is None:

@@ -105,7 +105,8 @@ def test_a_go_on_the_master_starts_the_cue_on_both_hosts_together(takes, tmp_pat
     both = (master, follower)
     try:
         wait(lambda: all(joints.values()), both)  # both running, heard
-        time.sleep(1.0)  # the master's subscription for GO known to this peer
+        # GO again until the master's cue is heard: one put before its subscription is
+        # known to this peer is lost; one more after it, "no cue left to go".
         wait(lambda: cues, both, timeout_s=30,
              every=lambda: cues or peer.put("spatialkey/dxl_figure/action/go", b"{}"))
         for log in logs.values():
