@@ -248,7 +248,7 @@ def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path):
     plan = plan_show(load_show(path))
     fig = plan.figures[0]
     profile = fig.profile
-    go_presses(tmp_path / "go.mid", [0.3, 2.5])
+    go_presses(tmp_path / "go.mid", [0.3, 1.9])  # cue 1 is over by ~1.5 s
     record = tmp_path / "goals.jsonl"
     with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
         control = open_input(f"midi-file:{tmp_path / 'go.mid'}", profile)
@@ -381,7 +381,7 @@ loop = 2
 
 [[cue]]
 name = "after"
-takes = ["eight.jsonl"]
+takes = ["right.jsonl"]
 wait = 0.3
 
 [[cue]]
@@ -398,11 +398,11 @@ def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
     sound's clock (a sound longer than its take: each play lasts the sound); then, with
     no idle take, back to rest and the run ends by itself."""
     path = show_file(takes, tmp_path, LOOPS)
-    with wave.open(str(tmp_path / "hello.wav"), "wb") as sound:  # 1.2 s of silence
+    with wave.open(str(tmp_path / "hello.wav"), "wb") as sound:  # 0.8 s of silence
         sound.setnchannels(1)
         sound.setsampwidth(2)
         sound.setframerate(8000)
-        sound.writeframes(b"\0\0" * 9600)
+        sound.writeframes(b"\0\0" * 6400)
     log = tmp_path / "log.jsonl"
     port = free_port()
     client = SimpleUDPClient("127.0.0.1", port)
@@ -444,9 +444,9 @@ def test_timed_waits_loops_and_the_way_back_to_rest(takes, tmp_path):
     starts = [line for line in lines if line.get("event") == "start"
               and line["what"].startswith("cue 3")]
     assert all(line["what"].endswith(", sound hello.wav)") for line in starts)
-    # A play of cue 3 lasts its 1.2 s sound, not its 0.5 s take.
+    # A play of cue 3 lasts its 0.8 s sound, not its 0.5 s take.
     played_s = t[("loop", "cue 3 'forever' play 2")] - starts[0]["t"]
-    assert 1.19 <= played_s <= 2.2
+    assert 0.79 <= played_s <= 1.8
     assert lines[-1]["stop"] == "exit" and lines[-1]["message"] == "the show ended: 3 cues played"
 
 
@@ -474,7 +474,7 @@ def test_a_cue_drives_a_layer_live_until_the_next_go(takes, tmp_path):
     plan = plan_show(load_show(path))
     fig = plan.figures[0]
     profile = fig.profile
-    go_presses(tmp_path / "go.mid", [0.3, 1.8, 3.3])
+    go_presses(tmp_path / "go.mid", [0.3, 1.4, 2.5])  # cue 1 is over by ~1 s
     record = tmp_path / "goals.jsonl"
     with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
         control = open_input(f"midi-file:{tmp_path / 'go.mid'}", profile)
@@ -564,8 +564,8 @@ def test_space_on_the_terminal_is_go_and_s_stops_the_show(takes, tmp_path):
 def test_a_cue_started_part_way_in_ramps_to_the_pose_there(takes, tmp_path):
     """`ShowRunner.start_cue(index, now_s, from_s)` (a timecode chase's seek): the figure
     ramps to the take's pose `from_s` in, then plays the rest of it from there."""
-    text = SHOW.replace('[idle]\ntakes = ["idle.jsonl"]\n', "")
-    plan = plan_show(load_show(show_file(takes, tmp_path, text)))
+    text = SHOW.replace('[idle]\ntakes = ["idle.jsonl"]\n', "").split('[[cue]]\nname = "far"')[0]
+    plan = plan_show(load_show(show_file(takes, tmp_path, text)))  # one cue: its end ends
     fig = plan.figures[0]
     profile = fig.profile
     runner = ShowRunner(plan)
