@@ -157,10 +157,11 @@ def run_player(player: Path, profile, show_bin: Path, tmp_path: Path, during=Non
     return run
 
 
-def wait_for(trace: Path, text: str, timeout_s: float = 30.0) -> None:
+def wait_for(trace: Path, text: str, timeout_s: float = 30.0, times: int = 1) -> None:
+    """Until the player's trace has said `text` (`times` times)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
-        if trace.exists() and text in trace.read_text():
+        if trace.exists() and trace.read_text().count(text) >= times:
             return
         time.sleep(0.02)
     raise AssertionError(f"the player never said {text!r}")
@@ -193,7 +194,8 @@ def check_limits(profile, goals: np.ndarray) -> None:
 def test_the_players_goals_are_plays_within_a_tick_on_time_and_limited(player_linux, figure,
                                                                        tmp_path, capsys):
     profile, kset, keys = figure
-    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 3.0, wave(2.0, 3.0, 1.0))
+    # 2 s: 200 ticks to time, and the 1 s of sampling below well inside it.
+    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 2.0, wave(2.0, 3.0, 1.0))
     show = export_take(profile.path, keys, take, tmp_path / "sketch")
     assert "bytes per servo-second" in capsys.readouterr().out
     for name in CORE:  # the sketch's core is the one built and run here
@@ -312,7 +314,7 @@ def test_every_protocol_plays_plays_goals(player_linux, tmp_path, protocol):
     kset = keyset(profile)
     keys = tmp_path / "keys.json"
     kset.save(keys)
-    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 1.5, wave(2.0, 3.0, 1.0))
+    take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 1.0, wave(2.0, 3.0, 1.0))
     show = export_take(profile.path, keys, take, tmp_path / "sketch")
     run = run_player(player_linux, profile, show, tmp_path)
     assert run.code == 0, run.stderr
@@ -381,8 +383,8 @@ def segments(run: Run) -> list[tuple[str, int, int, int]]:
 def test_a_three_cue_show_with_an_idle_loop_plays_plays_goals(player_linux, figure,
                                                               tmp_path, capsys):
     profile, kset, keys = figure
-    takes = {"idle": (1.0, wave(0.5, 0.7, 0.3)), "hello": (1.5, wave(2.0, 3.0, 1.0)),
-             "wave": (1.0, wave(3.0, 1.0, 2.0)), "bye": (1.0, wave(1.0, 2.5, 1.5))}
+    takes = {"idle": (1.0, wave(0.5, 0.7, 0.3)), "hello": (1.0, wave(2.0, 3.0, 1.0)),
+             "wave": (0.6, wave(3.0, 1.0, 2.0)), "bye": (0.6, wave(1.0, 2.5, 1.5))}
     for name, (seconds, cursor) in takes.items():
         write_take(tmp_path / f"{name}.jsonl", profile, keys, kset, seconds, cursor)
     (tmp_path / "show.toml").write_text(SHOW)
@@ -402,8 +404,7 @@ def test_a_three_cue_show_with_an_idle_loop_plays_plays_goals(player_linux, figu
         wait_for(trace, "cue ends 1")
         time.sleep(0.3)
         proc.send_signal(signal.SIGUSR1)  # GO: bye, looping until ...
-        wait_for(trace, "cue starts 2")
-        time.sleep(1.5)
+        wait_for(trace, "cue starts 2", times=2)  # its second play
         proc.send_signal(signal.SIGUSR1)  # ... this GO, which ends the show
 
     run = run_player(player_linux, profile, tmp_path / "window" / "show.bin", tmp_path, operate)
