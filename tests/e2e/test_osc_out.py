@@ -110,6 +110,15 @@ def test_a_show_controller_drives_records_stops_and_hears_the_figure(tmp_path):
     assert received(got, "/spatialkey/take") == []  # play records no takes
 
 
+def until_frames(got: list, addresses: list[str], n: int, timeout_s: float = 60.0) -> None:
+    """Until the server got at least `n` messages on each of `addresses`."""
+    end = time.monotonic() + timeout_s
+    while min(sum(a == address for _, a, _ in list(got)) for address in addresses) < n:
+        if time.monotonic() > end:
+            raise TimeoutError(f"not {n} of each of {addresses} in {timeout_s} s")
+        time.sleep(0.02)
+
+
 def test_teach_sends_the_figure_as_it_is_posed(tmp_path):
     from tests.cli_run import Scripted
 
@@ -118,8 +127,8 @@ def test_teach_sends_the_figure_as_it_is_posed(tmp_path):
         with Scripted("teach", FIGURE, tmp_path / "taught.json", "--sim", "--joints", "neck",
                       "--input", "figure8", "--osc-out", str(out_port)) as run:
             run.until("capture")  # the help: teach is running
-            wait_for(got, lambda a, args: a == "/spatialkey/joint/neck_pan")
-            time.sleep(0.5)  # some frames more
+            names = [f"/spatialkey/joint/{spec.name}" for spec in profile.servos]
+            until_frames(got, names, 5)  # some frames of every servo
             run.send("q")
             code = run.finish()
         wait_for(got, lambda a, args: a == "/spatialkey/state" and args != ("running",))

@@ -60,10 +60,11 @@ takes = ["eight.jsonl"]
 """
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def takes(tmp_path_factory) -> Path:
     """A folder with the figure, its keys and three short takes: the figure-eight (1 s),
-    the same as an idle take, and a hold at the keys' "right" pose (0.5 s)."""
+    the same as an idle take, and a hold at the keys' "right" pose (0.5 s). Recorded once
+    for the modules that use it (they copy it, `show_file`: it is never changed)."""
     folder = tmp_path_factory.mktemp("show")
     profile = figure_profile(folder, extra=MIDI_TABLE)
     keyset(profile).save(folder / "keys.json")

@@ -47,6 +47,15 @@ class Heard:
         if key.endswith("/joints"):
             self.first_joints.set()
 
+    def until_stopped(self, timeout_s: float = 10.0) -> None:
+        """Until the run's stop event and last status (published after its last joints)
+        have come."""
+        end = time.monotonic() + timeout_s
+        while not (any(p["state"] == "stopped" for p in self.on("status"))
+                   and any(p["event"] == "stop" for p in self.on("events"))):
+            assert time.monotonic() < end, "no stopped status heard"
+            time.sleep(0.02)
+
     def on(self, suffix: str) -> list[dict]:
         return [p for k, p in self.samples if k == f"spatialkey/dxl_figure/{suffix}"]
 
@@ -59,7 +68,7 @@ def test_perform_publishes_joints_status_and_events(tmp_path):
         path = config_file(tmp_path, "figure", None, (hub,))
         out = run_cli("perform", FIGURE, KEYS, "--sim", "--input", "figure8", "--duration",
                       "1.5", "--rate", "100", "--status", "off", "--zenoh", path)
-        time.sleep(0.3)  # the last samples on their way
+        heard.until_stopped()  # the last samples on their way
     finally:
         peer.close()
     assert out.returncode == 0, out.stderr
@@ -87,7 +96,7 @@ def test_perform_publishes_the_joints_at_a_set_lower_rate(tmp_path):
         out = run_cli("perform", FIGURE, KEYS, "--sim", "--input", "figure8", "--duration",
                       "1.5", "--rate", "100", "--status", "off", "--zenoh", path,
                       "--zenoh-rate", "10")
-        time.sleep(0.3)
+        heard.until_stopped()
     finally:
         peer.close()
     assert out.returncode == 0, out.stderr
@@ -115,10 +124,13 @@ def test_an_estop_from_any_host_stops_a_run_whatever_its_input(tmp_path):
 
 
 def test_play_publishes_the_take_and_takes_estops(tmp_path):
-    record = tmp_path / "take.jsonl"
-    made = run_cli("perform", FIGURE, KEYS, "--sim", "--input", "figure8", "--duration", "3",
-                   "--rate", "100", "--status", "off", "--record", record)
-    assert made.returncode == 0, made.stderr
+    from driver.profile import load_profile
+    from spatialkey import KeyframeSet
+    from tests.e2e.test_export_player import wave, write_take
+
+    # A 3 s take written as perform would record it (no need to perform it in real time).
+    record = write_take(tmp_path / "take.jsonl", load_profile(FIGURE), KEYS,
+                        KeyframeSet.load(KEYS), 3.0, wave(2.0, 3.0, 1.0))
     hub = free_port()
     peer = session(hub)
     try:
