@@ -7,8 +7,6 @@ simulated servos are real, and each run gets a fresh simulator (servos at power-
 import dataclasses
 import json
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,10 +27,10 @@ from driver.recorders import Recorder
 from driver.session import input_config, open_input, playback_box, recording_header
 from spatialkey import KeyframeSet
 from spatialkey.performance import PerformanceError, PerformanceWriter, read_performance
+from tests.cli_run import run_cli
 from tests.e2e.conftest import (
     FIGURE,
     POSES,
-    ROOT,
     SimClock,
     figure_profile,
     keyset,
@@ -136,17 +134,13 @@ def test_play_command_exports_without_a_bus(tmp_path):
     keys = keyset(profile)
     _, first = _perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "a.jsonl",
                         duration_s=0.3)
-    out = subprocess.run(
-        [sys.executable, "-m", "driver.cli", "play", str(profile.path), str(tmp_path / "keys.json"),
-         first.path, "--no-drive", "--export", str(tmp_path / "t.csv"), "--speed", "2"],
-        capture_output=True, text=True, cwd=ROOT)
+    out = run_cli("play", profile.path, tmp_path / "keys.json", first.path, "--no-drive",
+                  "--export", tmp_path / "t.csv", "--speed", "2")
     assert out.returncode == 0, out.stderr
     rows = (tmp_path / "t.csv").read_text().splitlines()
     last_t = float(rows[-1].split(",")[0])
     assert abs(last_t - first.times_s[-1] / 2) < 1e-6
-    bad = subprocess.run(
-        [sys.executable, "-m", "driver.cli", "play", str(profile.path), first.path,
-         str(tmp_path / "keys.json")], capture_output=True, text=True, cwd=ROOT)
+    bad = run_cli("play", profile.path, first.path, tmp_path / "keys.json")
     assert bad.returncode == 1 and "keyframe file(s) first" in bad.stderr
 
 
