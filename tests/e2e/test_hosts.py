@@ -107,8 +107,9 @@ def test_killing_the_input_host_leaves_the_figure_under_its_policy(tmp_path):
         until(lambda: at_target(record), lambda: None, process=figure)
         performer.send_signal(signal.SIGKILL)  # the host gone, no goodbye
         performer.wait(timeout=30)
-        kept = len(ticks_so_far(record))  # 2 s on (100 Hz): past its stale_after_s
-        until(lambda: len(ticks_so_far(record)) > kept + 200, lambda: None, process=figure)
+        # 1.6 s on (100 Hz): past its stale_after_s (0.5 s), then the 100 ticks held below.
+        kept = len(ticks_so_far(record))
+        until(lambda: len(ticks_so_far(record)) > kept + 160, lambda: None, process=figure)
         figure.send_signal(signal.SIGTERM)  # the show's end: the policy for a stop
         _, err = figure.communicate(timeout=60)
     finally:

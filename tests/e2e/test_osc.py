@@ -15,6 +15,7 @@ from pythonosc.udp_client import SimpleUDPClient
 
 from driver.cli import main
 from spatialkey.performance import read_performance, servo_key
+from tests.cli_run import Scripted
 from tests.driver.input.test_osc import free_port, fuzz_datagrams
 from tests.e2e.conftest import FIGURE, POSES, ROOT, keyset
 
@@ -54,7 +55,10 @@ def until(what, send, timeout_s: float = 90.0, process=None):
         got = what()
         if got:
             return got
-        assert process is None or process.poll() is None, process.communicate()
+        if isinstance(process, Scripted):
+            assert process.code is None, f"it ended: {process.finish()}"
+        else:
+            assert process is None or process.poll() is None, process.communicate()
         assert time.monotonic() < end, "timed out"
         send()
         time.sleep(0.05)
@@ -74,8 +78,10 @@ def test_an_outside_client_moves_the_figure_a_layer_and_stops_it(tmp_path):
     keys = layer_files(tmp_path, profile)
     port = free_port()
     record = tmp_path / "take.jsonl"
-    run = perform(tmp_path, keys, port, "--input", f"osc:{port}", "--input", f"osc:{port}")
-    try:
+    # In this process: nothing here is about the process (its output and status are
+    # Scripted's as a child's would be).
+    with Scripted("perform", FIGURE, *keys, "--sim", "--input", f"osc:{port}", "--input",
+                  f"osc:{port}", "--record", record, "--status", "off") as run:
         client = SimpleUDPClient("127.0.0.1", port)
         body, jaw = [0.6, 0.3, -0.2], [0.75, 0.0, 0.1]  # jaw: by its "right" key, 30°
 
@@ -93,12 +99,9 @@ def test_an_outside_client_moves_the_figure_a_layer_and_stops_it(tmp_path):
         jaw_key = servo_key("body", profile.servo(profile.joint("jaw").servos[0]).id)
         assert jaw_key in moved and len(moved) > 3  # the figure moved, the jaw with it
         client.send_message("/spatialkey/estop", [])
-        _, err = run.communicate(timeout=60)
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.communicate()
-    assert run.returncode == 1, err
+        code = run.finish()
+    err = run.seen
+    assert code == 1, err
     perf = read_performance(record)
     assert perf.stop["stop"] == "estop"
     assert f"e-stop pressed on OSC on udp 127.0.0.1:{port}" in perf.stop["message"]
@@ -129,31 +132,28 @@ def test_teach_captures_a_key_from_an_osc_pad(tmp_path):
 
     keys = tmp_path / "taught.json"
     port = free_port()
-    run = subprocess.Popen(
-        [sys.executable, "-m", "driver.cli", "teach", str(FIGURE), str(keys), "--sim",
-         "--joints", "neck,jaw", "--input", f"osc:{port}"],
-        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(run.stdout), daemon=True)
-    reader.start()
-    try:
-        client = SimpleUDPClient("127.0.0.1", port)
-        until(lambda: any("(+0.250, -0.500, +0.750)" in line for line in lines),
-              lambda: client.send_message("/spatialkey/cursor", [0.25, -0.5, 0.75]),
-              process=run)
+    client = SimpleUDPClient("127.0.0.1", port)
+    reached = threading.Event()
+
+    def pad():  # the cursor, again and again, until teach shows it
+        while not reached.wait(0.05):
+            client.send_message("/spatialkey/cursor", [0.25, -0.5, 0.75])
+
+    with Scripted("teach", FIGURE, keys, "--sim", "--joints", "neck,jaw", "--input",
+                  f"osc:{port}") as run:
+        sender = threading.Thread(target=pad, daemon=True)
+        sender.start()
+        try:
+            run.until("(+0.250, -0.500, +0.750)")
+        finally:
+            reached.set()
+            sender.join(timeout=5)
         client.send_message("/spatialkey/action/set_key", 1.0)  # the pad's press
-        until(lambda: any(line.startswith("captured") for line in lines), lambda: None,
-              process=run)
-        run.stdin.write("q\n")
-        run.stdin.flush()
-        err = run.communicate(timeout=60)[1]
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.communicate()
-    reader.join(timeout=5)
-    assert run.returncode == 0, err
+        run.until("captured ")
+        run.send("q")
+        code = run.finish()
+    lines = run.seen.splitlines()
+    assert code == 0, run.seen
     captured = next(line for line in lines if line.startswith("captured"))
     assert captured.strip().endswith("at (+0.250, -0.500, +0.750)")
     taught = KeyframeSet.load(keys)
