@@ -41,6 +41,17 @@ def received(got: list, address: str) -> list[tuple]:
     return [args for _, a, args in sorted(got, key=lambda g: g[0]) if a == address]
 
 
+def until_every_frame(got: list, timeout_s: float = 10.0) -> None:
+    """Until the server's threads (one a datagram) have handled the last frame of every
+    servo: each servo's count the same (else, after `timeout_s`, as they are)."""
+    names = [f"/spatialkey/joint/{spec.name}" for spec in load_profile(FIGURE).servos]
+    end = time.monotonic() + timeout_s
+    while len({sum(a == name for _, a, _ in list(got)) for name in names}) > 1:
+        if time.monotonic() > end:
+            return  # check_joints says which
+        time.sleep(0.02)
+
+
 def check_joints(got: list, duration_s: float, rate_hz: float) -> None:
     """Every servo's angle came, inside its limits, at no more than `rate_hz` frames a
     second over the run."""
@@ -86,7 +97,7 @@ def test_a_show_controller_drives_records_stops_and_hears_the_figure(tmp_path):
                       str(takes), "--duration", "120", "--status", "off")
         thread.join(timeout=60)
         wait_for(got, lambda a, args: a == "/spatialkey/state" and args != ("running",))
-        time.sleep(0.2)  # the last datagrams, handled by the server's threads
+        until_every_frame(got)  # the last datagrams, handled by the server's threads
     assert not failed, failed
     assert ran.returncode == 1, ran.stderr
     assert "Traceback" not in ran.stderr
@@ -103,7 +114,7 @@ def test_a_show_controller_drives_records_stops_and_hears_the_figure(tmp_path):
         played = run_cli("play", str(FIGURE), KEYS, str(record), "--sim", "--osc-out",
                          f"127.0.0.1:{out_port}", "--osc-out-rate", "20", "--status", "off")
         wait_for(got, lambda a, args: a == "/spatialkey/state" and args != ("running",))
-        time.sleep(0.2)
+        until_every_frame(got)
     assert played.returncode == 0, played.stderr
     assert received(got, "/spatialkey/state") == [("running",), ("stopped",)]
     check_joints(got, perf.ticks[-1].t, 20.0)
@@ -156,7 +167,7 @@ def test_a_show_sends_the_figure_as_its_cues_play(show_takes, tmp_path):  # noqa
             client.send_message("/spatialkey/action/stop", [])
             code = run.finish()
         wait_for(got, lambda a, args: a == "/spatialkey/state" and args != ("running",))
-        time.sleep(0.2)
+        until_every_frame(got)
     assert code == 0, run.seen
     assert received(got, "/spatialkey/state") == [("running",), ("stopped",)]
     pans = np.array(received(got, "/spatialkey/joint/neck_pan"))[:, 0]
