@@ -178,8 +178,9 @@ def test_ten_thousand_malformed_datagrams_move_no_servo_past_its_limits(tmp_path
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as out:
             for i, data in enumerate(fuzz):
                 out.sendto(data, ("127.0.0.1", port))
-                if i % 50 == 49:
-                    time.sleep(0.01)  # ~5000 a second: no kernel buffer overflows
+                if i % 50 == 49:  # 5000 a second: no kernel buffer overflows; paced by
+                    # the clock, so sleeps a busy machine stretches do not add up
+                    time.sleep(max(0.0, started + (i + 1) / 5000 - time.monotonic()))
         assert time.monotonic() - started < 4.5, "the fuzz outlasted the run"
         out, err = run.communicate(timeout=120)
     finally:
