@@ -50,8 +50,11 @@ DXL_PING_STATUS_BYTES = 14
 STS_PING_BYTES = 6
 # Return Delay Time 254 × 2 µs, the most any of them waits (an AX leaves the factory at 250).
 STS_MAX_RETURN_DELAY_MS = 0.508
-# Extra wait on a sweep's ping: the simulator's process must be scheduled on a pty.
-SWEEP_SLACK_MS = {"pty": 1.0, "serial": 1.0}
+# Extra wait on a sweep's ping past its wire time: a real adapter sends the request in its
+# next USB frame (1 ms at full speed), so the line may be busy that much later. A pty has no
+# such frame: a simulator scheduled late answers late, and that reply is counted in the next
+# id's window or the tail (see `sweep`), so there the window is the wire's alone.
+SWEEP_SLACK_MS = {"pty": 0.0, "serial": 1.0}
 # Reply timeouts for the reads after a servo was found. They cost only when a found
 # servo goes silent, so a pty (a simulator process on a loaded machine) gets 4x the
 # product's default.
