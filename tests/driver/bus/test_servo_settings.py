@@ -21,6 +21,11 @@ from tests.driver.bus.conftest import bus_spec, servo_specs
 from tests.driver.bus.test_rigbus import two_buses  # noqa: F401 (a fixture)
 
 SLACK_MS = 250.0  # roomy reply timeouts: the CI machine is shared
+# For the tests whose servo never answers a read or write (Status Return Level 0): each of
+# its timeouts, and the quiet wait after it, is waited out whole (at SLACK_MS one such
+# test took ~10 s). Still 3x the product's own margin on a pty; the servos that do answer
+# are read again if a reply misses it.
+SILENT_SLACK_MS = 75.0
 # A wheel-mode servo also has a Goal Speed: its warning is not what those tests are about.
 pytestmark = pytest.mark.filterwarnings("ignore::driver.bus.ServoConfigWarning")
 
@@ -37,13 +42,13 @@ class SettingsContract:
         with SimulatedBus(self.PROTOCOL, self.MODELS) as sim:
             yield sim
 
-    def open(self, sim, specs=None, **options):
+    def open(self, sim, specs=None, *, slack_ms: float = SLACK_MS, **options):
         return open_bus(bus_spec(self.PROTOCOL, sim.port), specs or servo_specs(self.MODELS),
-                        timeout_slack_ms=SLACK_MS, **options)
+                        timeout_slack_ms=slack_ms, **options)
 
-    def fix(self, sim, specs=None):
+    def fix(self, sim, specs=None, *, slack_ms: float = SLACK_MS):
         """What `spatialkey configure` does, through the bus API: read, review, write."""
-        with self.open(sim, specs, check_settings=False) as bus:
+        with self.open(sim, specs, check_settings=False, slack_ms=slack_ms) as bus:
             settings = bus.read_settings()
             level, needed = self.LEVEL
             for servo_id, findings in bus.review_settings(settings).items():
@@ -147,8 +152,8 @@ class SettingsContract:
         with pytest.raises(ServoConfigError, match=rf"servo 2 \(body_2\): .*\(register "
                                                    rf"{backend(self.PROTOCOL).table[level].address}"
                                                    r"\) is "):
-            self.open(sim).connect()
-        self.fix(sim)
+            self.open(sim, slack_ms=SILENT_SLACK_MS).connect()
+        self.fix(sim, slack_ms=SILENT_SLACK_MS)
         assert sim.peek(2, level) == needed
         self.open(sim).connect().close()
 
@@ -214,7 +219,7 @@ class TestDynamixel(SettingsContract):
     def test_a_status_return_level_below_2_refuses(self, sim, level, message):
         sim.poke(2, "status_return_level", level)
         with pytest.raises(ServoConfigError, match=rf"servo 2 \(body_2\): {message}"):
-            self.open(sim).connect()
+            self.open(sim, slack_ms=SILENT_SLACK_MS).connect()
 
     def test_a_time_based_profile_warns(self, sim):
         sim.poke(1, "drive_mode", 4)
