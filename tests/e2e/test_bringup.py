@@ -4,6 +4,7 @@ setup, profile new, calibrate, import-lerobot. The commands run in this process
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import os
 import shutil
@@ -45,12 +46,16 @@ def test_scan_finds_servos_at_mixed_ids_and_bauds_on_both_protocols():
         sts.poke(253, "baud_rate", 7)  # 38 400
         sts.poke(253, "min_angle_limit", 1000)
         dxl.inject("hardware_error", 7, kind="overheating")
-        run = run_cli("scan", dxl.port, "--protocol", "dynamixel2", "--json")
+        # The Feetech sweep (id by id, every rate) once, its report both as `scan --json`
+        # gives it and as `scan` prints it (a second sweep for the text took ~3 s more). It
+        # runs on a thread of its own while the CLI scans the other port: both mostly wait
+        # on the wire, ~5 s each.
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            feetech = pool.submit(scan, [sts.port], ["feetech-sts"])
+            run = run_cli("scan", dxl.port, "--protocol", "dynamixel2", "--json")
+            report = feetech.result()
         assert run.returncode == 0, run.stderr
         found = {"dynamixel2": {(s["id"], s["baud"]): s for s in json.loads(run.stdout)}}
-        # The Feetech sweep (id by id, every rate) once, its report both as `scan --json`
-        # gives it and as `scan` prints it (a second sweep for the text took ~3 s more).
-        report = scan([sts.port], ["feetech-sts"])
         found["feetech-sts"] = {(s["id"], s["baud"]): s for s in map(Found.as_json, report.found)}
         text = render(report)
     assert set(found["dynamixel2"]) == {(1, 57_600), (7, 1_000_000), (200, 4_000_000)}

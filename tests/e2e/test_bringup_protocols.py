@@ -55,10 +55,12 @@ def test_scan_finds_factory_ax_and_mx_at_their_own_rates_by_pinging_each_id():
     # Out of the box an AX-12A is id 1 at 1 Mbps, an MX-28 id 1 at 57 600 (the e-manual's
     # Baud Rate defaults 1 and 34): a 1.0 scan must look at both, id by id (in Protocol 1.0
     # every servo answers a broadcast PING at once: no per-id reply slots as in 2.0).
-    # One sweep of every 1.0 rate (id by id: ~1 s a rate), its report both as `scan` prints
-    # it and as `scan --json` gives it (the CLI's own JSON is scan_json's, in the tests below).
+    # One sweep of every 1.0 rate, its report both as `scan` prints it and as `scan --json`
+    # gives it (the CLI's own JSON is scan_json's, in the tests below). Each rate is swept
+    # id by id over the low ids only: every id at 9600 baud alone takes ~4 s of wire time,
+    # and the sweep of every id (to 253) is the tests' below, at one rate.
     with factory_line("dynamixel1", "1:AX-12A", "1:MX-28") as port:
-        report = scan([port], ["dynamixel1"])
+        report = scan([port], ["dynamixel1"], ids=range(8))
     text = render(report)
     by_rate = {(s["baud"], s["id"]): s for s in (f.as_json() for f in report.found)}
     assert set(by_rate) == {(1_000_000, 1), (57_600, 1)}
@@ -76,6 +78,8 @@ def test_scan_finds_factory_ax_and_mx_at_their_own_rates_by_pinging_each_id():
     assert "skipped dynamixel1 at 2250000 baud (its vendor SDK cannot drive that rate)" in (
         text)  # the MX's Baud Rate 250: dynamixel_sdk has no 2.25M
     assert "scanned 8 protocol/baud combinations" in text  # 9600 .. 3M, 4 skipped
+    assert {baud for _, _, baud in report.tried} == {
+        1_000_000, 57_600, 115_200, 3_000_000, 2_500_000, 500_000, 19_200, 9600}
 
 
 def test_scan_names_wheel_mode_and_a_latched_error_on_1_0_and_scs():
