@@ -32,8 +32,10 @@ def rig_profile(tmp_path, shipped: str, port: str | None = None):
 
 
 def perform(profile, shipped: str) -> list[str]:
+    # 0.2 s is 20 ticks at the default 100 Hz: the run after configure has started and ended
+    # as asked, which is all the test needs of it.
     return ["perform", str(profile.path), str(ROOT / "spatialkey" / "examples" / KEYS[shipped]),
-            "--input", "figure8", "--duration", "0.5", "--status", "off"]
+            "--input", "figure8", "--duration", "0.2", "--status", "off"]
 
 
 CASES = [
@@ -82,7 +84,7 @@ def test_perform_refuses_with_torque_never_on_then_configure_fixes_it(
                          "registers? written and read back; torque off$", out, re.M), out
 
         assert main(perform(profile, shipped)) == 0
-        assert "exit: ran its 0.5 s" in capsys.readouterr().err
+        assert "exit: ran its 0.2 s" in capsys.readouterr().err
 
 
 def test_configure_with_no_terminal_and_no_yes_writes_nothing(tmp_path):
