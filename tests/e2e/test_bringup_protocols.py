@@ -45,6 +45,18 @@ def served_factory_line(protocol: str, *servos: str):
         said.append(err)
 
 
+@contextlib.contextmanager
+def together(*buses: SimulatedBus):
+    """`buses` served by one simulator process (`SimulatedBus.start_together`): one
+    interpreter started, not one per bus; each keeps its own pty and servos."""
+    SimulatedBus.start_together(list(buses))
+    try:
+        yield buses
+    finally:
+        for bus in buses:
+            bus.stop()
+
+
 def scan_json(port, *args) -> list[dict]:
     run = run_cli("scan", port, "--json", *args)
     assert run.returncode in (0, 1), run.stderr
@@ -83,8 +95,9 @@ def test_scan_finds_factory_ax_and_mx_at_their_own_rates_by_pinging_each_id():
 
 
 def test_scan_names_wheel_mode_and_a_latched_error_on_1_0_and_scs():
-    with SimulatedBus("dynamixel1", {3: "AX-18A", 200: "MX-64"}) as dxl, \
-            SimulatedBus("feetech-scs", {1: "SCS0009", 252: "SCS15"}) as scs:
+    with together(SimulatedBus("dynamixel1", {3: "AX-18A", 200: "MX-64"}, name="dxl"),
+                  SimulatedBus("feetech-scs", {1: "SCS0009", 252: "SCS15"}, name="scs")
+                  ) as (dxl, scs):
         scs.poke(252, "id", 253)  # the highest SCS id (SimulatedBus starts ids at 0..252)
         dxl.poke(3, "ccw_angle_limit", 0)  # CW and CCW both 0: wheel mode
         dxl.poke(200, "cw_angle_limit", 4095)  # both 4095: the MX's multi-turn mode
@@ -303,12 +316,11 @@ def test_protocols_framed_alike_each_list_only_their_own_servos():
     # too; it reads there as no known model and is left to its own protocol's search.
     everything = ("--protocol", "dynamixel1", "--protocol", "feetech-sts", "--protocol",
                   "feetech-scs", "--baud", 1_000_000)
-    found = {}
-    for protocol, model in (("feetech-sts", "STS3215"), ("feetech-scs", "SCS0009"),
-                            ("dynamixel1", "AX-12A")):
-        with SimulatedBus(protocol, {3: model}) as line:
-            found[protocol] = [(s["protocol"], s["id"], s["model"])
-                               for s in scan_json(line.port, *everything)]
+    models = {"feetech-sts": "STS3215", "feetech-scs": "SCS0009", "dynamixel1": "AX-12A"}
+    with together(*(SimulatedBus(p, {3: m}, name=p) for p, m in models.items())) as lines:
+        found = {line.protocol: [(s["protocol"], s["id"], s["model"])
+                                 for s in scan_json(line.port, *everything)]
+                 for line in lines}
     assert found == {"feetech-sts": [("feetech-sts", 3, "STS3215")],
                      "feetech-scs": [("feetech-scs", 3, "SCS0009")],
                      "dynamixel1": [("dynamixel1", 3, "AX-12A")]}
