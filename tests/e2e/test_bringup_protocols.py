@@ -225,22 +225,25 @@ NO_REBOOT = {"dynamixel1": "Dynamixel Protocol 1.0", "feetech-scs": "Feetech SCS
 def test_a_bag_of_factory_servos_from_scan_to_a_calibrated_profile_that_performs(
         tmp_path, protocol):
     model, ids, baud = PATHS[protocol]
-    # 1. Each servo out of the bag, connected alone: found at the factory id and rate, then
-    #    given its own id and the figure's rate.
-    for new_id in ids:
-        with factory_line(protocol, f"1:{model}") as port:
+    out = tmp_path / "rig.toml"
+    # A bag of factory-fresh servos (all id 1 at the factory rate) on one line.
+    with SimulatedBus(protocol, [(1, model)] * len(ids), factory=True) as line:
+        # 1. Each servo out of the bag, connected alone (the others unplugged): found at the
+        #    factory id and rate, then given its own id and the figure's rate.
+        for slot, new_id in enumerate(ids, 1):
+            line.unplug()
+            line.plug(slot)
             # (The scans name the rate they look at, the factory one, to keep the test short:
             # ~1 s a rate. The search of every rate is test_scan_finds_factory_ax_and_mx_...)
-            fresh = scan_json(port, "--protocol", protocol, "--baud", 1_000_000)
+            fresh = scan_json(line.port, "--protocol", protocol, "--baud", 1_000_000)
             assert [(s["id"], s["baud"], s["model"]) for s in fresh] == [(1, 1_000_000, model)]
-            run = run_cli("setup", port, "--id", new_id, "--baud", baud, "--protocol", protocol,
-                          "--from-baud", 1_000_000)
+            run = run_cli("setup", line.port, "--id", new_id, "--baud", baud, "--protocol",
+                          protocol, "--from-baud", 1_000_000)
             assert run.returncode == 0, run.stderr
-            after = scan_json(port, "--protocol", protocol, "--baud", baud)
+            after = scan_json(line.port, "--protocol", protocol, "--baud", baud)
             assert [(s["id"], s["baud"]) for s in after] == [(new_id, baud)]
-    # 2. Daisy-chained: the servos at the ids and rate setup gave them.
-    out = tmp_path / "rig.toml"
-    with SimulatedBus(protocol, [(i, model, baud) for i in ids], baudrate=baud) as line:
+        # 2. Daisy-chained: the same servos, at the ids and rate setup gave them.
+        line.plug()
         found = scan_json(line.port, "--protocol", protocol, "--baud", baud)
         assert [(s["id"], s["baud"]) for s in found] == [(i, baud) for i in ids]
         # 3. profile new: a skeleton of this protocol that loads and passes the connect check.
