@@ -45,6 +45,18 @@ def served_factory_line(protocol: str, *servos: str):
         said.append(err)
 
 
+@contextlib.contextmanager
+def together(*buses: SimulatedBus):
+    """`buses` served by one simulator process (`SimulatedBus.start_together`): one
+    interpreter started, not one per bus; each keeps its own pty and servos."""
+    SimulatedBus.start_together(list(buses))
+    try:
+        yield buses
+    finally:
+        for bus in buses:
+            bus.stop()
+
+
 def scan_json(port, *args) -> list[dict]:
     run = run_cli("scan", port, "--json", *args)
     assert run.returncode in (0, 1), run.stderr
@@ -55,10 +67,12 @@ def test_scan_finds_factory_ax_and_mx_at_their_own_rates_by_pinging_each_id():
     # Out of the box an AX-12A is id 1 at 1 Mbps, an MX-28 id 1 at 57 600 (the e-manual's
     # Baud Rate defaults 1 and 34): a 1.0 scan must look at both, id by id (in Protocol 1.0
     # every servo answers a broadcast PING at once: no per-id reply slots as in 2.0).
-    # One sweep of every 1.0 rate (id by id: ~1 s a rate), its report both as `scan` prints
-    # it and as `scan --json` gives it (the CLI's own JSON is scan_json's, in the tests below).
+    # One sweep of every 1.0 rate, its report both as `scan` prints it and as `scan --json`
+    # gives it (the CLI's own JSON is scan_json's, in the tests below). Each rate is swept
+    # id by id over the low ids only: every id at 9600 baud alone takes ~4 s of wire time,
+    # and the sweep of every id (to 253) is the tests' below, at one rate.
     with factory_line("dynamixel1", "1:AX-12A", "1:MX-28") as port:
-        report = scan([port], ["dynamixel1"])
+        report = scan([port], ["dynamixel1"], ids=range(8))
     text = render(report)
     by_rate = {(s["baud"], s["id"]): s for s in (f.as_json() for f in report.found)}
     assert set(by_rate) == {(1_000_000, 1), (57_600, 1)}
@@ -76,11 +90,14 @@ def test_scan_finds_factory_ax_and_mx_at_their_own_rates_by_pinging_each_id():
     assert "skipped dynamixel1 at 2250000 baud (its vendor SDK cannot drive that rate)" in (
         text)  # the MX's Baud Rate 250: dynamixel_sdk has no 2.25M
     assert "scanned 8 protocol/baud combinations" in text  # 9600 .. 3M, 4 skipped
+    assert {baud for _, _, baud in report.tried} == {
+        1_000_000, 57_600, 115_200, 3_000_000, 2_500_000, 500_000, 19_200, 9600}
 
 
 def test_scan_names_wheel_mode_and_a_latched_error_on_1_0_and_scs():
-    with SimulatedBus("dynamixel1", {3: "AX-18A", 200: "MX-64"}) as dxl, \
-            SimulatedBus("feetech-scs", {1: "SCS0009", 252: "SCS15"}) as scs:
+    with together(SimulatedBus("dynamixel1", {3: "AX-18A", 200: "MX-64"}, name="dxl"),
+                  SimulatedBus("feetech-scs", {1: "SCS0009", 252: "SCS15"}, name="scs")
+                  ) as (dxl, scs):
         scs.poke(252, "id", 253)  # the highest SCS id (SimulatedBus starts ids at 0..252)
         dxl.poke(3, "ccw_angle_limit", 0)  # CW and CCW both 0: wheel mode
         dxl.poke(200, "cw_angle_limit", 4095)  # both 4095: the MX's multi-turn mode
@@ -208,22 +225,25 @@ NO_REBOOT = {"dynamixel1": "Dynamixel Protocol 1.0", "feetech-scs": "Feetech SCS
 def test_a_bag_of_factory_servos_from_scan_to_a_calibrated_profile_that_performs(
         tmp_path, protocol):
     model, ids, baud = PATHS[protocol]
-    # 1. Each servo out of the bag, connected alone: found at the factory id and rate, then
-    #    given its own id and the figure's rate.
-    for new_id in ids:
-        with factory_line(protocol, f"1:{model}") as port:
+    out = tmp_path / "rig.toml"
+    # A bag of factory-fresh servos (all id 1 at the factory rate) on one line.
+    with SimulatedBus(protocol, [(1, model)] * len(ids), factory=True) as line:
+        # 1. Each servo out of the bag, connected alone (the others unplugged): found at the
+        #    factory id and rate, then given its own id and the figure's rate.
+        for slot, new_id in enumerate(ids, 1):
+            line.unplug()
+            line.plug(slot)
             # (The scans name the rate they look at, the factory one, to keep the test short:
             # ~1 s a rate. The search of every rate is test_scan_finds_factory_ax_and_mx_...)
-            fresh = scan_json(port, "--protocol", protocol, "--baud", 1_000_000)
+            fresh = scan_json(line.port, "--protocol", protocol, "--baud", 1_000_000)
             assert [(s["id"], s["baud"], s["model"]) for s in fresh] == [(1, 1_000_000, model)]
-            run = run_cli("setup", port, "--id", new_id, "--baud", baud, "--protocol", protocol,
-                          "--from-baud", 1_000_000)
+            run = run_cli("setup", line.port, "--id", new_id, "--baud", baud, "--protocol",
+                          protocol, "--from-baud", 1_000_000)
             assert run.returncode == 0, run.stderr
-            after = scan_json(port, "--protocol", protocol, "--baud", baud)
+            after = scan_json(line.port, "--protocol", protocol, "--baud", baud)
             assert [(s["id"], s["baud"]) for s in after] == [(new_id, baud)]
-    # 2. Daisy-chained: the servos at the ids and rate setup gave them.
-    out = tmp_path / "rig.toml"
-    with SimulatedBus(protocol, [(i, model, baud) for i in ids], baudrate=baud) as line:
+        # 2. Daisy-chained: the same servos, at the ids and rate setup gave them.
+        line.plug()
         found = scan_json(line.port, "--protocol", protocol, "--baud", baud)
         assert [(s["id"], s["baud"]) for s in found] == [(i, baud) for i in ids]
         # 3. profile new: a skeleton of this protocol that loads and passes the connect check.
@@ -299,12 +319,11 @@ def test_protocols_framed_alike_each_list_only_their_own_servos():
     # too; it reads there as no known model and is left to its own protocol's search.
     everything = ("--protocol", "dynamixel1", "--protocol", "feetech-sts", "--protocol",
                   "feetech-scs", "--baud", 1_000_000)
-    found = {}
-    for protocol, model in (("feetech-sts", "STS3215"), ("feetech-scs", "SCS0009"),
-                            ("dynamixel1", "AX-12A")):
-        with SimulatedBus(protocol, {3: model}) as line:
-            found[protocol] = [(s["protocol"], s["id"], s["model"])
-                               for s in scan_json(line.port, *everything)]
+    models = {"feetech-sts": "STS3215", "feetech-scs": "SCS0009", "dynamixel1": "AX-12A"}
+    with together(*(SimulatedBus(p, {3: m}, name=p) for p, m in models.items())) as lines:
+        found = {line.protocol: [(s["protocol"], s["id"], s["model"])
+                                 for s in scan_json(line.port, *everything)]
+                 for line in lines}
     assert found == {"feetech-sts": [("feetech-sts", 3, "STS3215")],
                      "feetech-scs": [("feetech-scs", 3, "SCS0009")],
                      "dynamixel1": [("dynamixel1", 3, "AX-12A")]}
