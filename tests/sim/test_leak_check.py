@@ -30,8 +30,10 @@ def test_a_leaked_bus_fails_its_test_and_is_stopped(tmp_path):
     suite.mkdir()
     shutil.copy(TESTS / "conftest.py", suite / "conftest.py")
     (suite / "test_leaky.py").write_text(LEAKY)
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS.parent),
-                                                       os.environ.get("PYTHONPATH", "")]))
+    # The suite's conftest is all it runs with: no installed plugin (xdist, anyio,
+    # playwright, timeout) to load, which is most of a pytest's start.
+    env = dict(os.environ, PYTEST_DISABLE_PLUGIN_AUTOLOAD="1",
+               PYTHONPATH=os.pathsep.join([str(TESTS.parent), os.environ.get("PYTHONPATH", "")]))
     done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                            "--rootdir", str(suite), str(suite)], capture_output=True, text=True,
                           env=env, timeout=120)
