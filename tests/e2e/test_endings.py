@@ -27,7 +27,15 @@ from driver.live import Layer, LiveLoop, torque_text
 from driver.recorders import Recorder
 from driver.session import input_config, recording_header
 from spatialkey.performance import PerformanceWriter, read_performance
-from tests.e2e.conftest import ROOT, SimClock, figure_profile, keyset, rig_bus, start_sim
+from tests.e2e.conftest import (
+    ROOT,
+    SLACK_MS,
+    SimClock,
+    figure_profile,
+    keyset,
+    rig_bus,
+    start_sim,
+)
 
 READY_S = 120.0  # a cold interpreter and a first JIT compile on a loaded machine
 EXIT_S = 30.0
@@ -410,14 +418,16 @@ def test_closing_the_terminal_ends_teach_by_the_policy(tmp_path):
 
 # --- a start that fails part way ------------------------------------------------------------
 
-def _run_in_process(profile, sim, tmp_path, before_run):
+def _run_in_process(profile, sim, tmp_path, before_run, slack_ms=SLACK_MS):
     """A perform run on `sim` whose start meets `before_run(sim)` (done after the bus
-    connected, so the start itself meets it); (result, recording)."""
+    connected, so the start itself meets it), `slack_ms` as `rig_bus`'s; (result,
+    recording)."""
     keys_path = tmp_path / "keys.json"
     keys = keyset(profile)
     keys.save(keys_path)
     record = tmp_path / "start.jsonl"
-    with rig_bus(profile, sim) as bus, open_source("figure8", input_config(profile)) as src:
+    with rig_bus(profile, sim, slack_ms) as bus, \
+            open_source("figure8", input_config(profile)) as src:
         layers = [Layer("keys", keys, str(keys_path), src, "figure8")]
         loop = LiveLoop(profile, bus, layers, duration_s=5.0,
                         observers=[Recorder(PerformanceWriter(
@@ -450,6 +460,14 @@ def test_a_start_refused_by_one_servo_leaves_every_servo_per_the_policy(tmp_path
                 "off") in result.message
 
 
+#: Reply timeout margin where three servos never answer: each of their tries waits it out
+#: twice (the reply timeout, then the line's quiet time), three tries a request, for the
+#: start's read, the torque off and its read-back. Still four times the product's own on a
+#: pty; a servo that does answer has its two retries besides, if the machine holds one
+#: reply back longer.
+UNPLUGGED_SLACK_MS = 100.0
+
+
 @pytest.mark.parametrize("on_fault", ["hold", "torque_off"])
 def test_a_start_that_never_switched_torque_on_says_so(tmp_path, on_fault):
     # Three servos unplugged after connect: the start's first read fails, before any
@@ -462,7 +480,7 @@ def test_a_start_that_never_switched_torque_on_says_so(tmp_path, on_fault):
             sim.inject("absent", servo_id=servo_id)
 
     with start_sim(profile) as sim:
-        result, perf = _run_in_process(profile, sim, tmp_path, unplug)
+        result, perf = _run_in_process(profile, sim, tmp_path, unplug, slack_ms=UNPLUGGED_SLACK_MS)
         sim.clear_faults()
         torque = _torque(sim, profile)
     assert result.event == "fault" and result.ticks == 0
