@@ -14,13 +14,16 @@ import sys
 from tests.driver.test_realtime import CAP_SYS_NICE, PR_CAPBSET_DROP, privileged
 from tests.e2e.conftest import ROOT
 
+#: How long each run lasts: its startup line is what these tests are about, and its end
+#: ("ran its ...") shows the loop ran at the priority it said.
+RUN_S = "0.2"
 FIGURE = [str(ROOT / "hw_profiles" / "dxl_figure.toml"),
           str(ROOT / "spatialkey" / "examples" / "figure_keys.json")]
 PERFORM = [sys.executable, "-m", "driver.cli", "perform", *FIGURE,
-           "--sim", "--input", "figure8", "--duration", "0.5", "--status", "plain"]
+           "--sim", "--input", "figure8", "--duration", RUN_S, "--status", "plain"]
 # The stage on a free port, its cursor from figure8 (no page needed), the status on the page.
 VIEW = [sys.executable, "-m", "driver.cli", "view", *FIGURE, "--sim", "--input", "figure8",
-        "--duration", "0.5", "--view", "0"]
+        "--duration", RUN_S, "--view", "0"]
 
 
 def _perform(*extra: str, unprivileged: bool = False,
@@ -43,7 +46,7 @@ def test_perform_refused_real_time_priority_runs_at_normal_and_says_how_to_allow
     assert line.startswith("spatialkey perform: loop at normal priority: real-time scheduling "
                            "is not permitted (RLIMIT_RTPRIO is 0), nor is nice -10; to allow")
     assert "/etc/security/limits.d/spatialkey.conf" in line
-    assert "exit: ran its 0.5 s; torque off" in out.stdout
+    assert f"exit: ran its {RUN_S} s; torque off" in out.stdout
 
 
 @privileged
@@ -51,7 +54,7 @@ def test_perform_says_it_runs_the_loop_at_real_time_priority_when_permitted():
     out = _perform()
     assert out.returncode == 0, out.stderr
     assert "spatialkey perform: loop at real-time priority (SCHED_FIFO 10) ..." in out.stdout
-    assert "exit: ran its 0.5 s; torque off" in out.stdout
+    assert f"exit: ran its {RUN_S} s; torque off" in out.stdout
 
 
 def test_perform_priority_normal_asks_for_nothing():
@@ -71,7 +74,7 @@ def test_view_says_its_loop_priority_as_perform_does():
     assert line.startswith("spatialkey view: loop at normal priority: real-time scheduling "
                            "is not permitted (RLIMIT_RTPRIO is 0), nor is nice -10; to allow")
     assert line.endswith("(--priority normal skips asking) ...")
-    assert "exit: ran its 0.5 s; torque off" in refused.stderr
+    assert f"exit: ran its {RUN_S} s; torque off" in refused.stderr
     normal = _perform("--priority", "normal", command=VIEW)
     assert normal.returncode == 0, normal.stdout + normal.stderr
     assert ("spatialkey view: loop at normal priority (as --priority normal asks) ..."
