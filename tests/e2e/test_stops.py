@@ -149,7 +149,8 @@ def test_a_stop_signal_while_plays_stage_stays_up_is_its_exit_status(tmp_path, s
 
     profile = figure_profile(tmp_path, stall_timeout_ms=5000)
     take = tmp_path / "take.jsonl"
-    _perform(profile, tmp_path, [("keys", keyset(profile), "figure8")], take, duration_s=0.5)
+    # A short take (played in real time before the stage stays up): 20 ticks.
+    _perform(profile, tmp_path, [("keys", keyset(profile), "figure8")], take, duration_s=0.2)
     # Standard input an open pipe: after the take, the stage stays up until told to quit.
     cmd = Command("play", profile.path, tmp_path / "keys.json", take, "--sim", "--status",
                   "off", "--view", "0", stdin=subprocess.PIPE)
