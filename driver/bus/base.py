@@ -196,8 +196,9 @@ class ServoBus:
         # Where a feedback read finds its registers (a backend may map them more compactly
         # at connect, see `DynamixelBus`): the layout, and the address to read, by id.
         self._fb_layout = self.table.direct_layout()
-        # (layout, its `ControlTable.unpacker`, whether it holds the error and torque)
-        self._fb_unpack: tuple = (None, None, False, False)
+        # (layout, its `ControlTable.unpacker`, where it puts each value, load scale by
+        # id): `_feedback_unpacker`
+        self._fb_unpack: tuple = (None,)
         self._fb_at: dict[int, int] = dict.fromkeys(self.ids, self.table.feedback_block()[0])
 
     # ----------------------------------------------------------------- lifecycle
@@ -310,29 +311,34 @@ class ServoBus:
     def checked_goals(self, goals: Mapping[int, int]) -> dict[int, int]:
         """`goals` as ints, each known and within its servo's limits, or SafetyStop."""
         checked = {}
+        limits_of = self._limits
         for servo_id, ticks in goals.items():
-            limits = self._limits.get(servo_id)
+            limits = limits_of.get(servo_id)
             if limits is None:
                 raise BusError(f"no servo with id {servo_id} on this bus (ids {list(self.ids)})",
                                bus=self.name, servo_id=servo_id)
-            # NaN or inf (a broken pose) would make int() fail with no bus or servo named.
-            value = int(ticks) if math.isfinite(ticks) else None
-            if value != ticks:
-                raise ValueError(
-                    f"bus {self.name!r} servo {servo_id} ({self.servo_name(servo_id)}): goal "
-                    f"{ticks!r} is not a whole number of ticks; nothing was sent. Round goals "
-                    "and pass them through driver.safety.step")
+            if type(ticks) is int:  # the tick's usual case: nothing to convert
+                value = ticks
+            else:
+                # NaN or inf (a broken pose) would make int() fail with no bus or servo named.
+                value = int(ticks) if math.isfinite(ticks) else None
+                if value != ticks:
+                    raise ValueError(
+                        f"bus {self.name!r} servo {servo_id} ({self.servo_name(servo_id)}): goal "
+                        f"{ticks!r} is not a whole number of ticks; nothing was sent. Round goals "
+                        "and pass them through driver.safety.step")
             low, high = limits
-            measured = self._measured.get(servo_id)
-            if measured is not None:
-                floor, ceiling = self._range[servo_id]
-                low, high = max(min(low, measured), floor), min(max(high, measured), ceiling)
-            if not low <= value <= high:
-                seen = ("" if (low, high) == limits else f" ({measured} as last read)")
-                raise SafetyStop("limit", (
-                    f"bus {self.name!r} servo {servo_id} ({self.servo_name(servo_id)}): goal "
-                    f"{value} ticks is outside its limits {limits[0]}..{limits[1]}{seen}; "
-                    "nothing was sent"))
+            if not low <= value <= high:  # within its limits is within them widened, too
+                measured = self._measured.get(servo_id)
+                if measured is not None:
+                    floor, ceiling = self._range[servo_id]
+                    low, high = max(min(low, measured), floor), min(max(high, measured), ceiling)
+                if not low <= value <= high:
+                    seen = ("" if (low, high) == limits else f" ({measured} as last read)")
+                    raise SafetyStop("limit", (
+                        f"bus {self.name!r} servo {servo_id} ({self.servo_name(servo_id)}): goal "
+                        f"{value} ticks is outside its limits {limits[0]}..{limits[1]}{seen}; "
+                        "nothing was sent"))
             checked[servo_id] = value
         return checked
 
@@ -386,17 +392,21 @@ class ServoBus:
             if read is None:
                 raise BusError("no feedback read is in flight; call begin_feedback first",
                                bus=self.name)
-            ids, got, missing = read.ids, read.replies, read.missing
-            feedback = {i: self._decode_feedback(i, *got[i]) for i in ids if i in got}
-            self._measured.update((i, f.position_ticks) for i, f in feedback.items()
-                                  if not f.reset)
+            ids, missing = read.ids, read.missing
+            feedback = self._decode_replies(ids, read.replies)
+            measured, faults = self._measured, {}
+            for i, f in feedback.items():
+                if not f.reset:
+                    measured[i] = f.position_ticks
+                if f.hardware_error:
+                    faults[i] = f.hardware_error
             # Only the first servo found late is named: the replies of those after it in
             # the chain (and of their retries) wait for its replies, so they come late too.
-            self.late_ids = next(((i,) for i in ids if i in self._link.late), ())
-            late = tuple(i for i in missing if i in self.late_ids)
+            late_seen = self._link.late
+            self.late_ids = next(((i,) for i in ids if i in late_seen), ()) if late_seen else ()
         if missing:
+            late = tuple(i for i in missing if i in self.late_ids)
             raise self._timeout(missing, feedback, late, read.unasked, read.cut)
-        faults = {i: fb.hardware_error for i, fb in feedback.items() if fb.hardware_error}
         if faults:
             self._link.counts["faults"] += 1
             names = tuple(dict.fromkeys(n for bits in faults.values()
@@ -688,27 +698,50 @@ class ServoBus:
         another reply format (Dynamixel's Fast Sync Read) overrides it."""
         return self._link.collect_replies(size, ids, sent)
 
-    def _decode_feedback(self, servo_id: int, data: bytes, error: int) -> Feedback:
-        if self._is_reset(servo_id, data):
-            return Feedback(0, 0.0, 0, 0, torque_on=False, reset=True)
-        layout, unpack, has_error, has_torque = self._fb_unpack
-        if layout is not self._fb_layout:  # built once per layout (connect may remap it)
+    def _decode_replies(self, ids: Sequence[int], got: Mapping[int, tuple[bytes, int]]
+                        ) -> dict[int, Feedback]:
+        """Feedback {id: Feedback} from a feedback read's replies `got` {id: (data, error
+        byte)}, in `ids`' order (those that replied)."""
+        unpack, at, load_scale = self._feedback_unpacker()
+        position, load, temperature, error_at, torque_at = at
+        reset = self._reset_data()
+        alert = self._alert
+        feedback = {}
+        for servo_id in ids:
+            reply = got.get(servo_id)
+            if reply is None:
+                continue
+            data, error = reply
+            if data == reset:
+                feedback[servo_id] = Feedback(0, 0.0, 0, 0, torque_on=False, reset=True)
+                continue
+            values = unpack(data)
+            if error_at is not None:
+                hardware_error = values[error_at]
+            elif alert(error):
+                hardware_error = self._read_register(servo_id, self.table.hardware_error)
+            else:
+                hardware_error = 0
+            feedback[servo_id] = Feedback(
+                values[position], values[load] / load_scale[servo_id], values[temperature],
+                hardware_error, None if torque_at is None else bool(values[torque_at]))
+        return feedback
+
+    def _feedback_unpacker(self) -> tuple:
+        """(`ControlTable.unpacker` of the feedback layout's registers in its order, where
+        it puts position, load, temperature, hardware error and Torque Enable (None: not in
+        the layout), {id: load full scale}): built once per layout (connect may remap it)."""
+        layout, *unpacker = self._fb_unpack
+        if layout is not self._fb_layout:
             layout = self._fb_layout
-            has_error = self.table.hardware_error in layout.offsets
-            has_torque = "torque_enable" in layout.offsets
-            names = ["present_position", "present_load", "present_temperature"]
-            names += [self.table.hardware_error] * has_error + ["torque_enable"] * has_torque
-            unpack = self.table.unpacker(layout, names)
-            self._fb_unpack = layout, unpack, has_error, has_torque
-        values = unpack(data)
-        if has_error:
-            hardware_error = values[3]
-        elif self._alert(error):
-            hardware_error = self._read_register(servo_id, self.table.hardware_error)
-        else:
-            hardware_error = 0
-        return Feedback(values[0], values[1] / self._models[servo_id].load_full_scale,
-                        values[2], hardware_error, bool(values[-1]) if has_torque else None)
+            wanted = ["present_position", "present_load", "present_temperature",
+                      self.table.hardware_error, "torque_enable"]
+            names = sorted((n for n in wanted if n in layout.offsets), key=layout.offsets.get)
+            at = tuple(names.index(n) if n in names else None for n in wanted)
+            unpacker = [self.table.unpacker(layout, names), at,
+                        {i: model.load_full_scale for i, model in self._models.items()}]
+            self._fb_unpack = (layout, *unpacker)
+        return unpacker
 
     def _timeout(self, missing: Sequence[int], received: Mapping, late: Sequence[int] = (),
                  unasked: Sequence[int] = (), cut: bool = False) -> FeedbackTimeout:
@@ -825,10 +858,10 @@ class ServoBus:
     def _after_reset(self, servo_id: int) -> None:
         """A servo's RAM went back to its defaults (a reboot): redo its RAM set-up."""
 
-    def _is_reset(self, servo_id: int, data: bytes) -> bool:
-        """Whether feedback `data` says the servo's RAM was reset since connect (only a
-        backend that set up RAM at connect can tell)."""
-        return False
+    def _reset_data(self) -> bytes | None:
+        """The feedback bytes that say a servo's RAM was reset since connect (only a backend
+        that set up RAM at connect can tell); None where none do."""
+        return None
 
     def _ping(self, servo_id: int) -> tuple[int, int, int]:
         """(model number, comm result, error byte)."""

@@ -41,13 +41,18 @@ class RigBus:
             bus.profile_path = str(profile.path)
         self._where = {s.name: (s.bus, s.id) for s in profile.servos}
         self._names = {(s.bus, s.id): s.name for s in profile.servos}
+        self._names_on: dict[str, dict[int, str]] = {b: {} for b in self.buses}  # by bus, id
+        for s in profile.servos:
+            self._names_on[s.bus][s.id] = s.name
         self._pool = (ThreadPoolExecutor(len(self.buses), thread_name_prefix="bus")
                       if len(self.buses) > 1 else None)
         self._closed = False
         self._in_flight: list[str] = []  # buses with a begin_feedback read to collect
         # begin_feedback's buses and its calls, by the names it was given.
         self._feedback_plans: dict[tuple[str, ...] | None,
-                                   tuple[list[str], dict[str, Callable]]] = {}
+                                   tuple[list[str], dict[str, Callable],
+                                         dict[str, Callable]]] = {}
+        self._finish_calls: dict[str, Callable] = {}  # the finish_feedback of each of those
         self._read_buses: list[str] = []  # those of the last finish_feedback
         self._deadline_s = math.inf  # that of the begin_feedback being sent
 
@@ -97,13 +102,19 @@ class RigBus:
         line is free. Every goal is checked before any bus is written, so a refused goal
         moves nothing."""
         per_bus: dict[str, dict[int, int]] = {}
+        where = self._where
         for name, ticks in goals.items():
-            bus, servo_id = self._locate(name)
-            per_bus.setdefault(bus, {})[servo_id] = ticks
-        checked = {b: self.buses[b].checked_goals(g) for b, g in per_bus.items()}
+            place = where.get(name)
+            bus, servo_id = self._locate(name) if place is None else place
+            on_bus = per_bus.get(bus)
+            if on_bus is None:
+                on_bus = per_bus[bus] = {}
+            on_bus[servo_id] = ticks
+        buses = self.buses
+        checked = {b: buses[b].checked_goals(g) for b, g in per_bus.items()}
         # The busiest bus's first, where lines are free: its wire is the tick's longest.
         order = sorted(checked, key=lambda b: -len(checked[b]))
-        self._run({b: partial(self.buses[b]._write_checked, checked[b]) for b in order},
+        self._run({b: partial(buses[b]._write_checked, checked[b]) for b in order},
                   partial(self._as_ready, order=checked))
 
     def read_feedback(self, names: Iterable[str] | None = None) -> dict[str, Feedback]:
@@ -128,10 +139,11 @@ class RigBus:
             per_bus = self._split(key)
             # The busiest bus's request first: the others' replies end before its own anyway.
             order = sorted(per_bus, key=lambda b: -self.buses[b].feedback_wire_s(len(per_bus[b])))
-            plan = list(per_bus), {b: partial(self._begin_on, b, per_bus[b]) for b in order}
+            plan = (list(per_bus), {b: partial(self._begin_on, b, per_bus[b]) for b in order},
+                    {b: self.buses[b].finish_feedback for b in per_bus})
             if len(self._feedback_plans) < 64:  # a caller making up new groups gains nothing
                 self._feedback_plans[key] = plan
-        buses, calls = plan
+        buses, calls, self._finish_calls = plan
         self._in_flight, self._deadline_s = buses, deadline_s
         self._run(calls, partial(self._as_ready, order=buses))
 
@@ -145,9 +157,9 @@ class RigBus:
         self._run({b: self.buses[b].collect_feedback for b in self._in_flight}, self._as_ready)
 
     def finish_feedback(self) -> dict[str, Feedback]:
-        buses, self._in_flight = self._in_flight, []
-        self._read_buses = buses
-        return self._merged({b: self.buses[b].finish_feedback for b in buses}, self._as_ready)
+        self._read_buses, self._in_flight = self._in_flight, []
+        calls, self._finish_calls = self._finish_calls, {}  # those of `_in_flight`
+        return self._merged(calls, self._as_ready)
 
     @property
     def late(self) -> tuple[str, ...]:
@@ -211,12 +223,17 @@ class RigBus:
         """One read per bus (by `run`); results by servo name, or the first error with
         `by_name`."""
         results, errors = run(calls)
-        merged = {self._names[(b, i)]: v for b, r in results.items() for i, v in r.items()}
+        names = self._names_on
+        merged = {}
+        for b, r in results.items():
+            on_bus = names[b]
+            for i, v in r.items():
+                merged[on_bus[i]] = v
         for b, exc in errors.items():
             if isinstance(exc, FeedbackTimeout):
-                merged.update({self._names[(b, i)]: v for i, v in exc.received.items()})
+                merged.update({names[b][i]: v for i, v in exc.received.items()})
             elif isinstance(exc, FeedbackFault):
-                merged.update({self._names[(b, i)]: v for i, v in exc.feedback.items()})
+                merged.update({names[b][i]: v for i, v in exc.feedback.items()})
         if errors:
             first = next(iter(errors.values()))
             first.by_name = merged
@@ -242,22 +259,26 @@ class RigBus:
         `calls`' order), so the first error is the same whatever came in first."""
         self._require_open()
         results, errors = {}, {}
-
-        def run(bus: str) -> None:
-            try:
-                results[bus] = calls[bus]()
-            except Exception as exc:
-                errors[bus] = exc
-
         busy = {}
-        for bus in calls:
-            link = self.buses[bus]._link
+        buses = self.buses
+        for bus, call in calls.items():
+            link = buses[bus]._link
             if link.in_flight:
                 busy[link] = bus
-            else:
-                run(bus)
-        for link in replies_in(busy):
-            run(busy[link])
+                continue
+            try:
+                results[bus] = call()
+            except Exception as exc:
+                errors[bus] = exc
+        if busy:
+            for link in replies_in(busy):
+                bus = busy[link]
+                try:
+                    results[bus] = calls[bus]()
+                except Exception as exc:
+                    errors[bus] = exc
+        elif order is None and not errors:
+            return results, errors  # already in `calls`' order
         order = calls if order is None else order
         return ({b: results[b] for b in order if b in results},
                 {b: errors[b] for b in order if b in errors})

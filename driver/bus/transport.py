@@ -349,8 +349,9 @@ class Transport:
     def _collect(self, pending: PendingRead) -> tuple[Replies, tuple[int, ...]]:
         """(replies, missing) of `pending`, its missed servos retried as far as its
         deadline allows (`cut`, `unasked` set on it when that was not all the way)."""
-        for _ in _whole([(self, pending)]):  # asleep until they are all in (or time is up)
-            pass
+        if not pending.awaited:  # asleep until they are all in (or time is up)
+            for _ in _whole([(self, pending)]):
+                pass
         self.deadline_s = pending.deadline_s
         try:
             return self._collect_by(pending)

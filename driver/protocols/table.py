@@ -125,8 +125,11 @@ class ControlTable:
             at = offset + reg.size
         unpack = struct.Struct(fmt).unpack_from
         order = [k for _, _, k in fields]  # unpacked (by offset) -> names' order
-        reorder = operator.itemgetter(*[order.index(k) for k in range(len(names))])
+        positions = [order.index(k) for k in range(len(names))]
+        reorder = operator.itemgetter(*positions)
         if not fixes:
+            if positions == sorted(positions):  # `names` in layout order: nothing to reorder
+                return unpack
             return lambda data: reorder(unpack(data))
         magnitude = self.sign_magnitude
 

@@ -115,12 +115,12 @@ class Dynamixel1Bus(InTurnReads, PacketHandlerIO, Protocol1Status, ServoBus):
                                   lambda: self._link.read(servo_id, reg.address, reg.size))
         return error & HARDWARE_BITS
 
-    def _decode_feedback(self, servo_id: int, data: bytes, error: int) -> Feedback:
-        feedback = super()._decode_feedback(servo_id, data, error)
-        return replace(feedback, hardware_error=error & HARDWARE_BITS)
+    def _decode_replies(self, ids, got) -> dict[int, Feedback]:
+        return {i: replace(f, hardware_error=got[i][1] & HARDWARE_BITS)
+                for i, f in super()._decode_replies(ids, got).items()}
 
     def _alert(self, error: int) -> bool:
-        return False  # the bits are the error byte itself: see `_decode_feedback`
+        return False  # the bits are the error byte itself: see `_decode_replies`
 
     def _packet_error(self, error: int) -> str:
         return "; ".join(text for bit, text in _INSTRUCTION_ERRORS.items() if error & bit)

@@ -11,7 +11,7 @@ Load 126, Present Position 132, Present Temperature 146) spans 83 bytes; at
 connect each servo's Indirect Address 1..9 (168) is pointed at those 9 bytes, so
 a read takes 9 bytes a servo from Indirect Data 1. That is in RAM: a reboot or a
 brown-out points it back at itself, and the block then reads all zero (which
-`_is_reset` reports; 0 °C is no running servo's temperature). Indirect Data 1 is
+`_reset_data` reports; 0 °C is no running servo's temperature). Indirect Data 1 is
 at 224 on the X430 models and on an XL330 after firmware v52, but at 208 on an
 XL330 up to v52 (`ServoModel.indirect_data`), so the address is found per
 servo by reading it back, the current layout first, and a bus whose servos differ
@@ -75,6 +75,8 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
         goal = self.table["goal_position"]
         self._goal_register = (goal.address, goal.size)
         self._builders: dict[tuple[int, ...], SyncWriteBuilder] = {}
+        # {ids: (a read's addresses by id, `_one_start` of them)}
+        self._starts: dict[tuple[int, ...], tuple[dict[int, int], int | tuple[int, ...]]] = {}
 
     _indirect = False  # feedback through Indirect Data; decided at connect
     _bulk = False  # the servos' Indirect Data differ in address: one bulk read
@@ -163,8 +165,8 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
                            "Address mapping it took at connect; reconnect", bus=self.name,
                            servo_id=servo_id)
 
-    def _is_reset(self, servo_id: int, data: bytes) -> bool:
-        return self._indirect and not any(data)
+    def _reset_data(self) -> bytes | None:
+        return bytes(self._fb_layout.size) if self._indirect else None
 
     def _ping(self, servo_id: int):
         # The SDK's ping() takes any status packet from this id as the answer; send
@@ -202,18 +204,30 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
         fast = self.fast_sync_read if fast is None else fast
         ids = tuple(ids)
         if not isinstance(start, int):
-            first = start[ids[0]]
-            if all(start[i] == first for i in ids):
-                start = first
-            else:
-                at = tuple(start[i] for i in ids)
+            start = self._one_start(start, ids)
+        if isinstance(start, tuple):  # each servo's own address: one BULK_READ
+
+            def bulk(port) -> int:
                 param = []
-                for i, a in zip(ids, at, strict=True):
+                for i, a in zip(ids, start, strict=True):
                     param += (i, a & 0xFF, a >> 8, size & 0xFF, size >> 8)
-                return self._requests.send(self._port, ("bulk", at, size, ids, fast), lambda p:
-                                           self._ph.bulkReadTx(p, param, len(param), fast))
+                return self._ph.bulkReadTx(port, param, len(param), fast)
+
+            return self._requests.send(self._port, ("bulk", start, size, ids, fast), bulk)
         return self._requests.send(self._port, ("sync", start, size, ids, fast), lambda p:
                                    self._ph.syncReadTx(p, start, size, list(ids), len(ids), fast))
+
+    def _one_start(self, start: Mapping[int, int], ids: tuple[int, ...]) -> int | tuple[int, ...]:
+        """The addresses `start` {id: address} gives `ids`: one, where they are all the same,
+        else each one's in `ids`' order. Worked out once for the feedback read's."""
+        seen = self._starts.get(ids)
+        if seen is not None and seen[0] == start:
+            return seen[1]
+        first = start[ids[0]]
+        at = first if all(start[i] == first for i in ids) else tuple(start[i] for i in ids)
+        if len(self._starts) < RecordedRequests.MAX_KEPT:
+            self._starts[ids] = (dict(start), at)
+        return at
 
     def _sync_read_bytes(self, size: int, n_servos: int) -> int:
         # Request 14 + N (a Bulk Read's 10 + 5N); replies N(11 + L), or one Fast Sync
