@@ -44,6 +44,7 @@ from __future__ import annotations
 import contextlib
 import math
 import select
+import struct
 import threading
 import time
 from collections import Counter
@@ -55,9 +56,10 @@ from driver.bus.sdkport import PORT_ERRORS, close_port, drain
 from driver.errors import BusError, OutOfTimeError, PortError, ServoTimeoutError
 
 try:
+    import fcntl
     import termios
 except ImportError:  # Windows: replies are waited for by each collect, as ever
-    termios = None
+    fcntl = termios = None
 
 #: What replies (or requests) that fail their checksum say, as a diagnosis.
 NOISE = ("corrupted replies (noise on the line?); check the cable and its connectors, keep "
@@ -487,7 +489,7 @@ class _WholeReplies:
     it; leaving the `with` block releases every port still watched."""
 
     def __init__(self):
-        self._saved: dict[int, list] = {}
+        self._saved: dict[int, bytes | list] = {}
 
     def __enter__(self) -> _WholeReplies:
         return self
@@ -503,23 +505,65 @@ class _WholeReplies:
             return None
         try:
             fd = port.ser.fileno()
-            attributes = termios.tcgetattr(fd)
-            cc = attributes[6]
-            if cc[termios.VTIME] != 0 or cc[termios.VMIN] > 1:
+            settings = _tty_settings(fd)
+            vmin, vtime = _tty_cc(settings, termios.VMIN), _tty_cc(settings, termios.VTIME)
+            if vtime != 0 or vmin > 1:
                 return None
-            vmin = termios.VMIN
-            termios.tcsetattr(fd, termios.TCSANOW, [
-                *attributes[:6], [*cc[:vmin], min(n_bytes, 255), *cc[vmin + 1:]]])
+            _set_tty(fd, _tty_with_cc(settings, termios.VMIN, min(n_bytes, 255)))
         except (*PORT_ERRORS, AttributeError, ValueError):
             return None
-        self._saved[fd] = attributes
+        self._saved[fd] = settings
         return fd
 
     def release(self, fd: int) -> None:
         saved = self._saved.pop(fd, None)
         if saved is not None:
             with contextlib.suppress(*PORT_ERRORS):  # a dead port: its collect says so
-                termios.tcsetattr(fd, termios.TCSANOW, saved)
+                _set_tty(fd, saved)
+
+
+# A port's tty settings, for `_WholeReplies`, as the kernel's own struct termios (ioctl
+# TCGETS / TCSETS: one system call each) where its layout is the one checked below, else
+# as the termios module's list (its tcsetattr costs three: it reads the settings first,
+# and the C library reads them back after). Both set them at once (TCSANOW).
+_CC_AT = 17  # c_cc's offset in the kernel's struct termios: four flag words, then c_line
+_RAW_BYTES = 64  # room for the kernel's struct termios (36 bytes on x86 and arm)
+_raw_layout: bool | None = None  # whether the kernel's struct is as `_CC_AT` says
+
+
+def _tty_settings(fd: int) -> bytes | list:
+    global _raw_layout
+    if _raw_layout is None:  # once: the kernel struct checked against the termios module's
+        attributes = termios.tcgetattr(fd)
+        raw = fcntl.ioctl(fd, termios.TCGETS, bytes(_RAW_BYTES))
+        cc = [c if isinstance(c, int) else c[0] for c in attributes[6]][:termios.VEOL2 + 1]
+        _raw_layout = (list(struct.unpack("=4I", raw[:16])) == attributes[:4]
+                       and list(raw[_CC_AT:_CC_AT + len(cc)]) == cc)
+    if _raw_layout:
+        return fcntl.ioctl(fd, termios.TCGETS, bytes(_RAW_BYTES))
+    return termios.tcgetattr(fd)
+
+
+def _tty_cc(settings: bytes | list, index: int) -> int:
+    if isinstance(settings, bytes):
+        return settings[_CC_AT + index]
+    value = settings[6][index]
+    return value if isinstance(value, int) else value[0]
+
+
+def _tty_with_cc(settings: bytes | list, index: int, value: int) -> bytes | list:
+    if isinstance(settings, bytes):
+        at = _CC_AT + index
+        return settings[:at] + bytes([value]) + settings[at + 1:]
+    cc = settings[6]
+    return [*settings[:6], [*cc[:index], value, *cc[index + 1:]]]
+
+
+def _set_tty(fd: int, settings: bytes | list) -> None:
+    if isinstance(settings, bytes):
+        fcntl.ioctl(fd, termios.TCSETS, settings)
+    else:
+        termios.tcsetattr(fd, termios.TCSANOW, settings)
 
 
 class RecordedRequests:
