@@ -636,7 +636,7 @@ class ServoBus:
     # ----------------------------------------------------------------- shared machinery
 
     def _ids(self, ids: Sequence[int] | None) -> tuple[int, ...]:
-        if ids is None:
+        if ids is None or ids == self.ids:  # all of them (a tuple; a list is checked)
             return self.ids
         unknown = [i for i in ids if i not in self._servos]
         if unknown:

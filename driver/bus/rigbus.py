@@ -52,6 +52,8 @@ class RigBus:
         self._feedback_plans: dict[tuple[str, ...] | None,
                                    tuple[list[str], dict[str, Callable],
                                          dict[str, Callable]]] = {}
+        # write_goals' (bus, names, ids) on each bus, by the servo names it was given
+        self._goal_plans: dict[tuple[str, ...], list[tuple[str, tuple, tuple]]] = {}
         self._finish_calls: dict[str, Callable] = {}  # the finish_feedback of each of those
         self._read_buses: list[str] = []  # those of the last finish_feedback
         self._deadline_s = math.inf  # that of the begin_feedback being sent
@@ -101,17 +103,22 @@ class RigBus:
         """Goal ticks by servo name: one SYNC_WRITE per bus, each sent as soon as its
         line is free. Every goal is checked before any bus is written, so a refused goal
         moves nothing."""
-        per_bus: dict[str, dict[int, int]] = {}
-        where = self._where
-        for name, ticks in goals.items():
-            place = where.get(name)
-            bus, servo_id = self._locate(name) if place is None else place
-            on_bus = per_bus.get(bus)
-            if on_bus is None:
-                on_bus = per_bus[bus] = {}
-            on_bus[servo_id] = ticks
+        names = tuple(goals)
+        plan = self._goal_plans.get(names)
+        if plan is None:  # the live loop writes the same servos tick after tick
+            per_bus: dict[str, tuple[list[str], list[int]]] = {}
+            for name in names:
+                bus, servo_id = self._locate(name)
+                on_bus = per_bus.setdefault(bus, ([], []))
+                on_bus[0].append(name)
+                on_bus[1].append(servo_id)
+            plan = [(b, tuple(n), tuple(i)) for b, (n, i) in per_bus.items()]
+            if len(self._goal_plans) < 64:  # a caller making up new groups gains nothing
+                self._goal_plans[names] = plan
         buses = self.buses
-        checked = {b: buses[b].checked_goals(g) for b, g in per_bus.items()}
+        checked = {b: buses[b].checked_goals(dict(zip(ids, map(goals.__getitem__, on_bus),
+                                                      strict=True)))
+                   for b, on_bus, ids in plan}
         # The busiest bus's first, where lines are free: its wire is the tick's longest.
         order = sorted(checked, key=lambda b: -len(checked[b]))
         self._run({b: partial(buses[b]._write_checked, checked[b]) for b in order},
@@ -139,7 +146,8 @@ class RigBus:
             per_bus = self._split(key)
             # The busiest bus's request first: the others' replies end before its own anyway.
             order = sorted(per_bus, key=lambda b: -self.buses[b].feedback_wire_s(len(per_bus[b])))
-            plan = (list(per_bus), {b: partial(self._begin_on, b, per_bus[b]) for b in order},
+            plan = (list(per_bus),
+                    {b: partial(self._begin_on, b, tuple(per_bus[b])) for b in order},
                     {b: self.buses[b].finish_feedback for b in per_bus})
             if len(self._feedback_plans) < 64:  # a caller making up new groups gains nothing
                 self._feedback_plans[key] = plan
@@ -147,7 +155,7 @@ class RigBus:
         self._in_flight, self._deadline_s = buses, deadline_s
         self._run(calls, partial(self._as_ready, order=buses))
 
-    def _begin_on(self, bus: str, ids: list[int]) -> None:
+    def _begin_on(self, bus: str, ids: tuple[int, ...]) -> None:
         self.buses[bus].begin_feedback(ids, self._deadline_s)
 
     def collect_feedback(self) -> None:
@@ -263,7 +271,8 @@ class RigBus:
         buses = self.buses
         for bus, call in calls.items():
             link = buses[bus]._link
-            if link.in_flight:
+            pending = link.pending
+            if pending is not None and pending.replies is None:  # link.in_flight
                 busy[link] = bus
                 continue
             try:

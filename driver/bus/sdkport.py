@@ -109,7 +109,7 @@ class TimedPort:
     hold: portlock.PortHold | None = None  # this process's hold on the port
 
     def setPacketTimeout(self, packet_length):
-        self.packet_start_time = self.getCurrentTime()
+        self.packet_start_time = time.monotonic() * 1000.0  # getCurrentTime()
         self.packet_timeout = (self.tx_time_per_byte * packet_length
                                + 2.0 * self.latency_ms + self.slack_ms)
 
@@ -126,7 +126,17 @@ class TimedPort:
         return super().isPacketTimeout()
 
     def clearPort(self):
-        self.ser.reset_input_buffer()
+        # The SDKs clear the port before every request. A flush of an empty tty still takes
+        # its buffer's lock and wakes its waiters, and often sleeps on the way: a context
+        # switch a request. So input is flushed only when the tty holds some (FIONREAD).
+        ser = self.ser
+        if termios is None or not ser.is_open:
+            ser.reset_input_buffer()
+            return
+        waiting = bytearray(4)
+        fcntl.ioctl(ser.fd, termios.FIONREAD, waiting)
+        if any(waiting):
+            termios.tcflush(ser.fd, termios.TCIFLUSH)  # pyserial's reset_input_buffer
 
     def writePort(self, packet):
         # One write(2): with no write timeout set, pyserial follows every write with a

@@ -489,7 +489,7 @@ class _WholeReplies:
     it; leaving the `with` block releases every port still watched."""
 
     def __init__(self):
-        self._saved: dict[int, bytes | list] = {}
+        self._saved: dict[int, bytearray | list] = {}
 
     def __enter__(self) -> _WholeReplies:
         return self
@@ -531,7 +531,7 @@ _RAW_BYTES = 64  # room for the kernel's struct termios (36 bytes on x86 and arm
 _raw_layout: bool | None = None  # whether the kernel's struct is as `_CC_AT` says
 
 
-def _tty_settings(fd: int) -> bytes | list:
+def _tty_settings(fd: int) -> bytearray | list:
     global _raw_layout
     if _raw_layout is None:  # once: the kernel struct checked against the termios module's
         attributes = termios.tcgetattr(fd)
@@ -539,28 +539,30 @@ def _tty_settings(fd: int) -> bytes | list:
         cc = [c if isinstance(c, int) else c[0] for c in attributes[6]][:termios.VEOL2 + 1]
         _raw_layout = (list(struct.unpack("=4I", raw[:16])) == attributes[:4]
                        and list(raw[_CC_AT:_CC_AT + len(cc)]) == cc)
-    if _raw_layout:
-        return fcntl.ioctl(fd, termios.TCGETS, bytes(_RAW_BYTES))
+    if _raw_layout:  # read in place (a bytes argument would be copied, after an error)
+        fcntl.ioctl(fd, termios.TCGETS, raw := bytearray(_RAW_BYTES))
+        return raw
     return termios.tcgetattr(fd)
 
 
-def _tty_cc(settings: bytes | list, index: int) -> int:
-    if isinstance(settings, bytes):
+def _tty_cc(settings: bytearray | list, index: int) -> int:
+    if type(settings) is bytearray:
         return settings[_CC_AT + index]
     value = settings[6][index]
     return value if isinstance(value, int) else value[0]
 
 
-def _tty_with_cc(settings: bytes | list, index: int, value: int) -> bytes | list:
-    if isinstance(settings, bytes):
-        at = _CC_AT + index
-        return settings[:at] + bytes([value]) + settings[at + 1:]
+def _tty_with_cc(settings: bytearray | list, index: int, value: int) -> bytearray | list:
+    if type(settings) is bytearray:
+        changed = bytearray(settings)
+        changed[_CC_AT + index] = value
+        return changed
     cc = settings[6]
     return [*settings[:6], [*cc[:index], value, *cc[index + 1:]]]
 
 
-def _set_tty(fd: int, settings: bytes | list) -> None:
-    if isinstance(settings, bytes):
+def _set_tty(fd: int, settings: bytearray | list) -> None:
+    if type(settings) is bytearray:
         fcntl.ioctl(fd, termios.TCSETS, settings)
     else:
         termios.tcsetattr(fd, termios.TCSANOW, settings)
