@@ -332,12 +332,13 @@ class Transport:
     @property
     def in_flight(self) -> bool:
         """Whether a sync read's replies are still to be collected."""
-        return self.pending is not None and not self.pending.collected
+        pending = self.pending
+        return pending is not None and pending.replies is None  # not pending.collected
 
     def collect_pending(self) -> None:
         """Take in the replies of the sync read in flight, if one is."""
         pending = self.pending
-        if pending is not None and not pending.collected:
+        if pending is not None and pending.replies is None:  # not pending.collected
             self.pending = None  # a failure below leaves nothing half-collected
             pending.replies, pending.missing = self._collect(pending)
             self.pending = pending
@@ -506,7 +507,11 @@ class _WholeReplies:
         try:
             fd = port.ser.fileno()
             settings = _tty_settings(fd)
-            vmin, vtime = _tty_cc(settings, termios.VMIN), _tty_cc(settings, termios.VTIME)
+            if type(settings) is bytearray:  # the kernel's struct termios
+                vmin, vtime = settings[_CC_AT + termios.VMIN], settings[_CC_AT + termios.VTIME]
+            else:
+                vmin, vtime = (c if isinstance(c, int) else c[0] for c in (
+                    settings[6][termios.VMIN], settings[6][termios.VTIME]))
             if vtime != 0 or vmin > 1:
                 return None
             _set_tty(fd, _tty_with_cc(settings, termios.VMIN, min(n_bytes, 255)))
@@ -518,8 +523,10 @@ class _WholeReplies:
     def release(self, fd: int) -> None:
         saved = self._saved.pop(fd, None)
         if saved is not None:
-            with contextlib.suppress(*PORT_ERRORS):  # a dead port: its collect says so
+            try:
                 _set_tty(fd, saved)
+            except PORT_ERRORS:  # a dead port: its collect says so
+                return
 
 
 # A port's tty settings, for `_WholeReplies`, as the kernel's own struct termios (ioctl
@@ -543,13 +550,6 @@ def _tty_settings(fd: int) -> bytearray | list:
         fcntl.ioctl(fd, termios.TCGETS, raw := bytearray(_RAW_BYTES))
         return raw
     return termios.tcgetattr(fd)
-
-
-def _tty_cc(settings: bytearray | list, index: int) -> int:
-    if type(settings) is bytearray:
-        return settings[_CC_AT + index]
-    value = settings[6][index]
-    return value if isinstance(value, int) else value[0]
 
 
 def _tty_with_cc(settings: bytearray | list, index: int, value: int) -> bytearray | list:

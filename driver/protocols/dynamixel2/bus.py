@@ -194,7 +194,7 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
         if builder is None:
             builder = self._builders[ids] = SyncWriteBuilder(*self._goal_register, ids)
         packet = builder.build(goals)
-        if self._port.writePort(packet) != len(packet):
+        if self._link.port.writePort(packet) != len(packet):
             raise BusError("sync write of goal positions was not sent whole", bus=self.name)
 
     def _sync_read_tx(self, start: int | Mapping[int, int], size: int, ids: Sequence[int],
@@ -213,8 +213,8 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
                     param += (i, a & 0xFF, a >> 8, size & 0xFF, size >> 8)
                 return self._ph.bulkReadTx(port, param, len(param), fast)
 
-            return self._requests.send(self._port, ("bulk", start, size, ids, fast), bulk)
-        return self._requests.send(self._port, ("sync", start, size, ids, fast), lambda p:
+            return self._requests.send(self._link.port, ("bulk", start, size, ids, fast), bulk)
+        return self._requests.send(self._link.port, ("sync", start, size, ids, fast), lambda p:
                                    self._ph.syncReadTx(p, start, size, list(ids), len(ids), fast))
 
     def _one_start(self, start: Mapping[int, int], ids: tuple[int, ...]) -> int | tuple[int, ...]:
@@ -263,7 +263,7 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
         if sent != sdk.COMM_SUCCESS:
             return {}, len(ids), 0
         n, stride = len(ids), size + 4
-        packet = read_packet(self._port, 8 + n * stride)
+        packet = read_packet(self._link.port, 8 + n * stride)
         if not packet:
             return {}, 1, 0
         length = 1 + n * stride

@@ -83,7 +83,7 @@ def test_a_port_watched_for_whole_replies_wakes_at_their_length_and_is_put_back(
 
 
 #: Python function calls of one tick (goal write + feedback read) of 4 buses × 5 servos,
-#: every servo answering: 496 before the tick's work per bus was trimmed, about 310 after.
+#: every servo answering: 493 before the tick's work per bus was trimmed, about 270 after.
 TICK_CALLS_BUDGET = 400
 
 
