@@ -37,8 +37,9 @@ try:
     import fcntl
     import termios
     PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, termios.error)
+    _FIONREAD = getattr(termios, "FIONREAD", None)  # bytes waiting in a tty's input
 except ImportError:  # Windows
-    fcntl = termios = None
+    fcntl = termios = _FIONREAD = None
     PORT_ERRORS = (OSError,)
 
 SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
@@ -130,11 +131,11 @@ class TimedPort:
         # its buffer's lock and wakes its waiters, and often sleeps on the way: a context
         # switch a request. So input is flushed only when the tty holds some (FIONREAD).
         ser = self.ser
-        if termios is None or not ser.is_open:
+        if _FIONREAD is None or not ser.is_open:
             ser.reset_input_buffer()
             return
         waiting = bytearray(4)
-        fcntl.ioctl(ser.fd, termios.FIONREAD, waiting)
+        fcntl.ioctl(ser.fd, _FIONREAD, waiting)
         if any(waiting):
             termios.tcflush(ser.fd, termios.TCIFLUSH)  # pyserial's reset_input_buffer
 

@@ -540,6 +540,8 @@ _raw_layout: bool | None = None  # whether the kernel's struct is as `_CC_AT` sa
 
 def _tty_settings(fd: int) -> bytearray | list:
     global _raw_layout
+    if _raw_layout is None and not hasattr(termios, "TCSETS"):  # not Linux
+        _raw_layout = False
     if _raw_layout is None:  # once: the kernel struct checked against the termios module's
         attributes = termios.tcgetattr(fd)
         raw = fcntl.ioctl(fd, termios.TCGETS, bytes(_RAW_BYTES))
