@@ -41,13 +41,20 @@ class RigBus:
             bus.profile_path = str(profile.path)
         self._where = {s.name: (s.bus, s.id) for s in profile.servos}
         self._names = {(s.bus, s.id): s.name for s in profile.servos}
+        self._names_on: dict[str, dict[int, str]] = {b: {} for b in self.buses}  # by bus, id
+        for s in profile.servos:
+            self._names_on[s.bus][s.id] = s.name
         self._pool = (ThreadPoolExecutor(len(self.buses), thread_name_prefix="bus")
                       if len(self.buses) > 1 else None)
         self._closed = False
         self._in_flight: list[str] = []  # buses with a begin_feedback read to collect
         # begin_feedback's buses and its calls, by the names it was given.
         self._feedback_plans: dict[tuple[str, ...] | None,
-                                   tuple[list[str], dict[str, Callable]]] = {}
+                                   tuple[list[str], dict[str, Callable],
+                                         dict[str, Callable]]] = {}
+        # write_goals' (bus, names, ids) on each bus, by the servo names it was given
+        self._goal_plans: dict[tuple[str, ...], list[tuple[str, tuple, tuple]]] = {}
+        self._finish_calls: dict[str, Callable] = {}  # the finish_feedback of each of those
         self._read_buses: list[str] = []  # those of the last finish_feedback
         self._deadline_s = math.inf  # that of the begin_feedback being sent
 
@@ -96,14 +103,25 @@ class RigBus:
         """Goal ticks by servo name: one SYNC_WRITE per bus, each sent as soon as its
         line is free. Every goal is checked before any bus is written, so a refused goal
         moves nothing."""
-        per_bus: dict[str, dict[int, int]] = {}
-        for name, ticks in goals.items():
-            bus, servo_id = self._locate(name)
-            per_bus.setdefault(bus, {})[servo_id] = ticks
-        checked = {b: self.buses[b].checked_goals(g) for b, g in per_bus.items()}
+        names = tuple(goals)
+        plan = self._goal_plans.get(names)
+        if plan is None:  # the live loop writes the same servos tick after tick
+            per_bus: dict[str, tuple[list[str], list[int]]] = {}
+            for name in names:
+                bus, servo_id = self._locate(name)
+                on_bus = per_bus.setdefault(bus, ([], []))
+                on_bus[0].append(name)
+                on_bus[1].append(servo_id)
+            plan = [(b, tuple(n), tuple(i)) for b, (n, i) in per_bus.items()]
+            if len(self._goal_plans) < 64:  # a caller making up new groups gains nothing
+                self._goal_plans[names] = plan
+        buses = self.buses
+        checked = {b: buses[b].checked_goals(dict(zip(ids, map(goals.__getitem__, on_bus),
+                                                      strict=True)))
+                   for b, on_bus, ids in plan}
         # The busiest bus's first, where lines are free: its wire is the tick's longest.
         order = sorted(checked, key=lambda b: -len(checked[b]))
-        self._run({b: partial(self.buses[b]._write_checked, checked[b]) for b in order},
+        self._run({b: partial(buses[b]._write_checked, checked[b]) for b in order},
                   partial(self._as_ready, order=checked))
 
     def read_feedback(self, names: Iterable[str] | None = None) -> dict[str, Feedback]:
@@ -128,14 +146,16 @@ class RigBus:
             per_bus = self._split(key)
             # The busiest bus's request first: the others' replies end before its own anyway.
             order = sorted(per_bus, key=lambda b: -self.buses[b].feedback_wire_s(len(per_bus[b])))
-            plan = list(per_bus), {b: partial(self._begin_on, b, per_bus[b]) for b in order}
+            plan = (list(per_bus),
+                    {b: partial(self._begin_on, b, tuple(per_bus[b])) for b in order},
+                    {b: self.buses[b].finish_feedback for b in per_bus})
             if len(self._feedback_plans) < 64:  # a caller making up new groups gains nothing
                 self._feedback_plans[key] = plan
-        buses, calls = plan
+        buses, calls, self._finish_calls = plan
         self._in_flight, self._deadline_s = buses, deadline_s
         self._run(calls, partial(self._as_ready, order=buses))
 
-    def _begin_on(self, bus: str, ids: list[int]) -> None:
+    def _begin_on(self, bus: str, ids: tuple[int, ...]) -> None:
         self.buses[bus].begin_feedback(ids, self._deadline_s)
 
     def collect_feedback(self) -> None:
@@ -145,9 +165,9 @@ class RigBus:
         self._run({b: self.buses[b].collect_feedback for b in self._in_flight}, self._as_ready)
 
     def finish_feedback(self) -> dict[str, Feedback]:
-        buses, self._in_flight = self._in_flight, []
-        self._read_buses = buses
-        return self._merged({b: self.buses[b].finish_feedback for b in buses}, self._as_ready)
+        self._read_buses, self._in_flight = self._in_flight, []
+        calls, self._finish_calls = self._finish_calls, {}  # those of `_in_flight`
+        return self._merged(calls, self._as_ready)
 
     @property
     def late(self) -> tuple[str, ...]:
@@ -211,12 +231,17 @@ class RigBus:
         """One read per bus (by `run`); results by servo name, or the first error with
         `by_name`."""
         results, errors = run(calls)
-        merged = {self._names[(b, i)]: v for b, r in results.items() for i, v in r.items()}
+        names = self._names_on
+        merged = {}
+        for b, r in results.items():
+            on_bus = names[b]
+            for i, v in r.items():
+                merged[on_bus[i]] = v
         for b, exc in errors.items():
             if isinstance(exc, FeedbackTimeout):
-                merged.update({self._names[(b, i)]: v for i, v in exc.received.items()})
+                merged.update({names[b][i]: v for i, v in exc.received.items()})
             elif isinstance(exc, FeedbackFault):
-                merged.update({self._names[(b, i)]: v for i, v in exc.feedback.items()})
+                merged.update({names[b][i]: v for i, v in exc.feedback.items()})
         if errors:
             first = next(iter(errors.values()))
             first.by_name = merged
@@ -242,22 +267,27 @@ class RigBus:
         `calls`' order), so the first error is the same whatever came in first."""
         self._require_open()
         results, errors = {}, {}
-
-        def run(bus: str) -> None:
+        busy = {}
+        buses = self.buses
+        for bus, call in calls.items():
+            link = buses[bus]._link
+            pending = link.pending
+            if pending is not None and pending.replies is None:  # link.in_flight
+                busy[link] = bus
+                continue
             try:
-                results[bus] = calls[bus]()
+                results[bus] = call()
             except Exception as exc:
                 errors[bus] = exc
-
-        busy = {}
-        for bus in calls:
-            link = self.buses[bus]._link
-            if link.in_flight:
-                busy[link] = bus
-            else:
-                run(bus)
-        for link in replies_in(busy):
-            run(busy[link])
+        if busy:
+            for link in replies_in(busy):
+                bus = busy[link]
+                try:
+                    results[bus] = calls[bus]()
+                except Exception as exc:
+                    errors[bus] = exc
+        elif order is None and not errors:
+            return results, errors  # already in `calls`' order
         order = calls if order is None else order
         return ({b: results[b] for b in order if b in results},
                 {b: errors[b] for b in order if b in errors})

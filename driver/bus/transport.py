@@ -44,6 +44,7 @@ from __future__ import annotations
 import contextlib
 import math
 import select
+import struct
 import threading
 import time
 from collections import Counter
@@ -55,9 +56,10 @@ from driver.bus.sdkport import PORT_ERRORS, close_port, drain
 from driver.errors import BusError, OutOfTimeError, PortError, ServoTimeoutError
 
 try:
+    import fcntl
     import termios
 except ImportError:  # Windows: replies are waited for by each collect, as ever
-    termios = None
+    fcntl = termios = None
 
 #: What replies (or requests) that fail their checksum say, as a diagnosis.
 NOISE = ("corrupted replies (noise on the line?); check the cable and its connectors, keep "
@@ -330,12 +332,13 @@ class Transport:
     @property
     def in_flight(self) -> bool:
         """Whether a sync read's replies are still to be collected."""
-        return self.pending is not None and not self.pending.collected
+        pending = self.pending
+        return pending is not None and pending.replies is None  # not pending.collected
 
     def collect_pending(self) -> None:
         """Take in the replies of the sync read in flight, if one is."""
         pending = self.pending
-        if pending is not None and not pending.collected:
+        if pending is not None and pending.replies is None:  # not pending.collected
             self.pending = None  # a failure below leaves nothing half-collected
             pending.replies, pending.missing = self._collect(pending)
             self.pending = pending
@@ -349,8 +352,9 @@ class Transport:
     def _collect(self, pending: PendingRead) -> tuple[Replies, tuple[int, ...]]:
         """(replies, missing) of `pending`, its missed servos retried as far as its
         deadline allows (`cut`, `unasked` set on it when that was not all the way)."""
-        for _ in _whole([(self, pending)]):  # asleep until they are all in (or time is up)
-            pass
+        if not pending.awaited:  # asleep until they are all in (or time is up)
+            for _ in _whole([(self, pending)]):
+                pass
         self.deadline_s = pending.deadline_s
         try:
             return self._collect_by(pending)
@@ -486,7 +490,7 @@ class _WholeReplies:
     it; leaving the `with` block releases every port still watched."""
 
     def __init__(self):
-        self._saved: dict[int, list] = {}
+        self._saved: dict[int, bytearray | list] = {}
 
     def __enter__(self) -> _WholeReplies:
         return self
@@ -502,23 +506,68 @@ class _WholeReplies:
             return None
         try:
             fd = port.ser.fileno()
-            attributes = termios.tcgetattr(fd)
-            cc = attributes[6]
-            if cc[termios.VTIME] != 0 or cc[termios.VMIN] > 1:
+            settings = _tty_settings(fd)
+            if type(settings) is bytearray:  # the kernel's struct termios
+                vmin, vtime = settings[_CC_AT + termios.VMIN], settings[_CC_AT + termios.VTIME]
+            else:
+                vmin, vtime = (c if isinstance(c, int) else c[0] for c in (
+                    settings[6][termios.VMIN], settings[6][termios.VTIME]))
+            if vtime != 0 or vmin > 1:
                 return None
-            vmin = termios.VMIN
-            termios.tcsetattr(fd, termios.TCSANOW, [
-                *attributes[:6], [*cc[:vmin], min(n_bytes, 255), *cc[vmin + 1:]]])
+            _set_tty(fd, _tty_with_cc(settings, termios.VMIN, min(n_bytes, 255)))
         except (*PORT_ERRORS, AttributeError, ValueError):
             return None
-        self._saved[fd] = attributes
+        self._saved[fd] = settings
         return fd
 
     def release(self, fd: int) -> None:
         saved = self._saved.pop(fd, None)
         if saved is not None:
-            with contextlib.suppress(*PORT_ERRORS):  # a dead port: its collect says so
-                termios.tcsetattr(fd, termios.TCSANOW, saved)
+            try:
+                _set_tty(fd, saved)
+            except PORT_ERRORS:  # a dead port: its collect says so
+                return
+
+
+# A port's tty settings, for `_WholeReplies`, as the kernel's own struct termios (ioctl
+# TCGETS / TCSETS: one system call each) where its layout is the one checked below, else
+# as the termios module's list (its tcsetattr costs three: it reads the settings first,
+# and the C library reads them back after). Both set them at once (TCSANOW).
+_CC_AT = 17  # c_cc's offset in the kernel's struct termios: four flag words, then c_line
+_RAW_BYTES = 64  # room for the kernel's struct termios (36 bytes on x86 and arm)
+_raw_layout: bool | None = None  # whether the kernel's struct is as `_CC_AT` says
+
+
+def _tty_settings(fd: int) -> bytearray | list:
+    global _raw_layout
+    if _raw_layout is None and not hasattr(termios, "TCSETS"):  # not Linux
+        _raw_layout = False
+    if _raw_layout is None:  # once: the kernel struct checked against the termios module's
+        attributes = termios.tcgetattr(fd)
+        raw = fcntl.ioctl(fd, termios.TCGETS, bytes(_RAW_BYTES))
+        cc = [c if isinstance(c, int) else c[0] for c in attributes[6]][:termios.VEOL2 + 1]
+        _raw_layout = (list(struct.unpack("=4I", raw[:16])) == attributes[:4]
+                       and list(raw[_CC_AT:_CC_AT + len(cc)]) == cc)
+    if _raw_layout:  # read in place (a bytes argument would be copied, after an error)
+        fcntl.ioctl(fd, termios.TCGETS, raw := bytearray(_RAW_BYTES))
+        return raw
+    return termios.tcgetattr(fd)
+
+
+def _tty_with_cc(settings: bytearray | list, index: int, value: int) -> bytearray | list:
+    if type(settings) is bytearray:
+        changed = bytearray(settings)
+        changed[_CC_AT + index] = value
+        return changed
+    cc = settings[6]
+    return [*settings[:6], [*cc[:index], value, *cc[index + 1:]]]
+
+
+def _set_tty(fd: int, settings: bytearray | list) -> None:
+    if type(settings) is bytearray:
+        fcntl.ioctl(fd, termios.TCSETS, settings)
+    else:
+        termios.tcsetattr(fd, termios.TCSANOW, settings)
 
 
 class RecordedRequests:
