@@ -159,6 +159,7 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert client.stdout is not None and client.stdin is not None
+        stdin = client.stdin
         if client.stdout.readline().strip() != "ready":
             raise RuntimeError("the e-stop client did not start")
         with hosts.open_host(configs[0]) as host, \
@@ -170,8 +171,8 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
                 delay = f"{ESTOP_AFTER_S + rng.uniform(0.0, 0.05):.4f}\n"
 
                 def put(delay=delay) -> None:  # at the loop's first poll: it runs
-                    client.stdin.write(delay)
-                    client.stdin.flush()
+                    stdin.write(delay)
+                    stdin.flush()
 
                 try:
                     with open_source("figure8", input_config(profile)) as fig8:
