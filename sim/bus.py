@@ -237,6 +237,13 @@ class SimulatedBus:
 
     clear = clear_faults
 
+    def reset(self) -> None:
+        """Make this a fresh bus on the same process and port: every servo as it started
+        (factory EEPROM but for id and baud rate, RAM at the defaults, no latched error),
+        every fault cleared, nothing queued, every counter zero. Tests share one bus this
+        way; ValueError once its port is gone (``vanish_port``)."""
+        self._call("reset")
+
     def ids(self) -> list[int]:
         """Every servo's live ID register, in bus order (an ID write shows here at once)."""
         return self._call("ids")

@@ -3,7 +3,7 @@
 It runs in its own process (``python -m sim CONFIG_JSON``, started by
 `sim.SimulatedBus`) because the SDKs busy-poll the port and would starve a
 thread. Control commands (peek, poke, hand_move, move, inject, clear_faults,
-ids, state, stats, stop) arrive as JSON lines on stdin and are answered as
+reset, ids, state, stats, stop) arrive as JSON lines on stdin and are answered as
 JSON lines on stdout; the first line out is ``{"port": PATH, "priority": ...}``
 (what `sim.priority.raise_priority` got for this process). The same
 dispatch (`BusServer.control`) serves `sim.control`'s Unix socket, through
@@ -179,11 +179,16 @@ class BusServer:
         self.protocol = protocol
         self.clock = clock
         self.codec: Codec = PROTOCOLS[protocol].codec()
-        self.parser: Parser = self.codec.parser()
-        now = clock()
-        self._servos = [make_servo(model(m, protocol), int(i), now, own or baudrate)
-                        for i, m, own in servo_specs(servos)]
+        self._specs = servo_specs(servos)
         self.baudrate = baudrate
+        self.port_gone = False  # set by `serve` once the port is closed (vanish_port)
+        self._fresh(clock())
+
+    def _fresh(self, now: float) -> None:
+        """Every servo as it started, the wire idle, nothing queued, every counter zero."""
+        self.parser: Parser = self.codec.parser()
+        self._servos = [make_servo(model(m, self.protocol), int(i), now, own or self.baudrate)
+                        for i, m, own in self._specs]
         self.wire_free_s = float("-inf")
         self.bit_error_rate = 0.0  # fault "line_noise": each bit on the wire flips at this rate
         self._noise = random.Random(13)  # seeded: a noisy run can be replayed
@@ -475,6 +480,14 @@ class BusServer:
             s.advance(now)
             s.unplugged = not plugged
 
+    def _op_reset(self, now):
+        """A fresh bus on the same port: every servo back to how it started (its factory
+        EEPROM but for id and baud rate, RAM at the defaults, no latched error), every fault
+        cleared, nothing queued, every counter zero. For tests that share one process."""
+        if self.port_gone:
+            raise ValueError("its port is gone (vanish_port): start another bus")
+        self._fresh(now)
+
     def _op_clear_faults(self, now, servo_id=None):
         for s in self._chosen(servo_id):
             s.advance(now)
@@ -569,6 +582,7 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
                 if action == "stop":
                     return
                 if action in ("vanish_port", "close") and ptys[k].master_fd in live:
+                    servers[k].port_gone = True
                     del live[ptys[k].master_fd]
                     ptys[k].close()
                     servers[k].outbox.clear()

@@ -55,3 +55,31 @@ def test_hand_move_is_seen_in_present_position():
     with SimulatedBus("feetech-sts", {3: "STS3215"}) as bus:
         bus.hand_move(3, 1234)
         assert bus.peek(3, "present_position") == 1234
+
+
+def test_reset_makes_a_fresh_bus_on_the_same_port():
+    import dynamixel_sdk
+
+    with SimulatedBus("dynamixel2", {1: "XL430-W250", 2: "XM430-W350"}) as bus:
+        fresh = bus.state()
+        port = dynamixel_sdk.PortHandler(bus.port)
+        assert port.openPort() and port.setBaudRate(1_000_000)
+        handler = dynamixel_sdk.PacketHandler(2.0)
+        assert handler.write1ByteTxRx(port, 1, 9, 17)[0] == dynamixel_sdk.COMM_SUCCESS  # EEPROM
+        bus.poke(2, "torque_enable", 1)
+        bus.move(2, 2100)  # held by hand against the motor
+        bus.inject("absent", servo_id=1)
+        bus.inject("overload", servo_id=2)
+        bus.inject("line_noise", bit_error_rate=0.5)
+        assert bus.stats()["packets_in"] > 0
+        bus.reset()
+        assert bus.state() == fresh
+        stats = bus.stats()
+        assert (stats["packets_in"], stats["bytes_in"], stats["wire_time_s"]) == (0, 0, 0.0)
+        # The same port answers, with the servos as they started.
+        value, result, error = handler.read1ByteTxRx(port, 1, 9)
+        assert (value, result, error) == (250, dynamixel_sdk.COMM_SUCCESS, 0)
+        port.closePort()
+        bus.inject("vanish_port")
+        with pytest.raises(ValueError, match=r"port is gone .*start another bus"):
+            bus.reset()

@@ -1,8 +1,10 @@
 """One contract, every backend: the same checks against Dynamixel (dynamixel_sdk)
-and Feetech (scservo_sdk), each talking to a simulated bus through a real pty."""
+and Feetech (scservo_sdk), each talking to a simulated bus through a real pty. A class shares one simulator process,
+`reset` to fresh servos before each test."""
 
 from __future__ import annotations
 
+import contextlib
 import re
 import time
 from typing import ClassVar
@@ -33,9 +35,27 @@ class BusContract:
         """The tick `offset` 4096-tick ticks from zero, scaled to this model's resolution."""
         return self.ZERO + round(offset * self.SCALE)
 
-    @pytest.fixture
-    def sim(self):
+    @pytest.fixture(scope="class")
+    def shared_sim(self):
+        """One simulator process for the class; each test has it `reset` (`sim`)."""
         with SimulatedBus(self.PROTOCOL, self.MODELS) as sim:
+            yield sim
+
+    @pytest.fixture
+    def sim(self, shared_sim):
+        """Fresh servos, faults cleared, counters zero, on the class's simulator and port."""
+        shared_sim.reset()
+        self.prepare(shared_sim)
+        return shared_sim
+
+    def prepare(self, sim) -> None:
+        """What a class does to its fresh servos before each test."""
+
+    @contextlib.contextmanager
+    def own_sim(self):
+        """A simulator of the test's own, for a test that ends it (``vanish_port``)."""
+        with SimulatedBus(self.PROTOCOL, self.MODELS) as sim:
+            self.prepare(sim)
             yield sim
 
     def open(self, sim, models=None, **options):
@@ -331,16 +351,17 @@ class BusContract:
             assert sim.peek(1, "torque_enable") == 1
             assert bus.stats.stale == 1
 
-    def test_vanished_port_is_a_port_error_that_sticks(self, sim, bus):
-        sim.inject("vanish_port")
-        with pytest.raises(PortError, match=r"port .* failed .*unplugged"):
-            for _ in range(50):  # the first write may still land in the pty's buffer
-                bus.read_feedback()
-                time.sleep(0.02)
-        with pytest.raises(PortError):
-            bus.write_goals({1: self.ZERO})
-        bus.close()
-        bus.close()
+    def test_vanished_port_is_a_port_error_that_sticks(self):
+        with self.own_sim() as sim, self.open(sim) as bus:
+            sim.inject("vanish_port")
+            with pytest.raises(PortError, match=r"port .* failed .*unplugged"):
+                for _ in range(50):  # the first write may still land in the pty's buffer
+                    bus.read_feedback()
+                    time.sleep(0.02)
+            with pytest.raises(PortError):
+                bus.write_goals({1: self.ZERO})
+            bus.close()
+            bus.close()
 
     def test_goals_outside_limits_are_refused_and_nothing_is_sent(self, sim, bus):
         low, high = bus.tick_limits(1)
@@ -535,13 +556,10 @@ class TestDynamixel1WithAnAX(TestDynamixel1):
     ZERO, SCALE = 512, 0.25
     BULK_READ = False
 
-    @pytest.fixture
-    def sim(self):
-        with SimulatedBus(self.PROTOCOL, self.MODELS) as sim:
-            for i in (1, 2):  # the AX stops within its Compliance Margin; these check to the tick
-                sim.poke(i, "cw_compliance_margin", 0)
-                sim.poke(i, "ccw_compliance_margin", 0)
-            yield sim
+    def prepare(self, sim) -> None:
+        for i in (1, 2):  # the AX stops within its Compliance Margin; these check to the tick
+            sim.poke(i, "cw_compliance_margin", 0)
+            sim.poke(i, "ccw_compliance_margin", 0)
 
     def test_a_goal_past_the_servos_own_angle_limit_is_named(self, sim, bus):
         sim.poke(1, "ccw_angle_limit", 600)
