@@ -14,6 +14,7 @@ from driver.bus import transport as transport_module
 from driver.errors import PortError, SafetyStop
 from driver.profile import load_profile
 from sim import SimulatedBus
+from tests.driver.bus.conftest import fresh, start_all
 from tests.sim.helpers import wait_for
 
 # bus: (protocol, model, ids, zero). The AX-12A has no group read in Protocol 1.0 (READ in
@@ -45,25 +46,34 @@ NAMES = [f"{bus}_{i}" for bus, (_, _, ids, _) in BUSES.items() for i in ids]
 SLACK_MS = 150.0
 
 
-@pytest.fixture
-def figure(tmp_path):
-    """A profile of the four buses on their simulators, and the simulators by bus."""
+@pytest.fixture(scope="module")
+def four_sims(tmp_path_factory):
+    """The profile's file, and the four buses' simulators (one process each), started
+    together for the module; `figure` gives each test fresh servos on them."""
     text = 'name = "four_buses"\n' + "".join(
         f'[buses.{bus}]\nprotocol = "{protocol}"\nport = "unset-{bus}"\nbaudrate = 1000000\n'
         for bus, (protocol, *_) in BUSES.items()) + "".join(
         SERVO.format(bus=bus, id=i, model=model, zero=zero)
         for bus, (_, model, ids, zero) in BUSES.items() for i in ids)
-    path = tmp_path / "four_buses.toml"
+    path = tmp_path_factory.mktemp("four_buses") / "four_buses.toml"
     path.write_text(text)
     sims = {bus: SimulatedBus(protocol, dict.fromkeys(ids, model), name=bus)
             for bus, (protocol, model, ids, _) in BUSES.items()}
+    start_all(sims.values())
     try:
-        for sim in sims.values():
-            sim.start()
-        yield load_profile(path).with_ports({b: s.port for b, s in sims.items()}), sims
+        yield load_profile(path), sims
     finally:
         for sim in sims.values():
             sim.stop()
+
+
+@pytest.fixture
+def figure(four_sims):
+    """A profile of the four buses on their simulators, and the simulators by bus: every
+    servo fresh, every fault cleared (`sim.SimulatedBus.reset`)."""
+    profile, sims = four_sims
+    fresh(sims.values())
+    return profile.with_ports({b: s.port for b, s in sims.items()}), sims
 
 
 def _vmin(rig) -> dict[str, int]:

@@ -14,6 +14,7 @@ from driver.profile import load_profile
 from driver.simlaunch import simulated_ports
 from sim import SimulatedBus
 from tests.bench_headlines import assert_headlines
+from tests.driver.bus.conftest import fresh, start_all
 from tests.sim.helpers import wait_for
 
 PROFILES = Path(__file__).resolve().parents[3] / "hw_profiles"
@@ -49,21 +50,31 @@ servos = ["{name}"]
 MODELS = {"left": "XL430-W250", "right": "STS3215"}
 
 
-@pytest.fixture
-def two_buses(tmp_path):
-    path = tmp_path / "two_buses.toml"
+@pytest.fixture(scope="module")
+def two_sims(tmp_path_factory):
+    """The profile's file and the two buses' simulators (one process each), started
+    together for the module; `two_buses` gives each test fresh servos on them."""
+    path = tmp_path_factory.mktemp("two_buses") / "two_buses.toml"
     path.write_text(TWO_BUSES + "".join(
         SERVO.format(name=f"{bus}_{i}", bus=bus, id=i, model=model)
         for bus, model in MODELS.items() for i in (1, 2)))
     sims = {"left": SimulatedBus("dynamixel2", {1: MODELS["left"], 2: MODELS["left"]}),
             "right": SimulatedBus("feetech-sts", {1: MODELS["right"], 2: MODELS["right"]})}
+    start_all(sims.values())
     try:
-        for sim in sims.values():
-            sim.start()
-        yield load_profile(path).with_ports({b: s.port for b, s in sims.items()}), sims
+        yield load_profile(path), sims
     finally:
         for sim in sims.values():
             sim.stop()
+
+
+@pytest.fixture
+def two_buses(two_sims):
+    """The two-bus profile on its simulators, every servo fresh and every fault cleared
+    (`sim.SimulatedBus.reset`), and the simulators by bus."""
+    profile, sims = two_sims
+    fresh(sims.values())
+    return profile.with_ports({b: s.port for b, s in sims.items()}), sims
 
 
 def test_buses_are_worked_in_parallel_so_a_tick_costs_the_slowest(two_buses):
