@@ -13,3 +13,31 @@ def wait_for(predicate, timeout_s: float = 5.0) -> bool:
             return True
         time.sleep(0.01)
     return False
+
+
+def start_all(sims) -> None:
+    """Start the simulators of `sims` (their values) at once, each its own process, rather
+    than one after another. Stops them all if one fails."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    sims = list(sims)
+    try:
+        with ThreadPoolExecutor(len(sims)) as pool:
+            list(pool.map(lambda sim: sim.start(), sims))
+    except BaseException:
+        for sim in sims:
+            sim.stop()
+        raise
+
+
+def fresh(sims) -> None:
+    """Each simulator of `sims` (their values) `reset` to fresh servos on its process; one
+    whose port a test made vanish is started again (a new port: read `port` afresh)."""
+    for sim in sims:
+        try:
+            sim.reset()
+        except ValueError as exc:
+            if "port is gone" not in str(exc):
+                raise
+            sim.stop()
+            sim.start()

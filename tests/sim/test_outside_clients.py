@@ -17,10 +17,13 @@ import serial
 
 from sim import SimulatedBus
 from sim.pty import FLUSH_READ
-from tests.sim.helpers import wait_for
+from tests.sim.helpers import fresh, wait_for
 
 P1_SERVOS = {1: "AX-12A", 2: "MX-28", 3: "AX-18A", 4: "MX-64"}
 _LOADED_S = 10.0  # a wait for the simulator on a machine at load 4
+# A client's own wait for a reply, which each id that is not there waits out: room for a
+# reply the host held back (up to 41 ms at load 4 beside other test runs, docs/simulator.md).
+_REPLY_TIMEOUT_S = 0.25
 
 
 def _landed(bus: SimulatedBus, packets: int) -> None:
@@ -29,10 +32,17 @@ def _landed(bus: SimulatedBus, packets: int) -> None:
         f"the simulator got {bus.stats()['packets_in']} packets, expected {packets}")
 
 
-@pytest.fixture
-def p1_bus():
+@pytest.fixture(scope="module")
+def p1_sim():
     with SimulatedBus("dynamixel1", P1_SERVOS) as bus:
         yield bus
+
+
+@pytest.fixture
+def p1_bus(p1_sim):
+    """The Protocol 1.0 bus, its servos fresh for each test (`SimulatedBus.reset`)."""
+    fresh([p1_sim])
+    return p1_sim
 
 
 # --- pypot ---------------------------------------------------------------------------------
@@ -40,7 +50,7 @@ def p1_bus():
 @pytest.fixture
 def pypot_io(p1_bus):
     dxl = pytest.importorskip("pypot.dynamixel")
-    io = dxl.DxlIO(p1_bus.port, baudrate=1_000_000, timeout=0.5)
+    io = dxl.DxlIO(p1_bus.port, baudrate=1_000_000, timeout=_REPLY_TIMEOUT_S)
     yield io
     io.close()
 
@@ -123,7 +133,7 @@ def test_pyax12_goto_moves_the_servo(pyax12_conn, p1_bus):
 @pytest.fixture
 def dxl2_bus(p1_bus):
     v1 = pytest.importorskip("dxl2.v1")
-    motors = v1.MotorBus(p1_bus.port, baudrate=1_000_000, timeout=0.5)
+    motors = v1.MotorBus(p1_bus.port, baudrate=1_000_000, timeout=_REPLY_TIMEOUT_S)
     motors.connect()
     yield v1, motors
     motors.disconnect()
@@ -150,7 +160,7 @@ def test_dynamixel_python_pings_reads_and_writes(dxl2_bus, p1_bus):
 def dxl2_v2_bus():
     v2 = pytest.importorskip("dxl2.v2")
     with SimulatedBus("dynamixel2", {1: "XL430-W250", 2: "XM430-W350", 3: "XL330-M288"}) as bus:
-        motors = v2.MotorBus(bus.port, baudrate=1_000_000, timeout=0.5)
+        motors = v2.MotorBus(bus.port, baudrate=1_000_000, timeout=_REPLY_TIMEOUT_S)
         motors.connect()
         yield v2, motors, bus
         motors.disconnect()
@@ -186,7 +196,7 @@ def feetech(request):
     protocol_module = pytest.importorskip("feetech_cli.protocol")
     model, little_endian = FEETECH[request.param]
     with (SimulatedBus(request.param, {1: model, 2: model, 3: model}) as bus,
-          serial.Serial(bus.port, 1_000_000, timeout=0.5) as port):
+          serial.Serial(bus.port, 1_000_000, timeout=_REPLY_TIMEOUT_S) as port):
         yield bus, protocol_module, protocol_module.PacketHandler(port, little_endian)
 
 

@@ -27,30 +27,3 @@ def servo_specs(models: dict[int, str], bus: str = "body", min_deg: float = -90.
     return [ServoSpec(f"{bus}_{i}", bus, i, model, zero, 1, min_deg, max_deg, 300.0)
             for i, model in models.items()]
 
-
-def start_all(sims) -> None:
-    """Start the simulators of `sims` (their values) at once, each its own process, rather
-    than one after another. Stops them all if one fails."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    sims = list(sims)
-    try:
-        with ThreadPoolExecutor(len(sims)) as pool:
-            list(pool.map(lambda sim: sim.start(), sims))
-    except BaseException:
-        for sim in sims:
-            sim.stop()
-        raise
-
-
-def fresh(sims) -> None:
-    """Each simulator of `sims` (their values) `reset` to fresh servos on its process; one
-    whose port a test made vanish is started again (a new port: read `port` afresh)."""
-    for sim in sims:
-        try:
-            sim.reset()
-        except ValueError as exc:
-            if "port is gone" not in str(exc):
-                raise
-            sim.stop()
-            sim.start()

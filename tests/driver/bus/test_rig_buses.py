@@ -14,8 +14,7 @@ from driver.bus import transport as transport_module
 from driver.errors import PortError, SafetyStop
 from driver.profile import load_profile
 from sim import SimulatedBus
-from tests.driver.bus.conftest import fresh, start_all
-from tests.sim.helpers import wait_for
+from tests.sim.helpers import fresh, start_all, wait_for
 
 # bus: (protocol, model, ids, zero). The AX-12A has no group read in Protocol 1.0 (READ in
 # turn); the MX-28 is read by one BULK_READ; the XL430 by Fast Sync Read; the STS by SYNC_READ.

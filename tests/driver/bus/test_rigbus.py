@@ -14,8 +14,7 @@ from driver.profile import load_profile
 from driver.simlaunch import simulated_ports
 from sim import SimulatedBus
 from tests.bench_headlines import assert_headlines
-from tests.driver.bus.conftest import fresh, start_all
-from tests.sim.helpers import wait_for
+from tests.sim.helpers import fresh, start_all, wait_for
 
 PROFILES = Path(__file__).resolve().parents[3] / "hw_profiles"
 
