@@ -9,7 +9,7 @@ import pytest
 from sim import SimulatedBus
 from sim.protocols import dynamixel1
 from sim.server import BusServer
-from tests.sim.helpers import wait_for
+from tests.sim.helpers import fresh, wait_for
 
 CW_LIMIT, CCW_LIMIT, TORQUE, GOAL, SPEED, PRESENT, LOAD, TEMP = 6, 8, 24, 30, 32, 36, 40, 43
 REGISTERED, LOCK, REALTIME_TICK, FIRMWARE = 44, 47, 50, 2
@@ -33,13 +33,20 @@ class Client:
         return result
 
 
-@pytest.fixture
-def client():
+@pytest.fixture(scope="module")
+def five_servos():
     with SimulatedBus("dynamixel1", {1: "AX-12A", 2: "AX-18A", 3: "MX-28", 4: "MX-64",
                                      5: "MX-106"}) as bus:
-        c = Client(bus)
-        yield c
-        c.port.closePort()
+        yield bus
+
+
+@pytest.fixture
+def client(five_servos):
+    """A client on the module's bus of five, its servos fresh (`SimulatedBus.reset`)."""
+    fresh([five_servos])
+    c = Client(five_servos)
+    yield c
+    c.port.closePort()
 
 
 def test_ping_reads_each_model_number(client):
