@@ -59,17 +59,41 @@ KERNEL_RUN = """
 """
 
 
-@pytest.mark.slow
-def test_editing_a_module_a_kernel_calls_invalidates_its_cache(tmp_path):
+def kernel_env(cache: Path) -> dict:
+    return {"NUMBA_CACHE_DIR": str(cache), "PYTHONDONTWRITEBYTECODE": "1"}
+
+
+@pytest.fixture(scope="module")
+def compiled_cache(tmp_path_factory) -> Path:
+    """A cache folder that `kpkg` at step 1 was compiled into, once for the module: the
+    first run with an empty cache is a miss that compiles (asserted here). A cache is filed
+    by what its kernels are built from, not by where the package sits, so each test's copy
+    (`cache_from`) serves its own step-1 package from the start."""
+    folder = tmp_path_factory.mktemp("compiled")
+    write_package(folder, 1)
+    done = run_python(KERNEL_RUN, kernel_env(folder / "cache"), cwd=folder, path=[folder, ROOT])
+    assert done.stdout.split() == ["14.0", "0", "1"]  # compiled
+    return folder / "cache"
+
+
+def cache_from(compiled: Path, tmp_path: Path) -> Path:
+    """`kpkg` at step 1 in `tmp_path`, and a copy of the compiled cache for it: its env."""
+    import shutil
+
     write_package(tmp_path, 1)
-    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONDONTWRITEBYTECODE": "1"}
+    shutil.copytree(compiled, tmp_path / "cache")
+    return tmp_path / "cache"
+
+
+@pytest.mark.slow
+def test_editing_a_module_a_kernel_calls_invalidates_its_cache(tmp_path, compiled_cache):
+    env = kernel_env(cache_from(compiled_cache, tmp_path))  # compiled (the fixture asserts)
     path = [tmp_path, ROOT]
 
     def result():
         value, hits, misses = run_python(KERNEL_RUN, env, cwd=tmp_path, path=path).stdout.split()
         return float(value), int(hits), int(misses)
 
-    assert result() == (14.0, 0, 1)  # compiled
     assert result() == (14.0, 1, 0)  # served from the cache
     write_package(tmp_path, 2)  # only the callee's and the constant's modules change
     assert result() == (26.0, 0, 1)  # compiled again: the old entry is not served
@@ -77,14 +101,14 @@ def test_editing_a_module_a_kernel_calls_invalidates_its_cache(tmp_path):
 
 
 @pytest.mark.slow
-def test_editing_only_a_constant_a_kernel_imports_invalidates_its_cache(tmp_path):
-    write_package(tmp_path, 1)
-    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONDONTWRITEBYTECODE": "1"}
+def test_editing_only_a_constant_a_kernel_imports_invalidates_its_cache(tmp_path,
+                                                                         compiled_cache):
+    env = kernel_env(cache_from(compiled_cache, tmp_path))
 
     def run():
         return run_python(KERNEL_RUN, env, cwd=tmp_path, path=[tmp_path, ROOT]).stdout
 
-    assert run().split()[0] == "14.0"
+    assert run().split()[:3] == ["14.0", "1", "0"]  # served from the cache
     (tmp_path / "kpkg" / "consts.py").write_text("SCALE = 100.0\n")
     assert run().split()[:3] == ["104.0", "0", "1"]
 
@@ -200,11 +224,11 @@ def _age(path: Path, days: float) -> None:
 
 
 @pytest.mark.slow
-def test_old_keys_of_a_kernel_are_pruned_once_unused_for_a_month(tmp_path):
+def test_old_keys_of_a_kernel_are_pruned_once_unused_for_a_month(tmp_path, compiled_cache):
     from spatialkey.jit import LAST_USED
 
+    env = kernel_env(cache_from(compiled_cache, tmp_path))  # step 1 compiled
     cache = tmp_path / "cache" / "spatialkey"
-    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONDONTWRITEBYTECODE": "1"}
     path = [tmp_path, ROOT]
 
     def run(step):
@@ -212,7 +236,8 @@ def test_old_keys_of_a_kernel_are_pruned_once_unused_for_a_month(tmp_path):
         run_python(KERNEL_RUN, env, cwd=tmp_path, path=path)
         return {p.name for p in cache.iterdir()}
 
-    first = run(1)  # two kernels (twice, and bump that it inlines), a key folder each
+    first = {p.name for p in cache.iterdir()}  # two kernels (twice, and bump that it
+    # inlines), a key folder each
     second = run(2) - first  # the edit filed both under new keys
     assert len(first) == len(second) == 2
     old = [cache / name for name in sorted(first)]
@@ -261,15 +286,13 @@ def test_pruning_that_fails_never_fails_the_run_and_keeps_the_current_key(tmp_pa
 
 
 @pytest.mark.parametrize("damaged", [".nbc", ".nbi"], ids=["data", "index"])
-def test_a_damaged_cache_file_is_compiled_again_and_mended(tmp_path, damaged):
+def test_a_damaged_cache_file_is_compiled_again_and_mended(tmp_path, damaged, compiled_cache):
     # A file cut off by a crash or a full disk used to raise UnpicklingError on every run.
-    write_package(tmp_path, 1)
-    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONDONTWRITEBYTECODE": "1"}
+    env = kernel_env(cache_from(compiled_cache, tmp_path))  # compiled (the fixture asserts)
 
     def run():
         return run_python(KERNEL_RUN, env, cwd=tmp_path, path=[tmp_path, ROOT])
 
-    assert run().stdout.split() == ["14.0", "0", "1"]
     (cut,) = (tmp_path / "cache").rglob(f"top.twice-*{damaged}")
     cut.write_bytes(cut.read_bytes()[:20])
     again = run()
@@ -281,42 +304,69 @@ def test_a_damaged_cache_file_is_compiled_again_and_mended(tmp_path, damaged):
     assert mended.stdout.split() == ["14.0", "1", "0"] and "CacheWarning" not in mended.stderr
 
 
-def _perform(env_extra: dict, preexec_fn=None) -> subprocess.CompletedProcess:
-    done = subprocess.run(
+def _start_perform(env_extra: dict, preexec_fn=None) -> subprocess.Popen:
+    return subprocess.Popen(
         [sys.executable, "-m", "driver.cli", "perform", str(FIGURE), str(FIGURE_KEYS), "--sim",
          "--input", "figure8", "--duration", "0.2", "--status", "off"],
         env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1", **env_extra),
-        capture_output=True, text=True, timeout=600, preexec_fn=preexec_fn)
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=preexec_fn)
+
+
+def _finish_perform(child: subprocess.Popen) -> subprocess.CompletedProcess:
+    try:
+        stdout, stderr = child.communicate(timeout=600)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.communicate()
+    done = subprocess.CompletedProcess(child.args, child.returncode, stdout, stderr)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "Traceback" not in done.stderr, done.stderr[-3000:]
     return done
 
 
+def _perform(env_extra: dict, preexec_fn=None) -> subprocess.CompletedProcess:
+    return _finish_perform(_start_perform(env_extra, preexec_fn))
+
+
 def test_a_rig_command_runs_uncached_on_a_full_disk_and_mends_a_damaged_cache(tmp_path):
     # A file-size limit fails the cache's writes in the kernel, as a full disk does (EFBIG
     # here, ENOSPC there: the same path). The command runs, and one line says it is uncached.
+    # Meanwhile, with room, a run in a cache of its own saves it; a data file of that cache
+    # cut off afterwards is compiled again. (Two cold compiles at once, not one after the other.)
     import resource
 
-    cache = tmp_path / "cache"
-    env = {"NUMBA_CACHE_DIR": str(cache)}
+    full_cache, cache = tmp_path / "full", tmp_path / "cache"
 
     def full():
         resource.setrlimit(resource.RLIMIT_FSIZE, (256, 256))
 
-    folder = cache / "spatialkey"
-    done = _perform(env, full)
+    on_full = _start_perform({"NUMBA_CACHE_DIR": str(full_cache)}, full)
+    try:
+        with_room = _start_perform({"NUMBA_CACHE_DIR": str(cache)})
+    except BaseException:
+        on_full.kill()
+        _finish_perform(on_full)
+        raise
+    try:
+        done = _finish_perform(on_full)
+    except BaseException:
+        with_room.kill()
+        with_room.communicate()
+        raise
+    _finish_perform(with_room)
     lines = [line for line in done.stderr.splitlines() if "cache" in line]
-    assert lines == [f"spatialkey perform: warning: cannot save compiled code in {folder} (File "
-                     "too large): running uncached, so the next run compiles again (about "
-                     "10 s); free space there, or set NUMBA_CACHE_DIR to a folder with room"
-                     ], done.stderr
-    # With room, the run saves the cache; a data file cut off afterwards is compiled again.
-    _perform(env)
+    assert lines == [f"spatialkey perform: warning: cannot save compiled code in "
+                     f"{full_cache / 'spatialkey'} (File too large): running uncached, so the "
+                     "next run compiles again (about 10 s); free space there, or set "
+                     "NUMBA_CACHE_DIR to a folder with room"], done.stderr
     (tick,) = cache.rglob("tickmath._tick-*.nbc")
     tick.write_bytes(tick.read_bytes()[:100])
-    done = _perform(env)
+    done = _perform({"NUMBA_CACHE_DIR": str(cache)})
     lines = [line for line in done.stderr.splitlines() if "cache" in line]
     assert len(lines) == 1, done.stderr
     assert lines[0].startswith(f"spatialkey perform: warning: a file of the compiled-code cache "
-                               f"in {folder} is damaged (UnpicklingError: "), done.stderr
+                               f"in {cache / 'spatialkey'} is damaged (UnpicklingError: "), \
+        done.stderr
     assert "exit: ran its 0.2 s" in done.stdout + done.stderr
