@@ -18,7 +18,7 @@ from driver.protocols import PROTOCOLS
 from sim import SimulatedBus
 from sim import tables as sim_tables
 from tests.driver.bus.conftest import bus_spec, servo_specs
-from tests.driver.bus.test_rigbus import two_buses  # noqa: F401 (a fixture)
+from tests.driver.bus.test_rigbus import two_buses, two_sims  # noqa: F401 (fixtures)
 
 SLACK_MS = 250.0  # roomy reply timeouts: the CI machine is shared
 # For the tests whose servo never answers a read or write (Status Return Level 0): each of
