@@ -52,6 +52,36 @@ def headless_page(url: str, width: int = 1280, height: int = 720, nice: int = 0)
     Chromium is started here (``--remote-debugging-port``) and Playwright attaches over
     DevTools, so the browser can run at a lower priority (`nice`), as a browser drawing
     on a GPU costs the machine's CPU little; software WebGL draws on the CPU."""
+    with headless_browser(width, height, nice) as chromium, \
+            chromium.page(url, width, height) as page:
+        yield page
+
+
+class HeadlessBrowser:
+    """A running headless Chromium that Playwright is attached to (`headless_browser`):
+    `page` opens a page in a browser context of its own, so pages opened one after another
+    share nothing but the browser's process (no cookies, storage or cache)."""
+
+    def __init__(self, browser, pgid: int):
+        self._browser, self.pgid = browser, pgid
+
+    @contextlib.contextmanager
+    def page(self, url: str, width: int = 1280, height: int = 720):
+        """A page on `url` in a fresh browser context; the context is closed on exit."""
+        context = self._browser.new_context(viewport={"width": width, "height": height})
+        try:
+            page = context.new_page()
+            page.goto(url)
+            page.browser_pgid = self.pgid  # for `group_pids`: what the browser costs
+            yield page
+        finally:
+            context.close()
+
+
+@contextlib.contextmanager
+def headless_browser(width: int = 1280, height: int = 720, nice: int = 0):
+    """Headless system Chromium with Playwright attached (a `HeadlessBrowser`), for one
+    page or many; stopped, with its helper processes, on exit. `nice`: as `headless_page`."""
     from playwright.sync_api import sync_playwright
 
     reason = missing()
@@ -72,12 +102,7 @@ def headless_page(url: str, width: int = 1280, height: int = 720, nice: int = 0)
             with sync_playwright() as p:
                 browser = p.chromium.connect_over_cdp(endpoint)
                 try:
-                    context = browser.contexts[0] if browser.contexts else browser.new_context()
-                    page = context.new_page()
-                    page.set_viewport_size({"width": width, "height": height})
-                    page.goto(url)
-                    page.browser_pgid = proc.pid  # for `group_pids`: what the browser costs
-                    yield page
+                    yield HeadlessBrowser(browser, proc.pid)
                 finally:
                     browser.close()
         finally:
@@ -158,7 +183,7 @@ def wait_for_colour(page, rgb, timeout_s: float = 60.0, at_least: float = 2e-4) 
             return pixels
         if time.monotonic() > deadline:
             raise TimeoutError(f"colour {rgb} never covered {at_least:.2%} of the page")
-        time.sleep(0.5)
+        time.sleep(0.25)
 
 
 def frame_rate(page, seconds: float = 2.0) -> float:

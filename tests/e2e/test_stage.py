@@ -32,6 +32,8 @@ pytestmark = pytest.mark.timeout(900)
 
 @pytest.fixture(scope="module")
 def chromium():
+    """One headless Chromium for the module's tests; each test's page is opened in a
+    browser context of its own (`HeadlessBrowser.page`), so no page state is shared."""
     if browser.find_chromium() is None and os.geteuid() == 0 and shutil.which("apt-get"):
         env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
         subprocess.run(["apt-get", "update"], env=env, capture_output=True, timeout=600)
@@ -40,7 +42,8 @@ def chromium():
     reason = browser.missing()
     if reason:
         pytest.skip(f"the stage's browser tests need a headless Chromium: {reason}")
-    return browser.find_chromium()
+    with browser.headless_browser() as running:
+        yield running
 
 
 def _free_port() -> int:
@@ -93,7 +96,7 @@ def test_perform_with_view_draws_the_figure_and_the_keys(tmp_path, chromium):
                         "--duration", "120", "--status", "off", f"--view={port}"])
     try:
         assert url == f"http://127.0.0.1:{port}"
-        with browser.headless_page(url) as page:
+        with chromium.page(url) as page:
             browser.dismiss_notices(page)
             pixels = browser.wait_for_colour(page, FIGURE_RGB, timeout_s=90)
             (tmp_path / "stage.png").write_bytes(page.screenshot())
@@ -136,7 +139,7 @@ def test_teach_on_the_page_turns_the_simulated_servo(tmp_path, chromium):
                         "--input", f"script:{hold_script(tmp_path, [0.5, 0.5, 0.5])}",
                         f"--view={port}"], stdin=subprocess.PIPE)
     try:
-        with browser.headless_page(url, height=1000) as page:
+        with chromium.page(url, height=1000) as page:
             browser.dismiss_notices(page)
             browser.wait_for_colour(page, FIGURE_RGB, timeout_s=90)
             before = browser.screenshot(page)
@@ -150,7 +153,7 @@ def test_teach_on_the_page_turns_the_simulated_servo(tmp_path, chromium):
                 row = page.locator("tr", has_text="neck_pan").first.inner_text()
                 if "+90.0" in row or "+89.9" in row:
                     break
-                time.sleep(0.5)
+                time.sleep(0.2)
             assert "+90.0" in row or "+89.9" in row, row  # read back from the servo
             after = browser.screenshot(page)
             assert not np.array_equal(before, after)  # the figure turned on the page
@@ -184,44 +187,65 @@ def test_play_with_view_stays_up_after_the_take_to_scrub_it(tmp_path, chromium):
     _perform(profile, tmp_path, [("keys", keys, "figure8")], take, duration_s=1.0)
     args = ["play", str(profile.path), str(tmp_path / "keys.json"), str(take), "--sim",
             "--status", "off"]
-    # Off a terminal with nothing on standard input, the take ends the command.
-    done = subprocess.run([sys.executable, "-m", "driver.cli", *args, f"--view={_free_port()}"],
-                          cwd=ROOT, capture_output=True, text=True, stdin=subprocess.DEVNULL,
-                          timeout=180)
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert "the stage stays up" in done.stdout and "exit: " in done.stderr
-    proc, url = _start([*args, f"--view={_free_port()}"], stdin=subprocess.PIPE)
+    # Off a terminal with nothing on standard input, the take ends the command. That run
+    # and the one kept up below are independent: they run side by side.
+    alone = subprocess.Popen([sys.executable, "-m", "driver.cli", *args,
+                              f"--view={_free_port()}"], cwd=ROOT, text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             stdin=subprocess.DEVNULL)
+    try:
+        proc, url = _start([*args, f"--view={_free_port()}"], stdin=subprocess.PIPE)
+    except BaseException:
+        alone.kill()
+        alone.communicate()
+        raise
     try:
         deadline = time.monotonic() + 90
         while time.monotonic() < deadline and not any("stays up" in s for s in proc.seen):
-            time.sleep(0.2)
+            time.sleep(0.1)
         assert any(f"the stage stays up at {url}; q or Ctrl-C quits" in s for s in proc.seen)
-        time.sleep(1.0)
+        up_s = time.monotonic()
         assert proc.poll() is None  # the take is over; the page is still served
         with urllib.request.urlopen(url, timeout=30) as page:
             assert page.status == 200
-        with browser.headless_page(url, height=1000) as page:
+        with chromium.page(url, height=1000) as page:
             browser.dismiss_notices(page)
             browser.wait_for_colour(page, FIGURE_RGB, timeout_s=90)
             assert "the stage stays up" in page.inner_text("body")
-            # Scrub to the take's start: the pose there is drawn as the ghost.
-            time.sleep(1.0)
-            before = browser.screenshot(page)
+            # Scrub to the take's start: the pose there is drawn as the ghost. The page is
+            # looked at once it is still (two looks alike), where a fixed 1 s wait was.
+            before, deadline = browser.screenshot(page), time.monotonic() + 10
+            while time.monotonic() < deadline:
+                time.sleep(0.25)
+                if np.array_equal(before, settled := browser.screenshot(page)):
+                    break
+                before = settled
             timeline = page.get_by_role("slider").first
             timeline.focus()
             timeline.press("Home")
             after = browser.wait_for_colour(page, GHOST_RGB, timeout_s=30, at_least=1e-5)
             deadline = time.monotonic() + 30
             while np.array_equal(before, after) and time.monotonic() < deadline:
-                time.sleep(0.5)
+                time.sleep(0.25)
                 after = browser.screenshot(page)
             assert not np.array_equal(before, after)  # the ghost moved to the scrubbed pose
             assert "time s" in page.inner_text("body")
+        # Still up a while after the take (at least the second the test used to wait).
+        time.sleep(max(0.0, up_s + 1.0 - time.monotonic()))
+        assert proc.poll() is None
         proc.stdin.write("q\n")
         proc.stdin.flush()
         assert proc.wait(30) == 0
+        stdout, stderr = alone.communicate(timeout=180)
+        assert alone.returncode == 0, stdout + stderr
+        assert "the stage stays up" in stdout and "exit: " in stderr
     except BaseException as exc:
         exc.add_note(f"play said:\n{_stop(proc)}")
+        if alone.poll() is None:
+            alone.kill()
+        with contextlib.suppress(Exception):
+            said = alone.communicate(timeout=30)
+            exc.add_note("the play off a terminal said:\n" + "".join(t or "" for t in said))
         raise
     out = _stop(proc)
     assert "exit: " in out, out
