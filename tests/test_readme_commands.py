@@ -29,7 +29,7 @@ MAKEFILE = ROOT / "Makefile"
 #: A line whose comment says one of these is not run, and the reason is in the README.
 NOT_RUN = ("needs hardware", "(runs the tests)")
 #: Commands that run until stopped, and the --duration each gets here (demo's must be over 1).
-DURATION = {"perform": "1", "view": "1", "demo": "2"}
+DURATION = {"perform": "1", "view": "1", "demo": "1.5"}
 #: For a command reading the keyboard: (output to wait for, keys to type), in turn.
 KEYSTROKES = {"teach": [("undo the last change", b" "), ("captured", b"q")]}
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 
 from spatialkey.performance import read_performance
+from tests.cli_run import run_cli
 from tests.e2e.conftest import figure_profile, start_sim
 from tests.e2e.test_endings import Command, _drain, _torque, _under_terminal, figure  # noqa: F401
 
@@ -132,9 +133,10 @@ def test_play_shows_its_progress_and_total(tmp_path, figure):  # noqa: F811
     take = tmp_path / "take.jsonl"
     with start_sim(profile) as sim:
         path = figure_profile(tmp_path, port=sim.port).path
-        rec = Command("perform", path, figure, "--input", "figure8", "--duration", "1.2",
+        # The take is recorded in this process (what is tested is play's screen).
+        rec = run_cli("perform", path, figure, "--input", "figure8", "--duration", "1.2",
                       "--record", take, "--status", "off")
-        assert rec.finish(120) == 0, rec.stderr
+        assert rec.returncode == 0, rec.stderr
         total = read_performance(take).times_s[-1]
         cmd = Command("play", path, figure, take, "--status", "plain")
         assert cmd.finish(120) == 0, cmd.stderr

@@ -121,7 +121,7 @@ def test_teach_keys_pose_the_simulator_and_perform_reproduces_the_taught_ticks(t
         hold.write_text(f"t,x,y,z\n0,{cursor}\n")
         take = tmp_path / f"{name}.jsonl"
         run = run_cli("perform", path, keys_path, "--sim", "--input", f"script:{hold}",
-                      "--duration", "2.5", "--record", take, "--priority", "normal")
+                      "--duration", "1.2", "--record", take, "--priority", "normal")
         assert run.returncode == 0, run.stderr
         last = read_performance(take).ticks[-1].goals
         for servo, ticks in taught[name].items():

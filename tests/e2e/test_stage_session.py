@@ -81,11 +81,9 @@ def test_page_commands_edit_the_keys_through_the_session(tmp_path, capsys):
 
 
 def test_view_command_drives_the_figure_from_the_page_cursor(tmp_path):
-    import subprocess
-    import sys
-
     from driver.cli.view import PageCursor
     from driver.stage.slot import Slot
+    from tests.cli_run import run_cli
     from tests.e2e.conftest import ROOT
 
     slot = Slot(9, 2, ring=8)
@@ -98,10 +96,9 @@ def test_view_command_drives_the_figure_from_the_page_cursor(tmp_path):
     finally:
         slot.close()
     profile = figure_profile(tmp_path, stall_timeout_ms=5000)
-    out = subprocess.run(
-        [sys.executable, "-m", "driver.cli", "view", str(profile.path),
-         str(ROOT / "spatialkey" / "examples" / "figure_keys.json"), "--sim", "--duration", "1",
-         "--view", "0"], capture_output=True, text=True, cwd=ROOT, timeout=180)
+    # The command in this process (what is tested is its output, not the process).
+    out = run_cli("view", profile.path, ROOT / "spatialkey" / "examples" / "figure_keys.json",
+                  "--sim", "--duration", "1", "--view", "0")
     assert out.returncode == 0, out.stdout + out.stderr
     lines = out.stdout.splitlines()
     assert lines[0].startswith("view: http://127.0.0.1:")  # the one line, first

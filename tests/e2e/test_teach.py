@@ -55,7 +55,7 @@ def test_taught_keys_bring_each_servo_back_to_its_posed_angle(tmp_path):
         for name in TAUGHT:
             with open_source(f"script:{hold_script(tmp_path, POSES[name][0])}", config) as src:
                 loop = LiveLoop(profile, bus, [Layer("taught", keys, str(keys_path), src, "s")],
-                                rate_hz=100.0, duration_s=1.2)
+                                rate_hz=100.0, duration_s=0.8)
                 result = loop.run()
             assert result.event == "exit", result.message
             present = bus.read_positions()
