@@ -1,9 +1,8 @@
-"""`spatialkey demo`, end to end as a user runs it: its own simulator child, a short
-performance, the playback, the summary and every file it says it wrote."""
+"""`spatialkey demo`, end to end as a user runs it (in this process, `run_cli`): its own
+simulator child, a short performance, the playback, the summary and every file it says it
+wrote."""
 
 import re
-import subprocess
-import sys
 
 import numpy as np
 
@@ -14,8 +13,8 @@ from driver.plots import goal_vs_present, tracking_error
 from driver.recorders import Recorder
 from driver.session import recording_header
 from spatialkey.performance import PerformanceWriter, read_performance
+from tests.cli_run import run_cli
 from tests.e2e.conftest import (
-    ROOT,
     STALL_MS,
     BusyHost,
     figure_profile,
@@ -29,9 +28,9 @@ DURATION_S = 1.5  # past the demo's 1 s settling time, so the steady figures exi
 
 def test_demo_records_plays_back_plots_and_summarises(tmp_path):
     out = tmp_path / "out"
-    run = subprocess.run([sys.executable, "-m", "driver.cli", "demo", "--out", str(out),
-                          "--duration", str(DURATION_S), "--status", "off"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=240)
+    # In this process (its simulator is still its own child): what is tested is what the
+    # demo writes and says; its signals and terminal are test_endings' and test_screens'.
+    run = run_cli("demo", "--out", out, "--duration", DURATION_S, "--status", "off")
     assert run.returncode == 0, run.stdout + run.stderr
     text = run.stdout
     perf = read_performance(out / "performance.jsonl")
@@ -46,8 +45,8 @@ def test_demo_records_plays_back_plots_and_summarises(tmp_path):
         assert 0.5 * end_s * 100 <= len(recording.ticks) <= end_s * 100 + 2
     assert perf.header.layers[0].input == "figure8"
     assert play.header.layers[0].input.startswith("recording:")
-    # What its loops got, said as perform says it, once for both runs. This process is the
-    # demo's parent (same user, limits and nice), so it is granted the same.
+    # What its loops got, said as perform says it, once for both runs. The demo ran in this
+    # process (same user, limits and nice), so it is granted the same.
     with realtime.loop_priority("auto") as priority:
         expected = f"spatialkey demo: loop at {priority.text} ..."
     assert [s for s in text.splitlines() if "loop at" in s] == [expected], text
