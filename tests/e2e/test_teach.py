@@ -359,7 +359,7 @@ def test_with_line_commands_a_moving_cursor_does_not_scroll_the_terminal(tmp_pat
         session = TeachSession(profile, bus, tmp_path / "t.json", joints=["neck"])
         session.begin()
         read_fd, write_fd = os.pipe()
-        writer = threading.Timer(1.5, lambda: (os.write(write_fd, b"w\nq\n"),
+        writer = threading.Timer(1.0, lambda: (os.write(write_fd, b"w\nq\n"),
                                                os.close(write_fd)))
         writer.start()
         with os.fdopen(read_fd) as commands, open_source("figure8", input_config(profile)) as src:
@@ -367,8 +367,8 @@ def test_with_line_commands_a_moving_cursor_does_not_scroll_the_terminal(tmp_pat
         writer.join()
         session.end("exit")
     cursor_lines = [line for line in out.getvalue().splitlines() if line.startswith("cursor (")]
-    # 1.5 s of a figure-eight in motion: the first line, then only the one w asked for
-    # (it used to be a line every 0.25 s: six).
+    # 1 s of a figure-eight in motion: the first line, then only the one w asked for
+    # (it used to be a line every 0.25 s: five).
     assert len(cursor_lines) == 2, out.getvalue()
     assert "w                  where" in out.getvalue()
 
