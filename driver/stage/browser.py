@@ -59,23 +59,27 @@ def headless_page(url: str, width: int = 1280, height: int = 720, nice: int = 0)
 
 class HeadlessBrowser:
     """A running headless Chromium that Playwright is attached to (`headless_browser`):
-    `page` opens a page in a browser context of its own, so pages opened one after another
-    share nothing but the browser's process (no cookies, storage or cache)."""
+    `page` opens a new page (tab) in the browser's own window, closed on exit with the
+    cookies it set (a context of its own is a second window, which a loaded machine may
+    leave undrawn for longer than a screenshot waits)."""
 
     def __init__(self, browser, pgid: int):
         self._browser, self.pgid = browser, pgid
 
     @contextlib.contextmanager
     def page(self, url: str, width: int = 1280, height: int = 720):
-        """A page on `url` in a fresh browser context; the context is closed on exit."""
-        context = self._browser.new_context(viewport={"width": width, "height": height})
+        """A new page on `url`; closed on exit, and the browser's cookies cleared."""
+        contexts = self._browser.contexts
+        context = contexts[0] if contexts else self._browser.new_context()
+        page = context.new_page()
         try:
-            page = context.new_page()
+            page.set_viewport_size({"width": width, "height": height})
             page.goto(url)
             page.browser_pgid = self.pgid  # for `group_pids`: what the browser costs
             yield page
         finally:
-            context.close()
+            page.close()
+            context.clear_cookies()
 
 
 @contextlib.contextmanager

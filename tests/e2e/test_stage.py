@@ -32,8 +32,8 @@ pytestmark = pytest.mark.timeout(900)
 
 @pytest.fixture(scope="module")
 def chromium():
-    """One headless Chromium for the module's tests; each test's page is opened in a
-    browser context of its own (`HeadlessBrowser.page`), so no page state is shared."""
+    """One headless Chromium for the module's tests; each test opens a new page on its own
+    command's server (its own port), closed after it (`HeadlessBrowser.page`)."""
     if browser.find_chromium() is None and os.geteuid() == 0 and shutil.which("apt-get"):
         env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
         subprocess.run(["apt-get", "update"], env=env, capture_output=True, timeout=600)
