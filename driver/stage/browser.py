@@ -187,7 +187,7 @@ def wait_for_colour(page, rgb, timeout_s: float = 60.0, at_least: float = 2e-4) 
             return pixels
         if time.monotonic() > deadline:
             raise TimeoutError(f"colour {rgb} never covered {at_least:.2%} of the page")
-        time.sleep(0.25)
+        time.sleep(0.5)
 
 
 def frame_rate(page, seconds: float = 2.0) -> float:

@@ -226,7 +226,7 @@ def test_play_with_view_stays_up_after_the_take_to_scrub_it(tmp_path, chromium):
             after = browser.wait_for_colour(page, GHOST_RGB, timeout_s=30, at_least=1e-5)
             deadline = time.monotonic() + 30
             while np.array_equal(before, after) and time.monotonic() < deadline:
-                time.sleep(0.25)
+                time.sleep(0.5)
                 after = browser.screenshot(page)
             assert not np.array_equal(before, after)  # the ghost moved to the scrubbed pose
             assert "time s" in page.inner_text("body")
