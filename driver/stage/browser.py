@@ -52,6 +52,40 @@ def headless_page(url: str, width: int = 1280, height: int = 720, nice: int = 0)
     Chromium is started here (``--remote-debugging-port``) and Playwright attaches over
     DevTools, so the browser can run at a lower priority (`nice`), as a browser drawing
     on a GPU costs the machine's CPU little; software WebGL draws on the CPU."""
+    with headless_browser(width, height, nice) as chromium, \
+            chromium.page(url, width, height) as page:
+        yield page
+
+
+class HeadlessBrowser:
+    """A running headless Chromium that Playwright is attached to (`headless_browser`):
+    `page` opens a new page (tab) in the browser's own window, closed on exit with the
+    cookies it set (a context of its own is a second window, which a loaded machine may
+    leave undrawn for longer than a screenshot waits)."""
+
+    def __init__(self, browser, pgid: int):
+        self._browser, self.pgid = browser, pgid
+
+    @contextlib.contextmanager
+    def page(self, url: str, width: int = 1280, height: int = 720):
+        """A new page on `url`; closed on exit, and the browser's cookies cleared."""
+        contexts = self._browser.contexts
+        context = contexts[0] if contexts else self._browser.new_context()
+        page = context.new_page()
+        try:
+            page.set_viewport_size({"width": width, "height": height})
+            page.goto(url)
+            page.browser_pgid = self.pgid  # for `group_pids`: what the browser costs
+            yield page
+        finally:
+            page.close()
+            context.clear_cookies()
+
+
+@contextlib.contextmanager
+def headless_browser(width: int = 1280, height: int = 720, nice: int = 0):
+    """Headless system Chromium with Playwright attached (a `HeadlessBrowser`), for one
+    page or many; stopped, with its helper processes, on exit. `nice`: as `headless_page`."""
     from playwright.sync_api import sync_playwright
 
     reason = missing()
@@ -72,12 +106,7 @@ def headless_page(url: str, width: int = 1280, height: int = 720, nice: int = 0)
             with sync_playwright() as p:
                 browser = p.chromium.connect_over_cdp(endpoint)
                 try:
-                    context = browser.contexts[0] if browser.contexts else browser.new_context()
-                    page = context.new_page()
-                    page.set_viewport_size({"width": width, "height": height})
-                    page.goto(url)
-                    page.browser_pgid = proc.pid  # for `group_pids`: what the browser costs
-                    yield page
+                    yield HeadlessBrowser(browser, proc.pid)
                 finally:
                     browser.close()
         finally:
