@@ -1,7 +1,8 @@
 # make demo: the main job on the built-in simulated rig, no hardware.
 # make test: make lint, then the whole test suite, against the simulated bus.
 # make test-fast: the inner loop: the tests not marked e2e, browser or slow, no lint.
-# Both run the tests in TEST_WORKERS processes (pytest-xdist; a file's tests share one);
+# Both run the tests in TEST_WORKERS processes (pytest-xdist; a file's tests share one; 3:
+# most tests wait on a simulated wire or a child, so three keep two cores busy);
 # TEST_WORKERS=0 runs them in this one.
 # make lint: ruff, the import contracts (lint-imports) and the type checker (mypy).
 # make stage-picture: docs/stage.png made anew from a real run of the stage.
@@ -10,7 +11,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-TEST_WORKERS ?= 2
+TEST_WORKERS ?= 3
 PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadscope
 
 .PHONY: demo test test-fast lint bench clean browser stage-picture
