@@ -125,6 +125,17 @@ def ending() -> bool:
     return bool(_state.frames) and _state.ending
 
 
+def check() -> None:
+    """Raise the stop again if one was raised here and swallowed on its way out: a stop
+    raised inside a C extension's import comes out as an ImportError, which an import's
+    own fallback may catch, and the command would run on as if no signal had come. For a
+    loop that runs until a stop signal (`sim serve`); a flag region entered after such a
+    stop finds its flag set at once (`as_flag`)."""
+    st = _state
+    if st.frames and st.ending and st.first is not None and st.frames[-1].kind == "raise":
+        raise Interrupted(st.first)
+
+
 def _on_signal(signum, frame) -> None:
     st = _state
     if _within_ours(frame):
@@ -197,6 +208,11 @@ def _region(frame: Stop, exiting: bool = False) -> Iterator[Stop]:
         st.ending, st.first = False, None
         st.saved = {s: signal.getsignal(s) for s in STOP_SIGNALS}
     st.frames.append(frame)  # first, so a signal as the handlers go in is the region's
+    if frame.kind == "flag" and st.ending and st.first is not None:
+        # The command is already ending (a stop raised before, perhaps swallowed: `check`):
+        # a loop run now stops at its first look at the flag.
+        frame.signum = st.first
+        _set_flag(frame.flag)
     try:
         if outermost:
             for s in STOP_SIGNALS:

@@ -243,6 +243,7 @@ def _serve(args) -> int:
         # Until a stop signal (raised as `driver.signals.Interrupted`), a bus dying, or
         # the parent going away.
         while True:
+            signals.check()  # a stop swallowed in an import (see there) still stops us
             for bus in buses:
                 if not bus.is_running:
                     print(f"spatialkey sim: bus {bus.name!r} stopped unexpectedly", file=sys.stderr)

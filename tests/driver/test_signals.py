@@ -4,6 +4,7 @@ to this process (`signal.raise_signal` runs the handler before it returns)."""
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import signal
@@ -376,3 +377,24 @@ def test_a_signal_landing_as_the_first_stops_handler_begins_does_not_overtake_it
     assert sent == [signal.SIGTERM]
     assert stop.signum == signals.received() == signal.SIGINT
     assert stop.absorbed == [signal.SIGTERM]
+
+
+def test_a_stop_swallowed_on_its_way_out_is_raised_again_and_sets_a_later_flag():
+    # `sim serve` hung for good once: a SIGTERM raised inside numpy's import came out as an
+    # ImportError that an import's own fallback caught, and the serve loop ran on.
+    with pytest.raises(signals.Interrupted) as raised, signals.stop_signals():
+        with contextlib.suppress(BaseException):  # swallowed, as such a fallback does
+            os.kill(os.getpid(), signal.SIGTERM)
+        assert signals.received() == signal.SIGTERM
+        flag = threading.Event()
+        with signals.as_flag(flag) as stop:  # a loop started now stops at its first look
+            assert flag.is_set() and stop.signum == signal.SIGTERM
+        signals.check()
+        pytest.fail("check() did not raise the swallowed stop")
+    assert raised.value.signum == signal.SIGTERM
+
+
+def test_check_raises_nothing_without_a_stop():
+    with signals.stop_signals():
+        signals.check()
+    signals.check()  # outside any region too
