@@ -12,12 +12,9 @@ or without a client.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import subprocess
-import tempfile
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -69,23 +66,15 @@ def remote_run(profile: Profile, keys, opened, counter: str, client: Sequence[st
 
 def _run(profile: Profile, keys, opened, counter: str, process: subprocess.Popen | None,
          span_s: float, delay_s: float, sim) -> dict:
-    from driver.bench._wiretap import TappedBus
-    from driver.bench.loop import INST_SYNC_WRITE, _latencies_ms
-    from driver.bus import RigBus
-    from driver.live import Layer, LiveLoop
-    from driver.recorders import Recorder
-    from spatialkey.performance import (
-        PerformanceWriter,
-        RecordedLayer,
-        new_header,
-        read_performance,
+    from driver.bench.loop import (
+        INST_SYNC_WRITE,
+        _latencies_ms,
+        new_goals,
+        recorded_run,
+        tapped_rig,
     )
 
-    servos = {s.id: s.model for s in profile.servos}
-    with (contextlib.nullcontext(sim) if sim is not None
-          else TappedBus("dynamixel2", servos, baudrate=1_000_000, name="body")) as sim, \
-            RigBus(profile.with_ports({"body": sim.port})) as bus, \
-            tempfile.TemporaryDirectory() as tmp:
+    with tapped_rig(profile, sim) as (sim, bus):
         go = None
         if process is not None:
             assert process.stdin is not None and process.stdout is not None
@@ -97,20 +86,12 @@ def _run(profile: Profile, keys, opened, counter: str, process: subprocess.Popen
                 stdin.flush()
 
         source = Polled(opened, counter, go)
-        record = Path(tmp) / "run.jsonl"
-        header = new_header(profile=profile.name, rate_hz=None,
-                            servos=[f"body:{s.id}" for s in profile.servos],
-                            layers=[RecordedLayer("bench", "bench", "0" * 64, keys.joints, "")])
-        loop = LiveLoop(profile, bus, [Layer("bench", keys, "bench", source, opened.kind)],
-                        rate_hz=None, duration_s=delay_s + span_s + 0.3, feedback_every=4,
-                        observers=[Recorder(PerformanceWriter(record, header))])
         sim.requests()
-        result = loop.run()
+        result, goals, cursors = recorded_run(profile, bus, keys, source, opened.kind,
+                                              delay_s + span_s + 0.3)
         requests = sim.requests()
         sent_s = (np.array(json.loads(process.communicate(timeout=60)[0])) if process
                   else None)
-        perf = read_performance(record)
-        goals, cursors = perf.goal_ticks(), perf.cursor_path()
         stats = dict(opened.stats)
     polls_s = np.array([t for t, _ in source.polls])
     t0_s = polls_s[0] + delay_s
@@ -120,11 +101,8 @@ def _run(profile: Profile, keys, opened, counter: str, process: subprocess.Popen
     if sent_s is not None:
         writes_s = np.array([t for inst, t, _ in requests if inst == INST_SYNC_WRITE])
         writes_s = writes_s[writes_s >= polls_s[0]]
-        # The tick whose poll took a message writes goals computed from it: its cursor
-        # and goals differ from the tick before's (each message is far from the last).
-        changed = np.r_[True, np.any(np.diff(goals, axis=0) != 0, axis=1)
-                        & np.any(np.diff(cursors, axis=0) != 0, axis=1)]
-        out["latency_ms"] = _latencies_ms(sent_s, source.polls, changed, writes_s)
+        out["latency_ms"] = _latencies_ms(sent_s, source.polls, new_goals(goals, cursors),
+                                          writes_s)
         out["sent"], out["received"] = len(sent_s), stats[counter]
         out["dropped"] = stats["skipped"]
     return out

@@ -140,9 +140,7 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
     torque off (the sync write of torque off; without one, the last servo's own write),
     and to the last servo's own torque-off write (its confirmation), in ms."""
     from driver.bench._remote import Polled
-    from driver.bench._wiretap import TappedBus
-    from driver.bench.loop import INST_SYNC_WRITE
-    from driver.bus import RigBus
+    from driver.bench.loop import INST_SYNC_WRITE, tapped_rig
     from driver.hosts.run import with_estops
     from driver.input import open_source
     from driver.live import Layer, LiveLoop
@@ -151,7 +149,6 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
     from driver.zenoh import hosts
     from driver.zenoh.estop import EstopWatch
 
-    servos = {s.id: s.model for s in profile.servos}
     torque_at = get_protocol("dynamixel2").table["torque_enable"].address
     rng = np.random.default_rng(23)
     out = []
@@ -162,9 +159,7 @@ def _estop_trials(profile: Profile, keys, configs: tuple[str, str], trials: int,
         stdin = client.stdin
         if client.stdout.readline().strip() != "ready":
             raise RuntimeError("the e-stop client did not start")
-        with hosts.open_host(configs[0]) as host, \
-                TappedBus("dynamixel2", servos, baudrate=1_000_000, name="body") as sim, \
-                RigBus(profile.with_ports({"body": sim.port})) as bus:
+        with hosts.open_host(configs[0]) as host, tapped_rig(profile) as (sim, bus):
             _linked(host.session)
             for _ in range(trials):
                 watch = EstopWatch(host.session, FIGURE)

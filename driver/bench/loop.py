@@ -194,16 +194,27 @@ def _run_fixed(profile: Profile, keys, duration_s: float, priority: str) -> dict
             "event": result.event}
 
 
-def _run_max(profile: Profile, keys, duration_s: float, with_input: bool,
-             feedback_group: int | None = None, priority: str = "auto", sim=None) -> dict:
-    """One --rate max run of `profile` on a wiretapped simulator (`sim`, a `TappedBus`
-    of its servos, if given; else one of its own)."""
+@contextlib.contextmanager
+def tapped_rig(profile: Profile, sim=None):
+    """`profile`'s one bus ("body") on a wiretapped simulator: `sim` (a `TappedBus` of its
+    servos) if given, else one of its own; yields (sim, the open `RigBus`)."""
     from driver.bench._wiretap import TappedBus
     from driver.bus import RigBus
-    from driver.input import open_source
+
+    servos = {s.id: s.model for s in profile.servos}
+    with (contextlib.nullcontext(sim) if sim is not None
+          else TappedBus("dynamixel2", servos, baudrate=BAUDRATE, name="body")) as sim, \
+            RigBus(profile.with_ports({"body": sim.port})) as bus:
+        yield sim, bus
+
+
+def recorded_run(profile: Profile, bus, keys, source, kind: str, duration_s: float,
+                 **loop_args):
+    """One --rate max run with `source` (of `kind`) driving the bench layer, a feedback
+    read every 4th tick, recorded as perform records: (its result, each tick's goal ticks,
+    each tick's cursor)."""
     from driver.live import Layer, LiveLoop
     from driver.recorders import Recorder
-    from driver.session import input_config
     from spatialkey.performance import (
         PerformanceWriter,
         RecordedLayer,
@@ -211,49 +222,62 @@ def _run_max(profile: Profile, keys, duration_s: float, with_input: bool,
         read_performance,
     )
 
-    servos = {s.id: s.model for s in profile.servos}
-    with (contextlib.nullcontext(sim) if sim is not None
-          else TappedBus("dynamixel2", servos, baudrate=BAUDRATE, name="body")) as sim, \
-            RigBus(profile.with_ports({"body": sim.port})) as bus, \
-            tempfile.TemporaryDirectory() as tmp:
+    header = new_header(profile=profile.name, rate_hz=None,
+                        servos=[f"body:{s.id}" for s in profile.servos],
+                        layers=[RecordedLayer("bench", "bench", "0" * 64, keys.joints, "")])
+    with tempfile.TemporaryDirectory() as tmp:
+        record = Path(tmp) / "run.jsonl"
+        loop = LiveLoop(profile, bus, [Layer("bench", keys, "bench", source, kind)],
+                        rate_hz=None, duration_s=duration_s, feedback_every=4,
+                        observers=[Recorder(PerformanceWriter(record, header))], **loop_args)
+        result = loop.run()
+        perf = read_performance(record)
+    return result, perf.goal_ticks(), perf.cursor_path()
+
+
+def new_goals(goals: np.ndarray, cursors: np.ndarray) -> np.ndarray:
+    """Per tick: its cursor and goals differ from the tick before's. Each message a bench
+    client sends is far from the last, so such a tick is the one whose poll took it."""
+    return np.r_[True, np.any(np.diff(goals, axis=0) != 0, axis=1)
+                 & np.any(np.diff(cursors, axis=0) != 0, axis=1)]
+
+
+def _run_max(profile: Profile, keys, duration_s: float, with_input: bool,
+             feedback_group: int | None = None, priority: str = "auto", sim=None) -> dict:
+    """One --rate max run of `profile` on a wiretapped simulator (`sim`, a `TappedBus`
+    of its servos, if given; else one of its own)."""
+    from driver.input import open_source
+    from driver.session import input_config
+
+    with tapped_rig(profile, sim) as (sim, bus):
         clock = time.monotonic
         if with_input:
             source = _fake_joystick(clock, duration_s)
         else:
             source = open_source("figure8", input_config(profile), clock)
-        record = Path(tmp) / "run.jsonl"
-        layers = [Layer("bench", keys, "bench", source, source.kind)]
-        header = new_header(profile=profile.name, rate_hz=None,
-                            servos=[f"body:{s.id}" for s in profile.servos],
-                            layers=[RecordedLayer("bench", "bench", "0" * 64, keys.joints, "")])
-        loop = LiveLoop(profile, bus, layers, rate_hz=None, duration_s=duration_s,
-                        feedback_every=4, feedback_group=feedback_group,
-                        observers=[Recorder(PerformanceWriter(record, header))],
-                        priority=priority)
         sim.requests()
         before = sim.stats()
-        result = loop.run()
+        result, goals, cursors = recorded_run(profile, bus, keys, source, source.kind,
+                                              duration_s, feedback_group=feedback_group,
+                                              priority=priority)
         after = sim.stats()
         requests = sim.requests()
         source.close()
-        perf = read_performance(record)
-        goals, cursors = perf.goal_ticks(), perf.cursor_path()
     wire_s = after["wire_time_s"] - before["wire_time_s"]
-    out = {"servos": len(servos), "rate_hz": result.timing.rate_hz,
+    out = {"servos": len(profile.servos), "rate_hz": result.timing.rate_hz,
            "wire_limited_hz": result.ticks / wire_s if wire_s else 0.0,
            "jitter_p99_ms": result.timing.jitter_p99_ms, "tick_p99_ms": result.timing.tick_p99_ms,
            "event": result.event, "priority": result.priority}
     out["ratio"] = out["rate_hz"] / out["wire_limited_hz"] if out["wire_limited_hz"] else 0.0
     if with_input:
         if not source.polls:  # a busy machine's simulator missed the start: say so
-            raise RuntimeError(f"the {len(servos)}-servo run stopped before its first tick: "
-                               f"{result.event}: {result.message}")
+            raise RuntimeError(f"the {len(profile.servos)}-servo run stopped before its first "
+                               f"tick: {result.event}: {result.message}")
         writes_s = np.array([t for inst, t, _ in requests if inst == INST_SYNC_WRITE])
-        changed = np.r_[True, np.any(np.diff(goals, axis=0) != 0, axis=1)
-                        & np.any(np.diff(cursors, axis=0) != 0, axis=1)]
         # Drop the start-up write (goal := present), which precedes the first tick.
         writes_s = writes_s[writes_s >= source.polls[0][0]]
-        out["latency_ms"] = _latencies_ms(source.report_s, source.polls, changed, writes_s)
+        out["latency_ms"] = _latencies_ms(source.report_s, source.polls,
+                                          new_goals(goals, cursors), writes_s)
     return out
 
 
