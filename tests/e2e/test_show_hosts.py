@@ -6,8 +6,6 @@ two figures' motion is measured from what each publishes."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -15,7 +13,7 @@ import pytest
 
 from driver.show.run import read_log
 from tests.driver.zenoh.loopback import config_file, free_port, session
-from tests.e2e.conftest import ROOT
+from tests.e2e.test_hosts import finish, spawn
 from tests.e2e.test_show import show_file, takes  # noqa: F401 - the takes fixture
 
 pytestmark = pytest.mark.slow
@@ -38,11 +36,6 @@ keys = ["keys.json"]
 name = "hello"
 takes_by_figure = { head = ["eight.jsonl"], arm = ["eight.jsonl"] }
 """
-
-
-def spawn(*args):
-    return subprocess.Popen([sys.executable, "-m", "driver.cli", *map(str, args)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def events(log) -> list[tuple[str, str]]:
@@ -114,10 +107,7 @@ def test_a_go_on_the_master_starts_the_cue_on_both_hosts_together(takes, tmp_pat
         for p in both:
             p.communicate(timeout=120)
     finally:
-        for p in both:
-            if p.poll() is None:
-                p.kill()
-                p.communicate()
+        finish(*both)
         peer.close()
     assert master.returncode == 0 and follower.returncode == 0
     assert len(cues) == 1 and cues[0]["name"] == "hello"
@@ -160,10 +150,7 @@ def test_an_estop_from_a_third_process_stops_both_hosts(takes, tmp_path):  # noq
         peer.put("spatialkey/estop", b'{"from": "stage manager"}')
         errs = [p.communicate(timeout=60)[1] for p in both]
     finally:
-        for p in both:
-            if p.poll() is None:
-                p.kill()
-                p.communicate()
+        finish(*both)
         peer.close()
     for p, err in zip(both, errs, strict=True):
         assert p.returncode == 1, err
@@ -189,10 +176,7 @@ def test_killing_the_master_leaves_the_follower_under_its_policy(takes, tmp_path
         follower.send_signal(signal.SIGTERM)
         err = follower.communicate(timeout=60)[1]
     finally:
-        for p in both:
-            if p.poll() is None:
-                p.kill()
-                p.communicate()
+        finish(*both)
         peer.close()
     assert follower.returncode == 143, err
     assert "interrupt" in err and "Traceback" not in err

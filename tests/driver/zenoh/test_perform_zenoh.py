@@ -103,16 +103,20 @@ def test_perform_publishes_the_joints_at_a_set_lower_rate(tmp_path):
     assert 5 <= len(heard.on("joints")) <= 17
 
 
+def estop_once_running(peer, heard: Heard, key: str) -> None:
+    """On a thread: put an e-stop on `key` once the figure's first joints are heard."""
+    def put():
+        if heard.first_joints.wait(120):
+            peer.put(key, b"{}")
+    threading.Thread(target=put, daemon=True).start()
+
+
 def test_an_estop_from_any_host_stops_a_run_whatever_its_input(tmp_path):
     hub = free_port()
     peer = session(hub)
     try:
         heard = Heard(peer)
-
-        def stop_when_running():
-            if heard.first_joints.wait(120):
-                peer.put("spatialkey/estop", b"{}")
-        threading.Thread(target=stop_when_running, daemon=True).start()
+        estop_once_running(peer, heard, "spatialkey/estop")
         path = config_file(tmp_path, "figure", None, (hub,))
         out = run_cli("perform", FIGURE, KEYS, "--sim", "--input", "figure8", "--status",
                       "off", "--zenoh", path, "--duration", "60")
@@ -135,11 +139,7 @@ def test_play_publishes_the_take_and_takes_estops(tmp_path):
     peer = session(hub)
     try:
         heard = Heard(peer)
-
-        def stop_when_playing():
-            if heard.first_joints.wait(120):
-                peer.put("spatialkey/dxl_figure/estop", b"{}")
-        threading.Thread(target=stop_when_playing, daemon=True).start()
+        estop_once_running(peer, heard, "spatialkey/dxl_figure/estop")
         out = run_cli("play", FIGURE, KEYS, record, "--sim", "--status", "off", "--zenoh",
                       config_file(tmp_path, "figure", None, (hub,)))
         time.sleep(0.3)
