@@ -37,9 +37,8 @@ try:
     import fcntl
     import termios
     PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, termios.error)
-    _FIONREAD = getattr(termios, "FIONREAD", None)  # bytes waiting in a tty's input
 except ImportError:  # Windows
-    fcntl = termios = _FIONREAD = None
+    fcntl = termios = None
     PORT_ERRORS = (OSError,)
 
 SYSFS_USB_SERIAL = Path("/sys/bus/usb-serial/devices")
@@ -129,15 +128,9 @@ class TimedPort:
     def clearPort(self):
         # The SDKs clear the port before every request. A flush of an empty tty still takes
         # its buffer's lock and wakes its waiters, and often sleeps on the way: a context
-        # switch a request. So input is flushed only when the tty holds some (FIONREAD).
-        ser = self.ser
-        if _FIONREAD is None or not ser.is_open:
-            ser.reset_input_buffer()
-            return
-        waiting = bytearray(4)
-        fcntl.ioctl(ser.fd, _FIONREAD, waiting)
-        if any(waiting):
-            termios.tcflush(ser.fd, termios.TCIFLUSH)  # pyserial's reset_input_buffer
+        # switch a request. So input is flushed only when the tty holds some.
+        if self.ser.in_waiting:
+            self.ser.reset_input_buffer()
 
     def writePort(self, packet):
         # One write(2): with no write timeout set, pyserial follows every write with a
