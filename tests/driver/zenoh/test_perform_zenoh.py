@@ -142,7 +142,7 @@ def test_play_publishes_the_take_and_takes_estops(tmp_path):
         estop_once_running(peer, heard, "spatialkey/dxl_figure/estop")
         out = run_cli("play", FIGURE, KEYS, record, "--sim", "--status", "off", "--zenoh",
                       config_file(tmp_path, "figure", None, (hub,)))
-        time.sleep(0.3)
+        heard.until_stopped()  # the last status on its way
     finally:
         peer.close()
     assert out.returncode == 1, out.stderr
