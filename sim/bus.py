@@ -13,7 +13,9 @@ are servos as they come out of the box.
 
 The server process raises its own scheduling priority (``priority="auto"``: real-time
 when permitted, else a negative nice, else normal; ``"normal"`` leaves it alone; see
-`sim.priority`); `scheduling` says what it got.
+`sim.priority`); `scheduling` says what it got. With ``"auto"`` this process also keeps the
+host's cores awake while the bus runs (`sim.priority.hold_cores_awake`); `cores_awake` says
+whether it could.
 
 A figure's buses can share one process (`SimulatedBus.start_together`): each keeps its
 own pty, servos and wire clock, and the process serves them all from one loop
@@ -33,7 +35,7 @@ import time
 from pathlib import Path
 
 from sim.priority import CHOICES as PRIORITIES
-from sim.priority import Priority
+from sim.priority import CoresAwake, Priority, hold_cores_awake, release_cores_awake
 from sim.protocols import PROTOCOLS
 from sim.server import FAULT_ALIASES, FAULTS, factory_baudrate, servo_specs
 from sim.tables import model
@@ -94,6 +96,9 @@ class SimulatedBus:
         self.port: str | None = None
         #: What the server process got (`sim.priority.Priority`), once started.
         self.scheduling: Priority | None = None
+        #: Whether the cores are kept awake while it runs (`sim.priority.hold_cores_awake`,
+        #: held by this process with ``priority="auto"``), once started.
+        self.cores_awake: CoresAwake | None = None
         self._server: _ServerProcess | None = None  # the process serving this bus
         self._index = 0  # this bus's place among the buses that process serves
 
@@ -163,8 +168,10 @@ class SimulatedBus:
             raise
         ports = reply.get("ports", [reply["port"]])
         scheduling = Priority(**reply["priority"]) if "priority" in reply else None
+        awake = hold_cores_awake() if priority == "auto" else None
+        server.holds_cores = bool(awake and awake.held)
         for bus, port in zip(buses, ports, strict=True):
-            bus.port, bus.scheduling = port, scheduling
+            bus.port, bus.scheduling, bus.cores_awake = port, scheduling, awake
         return buses
 
     def stop(self) -> None:
@@ -286,6 +293,7 @@ class _ServerProcess:
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, bufsize=0,
                                      env=env)
         self._pending = b""
+        self.holds_cores = False  # this server's share of `sim.priority.hold_cores_awake`
 
     @property
     def name(self) -> str:
@@ -314,6 +322,9 @@ class _ServerProcess:
         return json.loads(line)
 
     def stop(self) -> None:
+        if self.holds_cores:
+            self.holds_cores = False
+            release_cores_awake()
         proc = self.proc
         if proc.poll() is None:
             try:

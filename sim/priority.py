@@ -16,6 +16,19 @@ kernel sends SIGXCPU and the handler here drops back to normal scheduling (and s
 stderr), past `RTTIME_HARD_S` the kernel kills the process. The kernel's real-time
 throttling (95 % of each second) is not relied on.
 
+`hold_cores_awake()` asks the kernel to keep every core out of its sleep states until
+`release_cores_awake()`: it writes a CPU latency
+limit of 0 µs to Linux's PM QoS device (`CPU_LATENCY_DEVICE`) and keeps it open, as audio
+and real-time test tools do. An idle core then waits polling rather than halted, so a
+task woken there runs at once instead of after the core (in a virtual machine, the
+virtual CPU) wakes. That matters here because a pty hands a client's bytes over in a
+kernel worker that must first get a core (`sim.pty`, docs/simulator.md). The cost is
+the power an idle core would have saved, while a simulator runs. Root (or write access
+to the device) is needed; without it nothing is held and `CoresAwake` says why. The
+process that starts a simulator holds it (`sim.bus.SimulatedBus`, ``priority="auto"``), not
+the server process: held from the server's own process, it made no difference here to a
+client that flushes (docs/simulator.md), for reasons not pinned down.
+
 Written on `os.sched_setscheduler` and `resource` (the standard library's wrappers of
 the system calls) because no well-kept library does this small job. Like all of `sim`,
 this module never imports `driver` (the live loop's own priority is `driver.realtime`'s).
@@ -27,6 +40,7 @@ import contextlib
 import os
 import resource
 import signal
+import struct
 import sys
 from dataclasses import dataclass
 
@@ -40,6 +54,52 @@ RTTIME_HARD_S = 2.0
 HOW_TO_ALLOW = ("to allow real-time scheduling, run as root, give the Python interpreter "
                 "CAP_SYS_NICE (`sudo setcap cap_sys_nice+ep <python>`) or the user an rtprio "
                 "limit (a line `<user> - rtprio 20` in /etc/security/limits.conf)")
+
+
+#: Linux's PM QoS CPU latency request: held while open, released when closed (by the
+#: kernel too, however the process ends).
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+AWAKE_TEXT = "cores kept awake (CPU latency 0 µs)"
+_hold: dict = {"fd": None, "users": 0}
+
+
+@dataclass(frozen=True)
+class CoresAwake:
+    """What `hold_cores_awake` got: held, or not and why."""
+
+    held: bool
+    text: str  # `AWAKE_TEXT`, or why not
+
+    def to_json(self) -> dict:
+        return {"held": self.held, "text": self.text}
+
+
+def hold_cores_awake() -> CoresAwake:
+    """Keep every core out of sleep states until as many `release_cores_awake` calls as
+    held ones (module docstring)."""
+    if _hold["fd"] is None:
+        try:
+            fd = os.open(CPU_LATENCY_DEVICE, os.O_WRONLY | getattr(os, "O_CLOEXEC", 0))
+        except OSError as exc:
+            return CoresAwake(False, f"cores may sleep: {CPU_LATENCY_DEVICE}: {_reason(exc)} "
+                                     "(it needs root or write access to that device)")
+        try:
+            os.write(fd, struct.pack("i", 0))  # the request: a 32-bit limit in µs
+        except OSError as exc:
+            os.close(fd)
+            return CoresAwake(False, f"cores may sleep: {CPU_LATENCY_DEVICE}: {_reason(exc)}")
+        _hold["fd"] = fd
+    _hold["users"] += 1
+    return CoresAwake(True, AWAKE_TEXT)
+
+
+def release_cores_awake() -> None:
+    """One `hold_cores_awake` that held is over; the last lets the cores sleep again."""
+    _hold["users"] = max(0, _hold["users"] - 1)
+    if not _hold["users"] and _hold["fd"] is not None:
+        fd, _hold["fd"] = _hold["fd"], None
+        with contextlib.suppress(OSError):
+            os.close(fd)
 
 
 @dataclass(frozen=True)

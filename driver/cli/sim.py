@@ -68,8 +68,9 @@ def register(sub) -> None:
     serve.add_argument("--priority", choices=("auto", "normal"), default="auto",
                        help="auto (default): each bus's process takes real-time scheduling "
                             "when permitted (else a negative nice, else normal, said once), as "
-                            "a real servo answers from its own MCU whatever the host is doing; "
-                            "normal: leave it at the default priority")
+                            "a real servo answers from its own MCU whatever the host is doing, "
+                            "and the host's cores are kept awake while it serves (a CPU "
+                            "latency request, where permitted); normal: neither")
     serve.set_defaults(func=_serve)
 
     socket_help = ("the simulator's control socket: the path given to `sim serve --control` "
@@ -236,6 +237,12 @@ def _serve(args) -> int:
         if fallback is not None:  # once, not per bus: they all ran into the same limits
             print(f"spatialkey sim: the simulator runs at {fallback.text} priority: "
                   f"{fallback.note}", file=sys.stderr, flush=True)
+        asleep = next((b.cores_awake for b in buses
+                       if b.cores_awake is not None and not b.cores_awake.held), None)
+        if asleep is not None:
+            print(f"spatialkey sim: {asleep.text}; a client that flushes its port right "
+                  "after a write may lose that write more often (docs/simulator.md)",
+                  file=sys.stderr, flush=True)
         if args.control:
             control = ControlSocket(args.control, {b.name: b for b in buses})
         for bus in buses:

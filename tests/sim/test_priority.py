@@ -8,6 +8,7 @@ kernel refuses."""
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import os
@@ -170,3 +171,56 @@ def test_the_serve_loop_blocks_between_requests():
         before = bus.stats()["cpu_s"]
         time.sleep(1.0)
         assert bus.stats()["cpu_s"] - before < 0.05
+
+
+CAN_HOLD_LATENCY = os.access(pr.CPU_LATENCY_DEVICE, os.W_OK)
+
+
+def _holds_latency_device(pid: int) -> bool:
+    targets = []
+    for fd in list(Path(f"/proc/{pid}/fd").iterdir()):
+        with contextlib.suppress(FileNotFoundError):  # the listing's own descriptor
+            targets.append(os.readlink(fd))
+    return pr.CPU_LATENCY_DEVICE in targets
+
+
+def _kernel_limit_us() -> int:
+    """The CPU latency limit now in force (reading the device opens no request of its own
+    that counts: it reads the aggregate)."""
+    with open(pr.CPU_LATENCY_DEVICE, "rb") as f:
+        return int.from_bytes(f.read(4), sys.byteorder, signed=True)
+
+
+@pytest.mark.skipif(not CAN_HOLD_LATENCY, reason=f"{pr.CPU_LATENCY_DEVICE} is not writable here")
+def test_auto_keeps_the_cores_awake_while_a_bus_runs_and_lets_go_after_the_last():
+    me = os.getpid()
+    before = pr._hold["users"]  # buses other tests in this process may still run
+    with SimulatedBus("dynamixel1", {1: "AX-12A"}) as one:
+        assert one.cores_awake == pr.CoresAwake(True, pr.AWAKE_TEXT)
+        # Held by the process that started the bus, not by the server process.
+        assert _holds_latency_device(me) and not _holds_latency_device(one._proc.pid)
+        assert _kernel_limit_us() == 0
+        with SimulatedBus("feetech-sts", {1: "STS3215"}) as two:
+            assert two.cores_awake == pr.CoresAwake(True, pr.AWAKE_TEXT)
+            assert pr._hold["users"] == before + 2
+        assert _holds_latency_device(me)  # the first bus still runs
+    assert pr._hold["users"] == before
+    assert _holds_latency_device(me) == bool(before)
+
+
+def test_normal_leaves_the_cores_alone():
+    with SimulatedBus("dynamixel1", {1: "AX-12A"}, priority="normal") as bus:
+        assert bus.cores_awake is None
+        assert not _holds_latency_device(os.getpid())
+        assert not _holds_latency_device(bus._proc.pid)
+
+
+def test_without_the_device_nothing_is_held_and_it_says_why(monkeypatch, tmp_path):
+    missing = tmp_path / "no_such_device"
+    monkeypatch.setattr(pr, "CPU_LATENCY_DEVICE", str(missing))
+    got = pr.hold_cores_awake()
+    assert not got.held
+    assert str(missing) in got.text and "No such file or directory" in got.text
+    assert "root or write access" in got.text
+    pr.release_cores_awake()  # a release without a hold changes nothing
+    assert pr._hold == {"fd": None, "users": 0}
