@@ -11,8 +11,9 @@ whether the client flushed its port since the last read (``tcflush``, pyserial's
 simulator at once, at its own priority, just before the flush of its output that many
 clients do next. That flush discards what the kernel has not yet handed over to this
 side (a pty hands bytes over in a kernel worker, not in the client's write), and no
-reader on this side can take them sooner: waking the simulator there gives that worker
-a core sooner, which makes the loss rarer, not impossible (docs/simulator.md).
+reader on this side can take them sooner. What makes the loss rare is that worker finding
+a core at once: the cores kept awake (`sim.priority.hold_cores_awake`), not halted; it is
+not impossible (docs/simulator.md).
 """
 
 from __future__ import annotations
