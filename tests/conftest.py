@@ -19,13 +19,34 @@ if os.environ.get("CI"):
     settings.load_profile("ci")
 
 
-E2E = Path(__file__).resolve().parent / "e2e"
+TESTS = Path(__file__).resolve().parent
+E2E = TESTS / "e2e"
+#: The files that take longest (20 s and more each, summed over their tests, mostly
+#: waiting on children and wires), longest first. They are collected first, so that
+#: xdist's ``--dist loadscope``, which hands out files in collection order, starts them
+#: early: a long file handed out last runs alone at the end while the other workers idle.
+LONG_FIRST = (
+    "e2e/test_endings.py", "spatialkey/test_jit.py", "e2e/test_bringup_protocols.py",
+    "e2e/test_every_protocol.py", "e2e/test_stops.py", "e2e/test_stage.py",
+    "e2e/test_safety.py", "e2e/test_show.py", "driver/bus/test_contract.py",
+    "e2e/test_running_faults.py", "driver/test_bench_hosts.py",
+    "driver/bus/test_servo_settings.py", "e2e/test_export_player.py",
+)
+
+
+def _long_rank(item) -> int:
+    try:
+        return LONG_FIRST.index(Path(item.path).relative_to(TESTS).as_posix())
+    except ValueError:
+        return len(LONG_FIRST)
 
 
 def pytest_collection_modifyitems(items):
-    """Marks by place and need, so `make test-fast` can leave them out: every test in
-    tests/e2e is ``e2e``; every test that opens a browser (the ``chromium`` fixture) is
-    ``browser``. ``slow`` is set on the tests themselves."""
+    """The long files first (`LONG_FIRST`; the rest keep their order), and marks by place
+    and need, so `make test-fast` can leave them out: every test in tests/e2e is ``e2e``;
+    every test that opens a browser (the ``chromium`` fixture) is ``browser``. ``slow`` is
+    set on the tests themselves."""
+    items.sort(key=_long_rank)  # stable
     for item in items:
         if E2E in Path(item.path).parents:
             item.add_marker(pytest.mark.e2e)
