@@ -23,8 +23,8 @@ TESTS = Path(__file__).resolve().parent
 E2E = TESTS / "e2e"
 #: The files that take longest (20 s and more each, summed over their tests, mostly
 #: waiting on children and wires), longest first. They are collected first, so that
-#: xdist's ``--dist loadscope``, which hands out files in collection order, starts them
-#: early: a long file handed out last runs alone at the end while the other workers idle.
+#: xdist's ``--dist loadscope --no-loadscope-reorder`` (the Makefile's), which then hands
+#: out files in collection order, starts them early: a long file handed out last runs alone at the end while the other workers idle.
 LONG_FIRST = (
     "e2e/test_endings.py", "spatialkey/test_jit.py", "e2e/test_bringup_protocols.py",
     "e2e/test_every_protocol.py", "e2e/test_stops.py", "e2e/test_stage.py",

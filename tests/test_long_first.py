@@ -30,3 +30,10 @@ def test_collection_starts_with_the_long_files_in_their_order():
                 files.append(f)
     # The two long ones first, longest first; then the others in the order given.
     assert files == [picked[0], picked[1], "sim/test_tables.py", "test_long_first.py"]
+
+
+def test_make_keeps_that_order_for_xdist():
+    # xdist's loadscope would otherwise reorder the files by their number of tests.
+    pytest_line = next(line for line in (ROOT / "Makefile").read_text().splitlines()
+                       if line.startswith("PYTEST :="))
+    assert "--dist loadscope" in pytest_line and "--no-loadscope-reorder" in pytest_line
