@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import socket
+import time
 from pathlib import Path
 
 
@@ -43,3 +44,12 @@ def session(listen: int | None, connect: tuple[int, ...] = ()):
     import zenoh
 
     return zenoh.open(zenoh.Config.from_json5(json.dumps(config(listen, connect))))
+
+
+def heard(what, timeout_s: float = 15.0, what_for: str = "the samples") -> None:
+    """Until `what()` is true (what a test heard over the loopback has all come), or fail
+    naming `what_for`. Generous: a busy machine delays delivery, never loses it."""
+    end = time.monotonic() + timeout_s
+    while not what():
+        assert time.monotonic() < end, f"{what_for} did not come within {timeout_s:g} s"
+        time.sleep(0.02)

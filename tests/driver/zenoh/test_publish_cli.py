@@ -10,7 +10,7 @@ import time
 from driver.hosts.listing import listen, render
 from driver.zenoh import hosts
 from tests.cli_run import run_cli
-from tests.driver.zenoh.loopback import config_file, free_port, session
+from tests.driver.zenoh.loopback import config_file, free_port, heard, session
 
 
 def test_input_publish_sends_the_cursor_each_poll_its_actions_and_its_liveliness(tmp_path):
@@ -30,7 +30,8 @@ def test_input_publish_sends_the_cursor_each_poll_its_actions_and_its_liveliness
         path = config_file(tmp_path, "performer", None, (hub,))
         out = run_cli("input", "publish", f"script:{script}", "--figure", "fig", "--zenoh",
                       path, "--rate", "50")
-        time.sleep(0.3)
+        # Its session's end comes after its last sample.
+        heard(lambda: alive and alive[-1].endswith("DELETE"), what_for="the publisher's end")
     finally:
         peer.close()
     assert out.returncode == 0, out.stderr
@@ -58,7 +59,7 @@ def test_the_input_s_estop_stops_the_figure_or_every_figure(tmp_path):
                           "--zenoh", path, *extra)
             assert out.returncode == 0, out.stderr
             assert "spatialkey input: estop:" in out.stderr and "1 e-stop(s) sent" in out.stderr
-        time.sleep(0.3)
+        heard(lambda: sum(k.endswith("estop") for k in got) >= 2, what_for="both e-stops")
     finally:
         peer.close()
     assert [k for k in got if k.endswith("estop")] == ["spatialkey/fig/estop", "spatialkey/estop"]

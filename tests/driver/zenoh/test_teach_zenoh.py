@@ -46,7 +46,10 @@ def test_teach_captures_from_zenoh_publishes_the_figure_and_ends_on_an_estop(tmp
             peer.put("spatialkey/estop", "{}")
             run.until("teach: estop")
             code = run.finish()
-        time.sleep(0.3)  # the last samples on their way
+        # The last samples on their way: the stop event and the stopped status end the run.
+        assert wait_for(lambda: any(e["event"] == "stop" for e in heard.on("events"))
+                        and any(p["state"] == "stopped" for p in heard.on("status")),
+                        timeout_s=15), run.seen
     finally:
         done.set()
         peer.close()
