@@ -32,9 +32,11 @@ and the rotations are the ones `KeyframeSet.compile()` gives, to rounding. It
 calls `solve` compiled, not inlined: inlining it doubled the first run's compile.
 
 Compiling: `TickMath(...)` compiles (or loads from the cache) and warms every
-compiled function a run's tick calls — this kernel, `driver.safety`'s ramp,
-the Dynamixel packet builder — before it returns, so a caller that builds the
-rig before opening the bus compiles nothing once torque is on (`prepare`).
+compiled function a run's tick calls — this kernel, `driver.safety`'s ramp —
+before it returns, so a caller that builds the rig before opening the bus
+compiles nothing once torque is on (`prepare`). A bus warms its own packet
+code when it opens its port (`driver.protocols.dynamixel2.packet.warm`): the
+tick's math knows no bus.
 When that means compiling, not loading, one line says so, and the compiler
 runs in a worker thread so Ctrl-C is honoured at once. Caches are keyed on the
 source of every module a kernel is built from (`spatialkey.jit`).
@@ -221,8 +223,6 @@ class TickMath:
     def _warm(self) -> None:
         """Run every compiled function of a tick once with the types a run gives it, so the
         first live tick compiles, loads and allocates nothing new."""
-        from driver.protocols.dynamixel2.packet import SyncWriteBuilder, crc16
-
         for k, args in _kernel_samples():  # a rig with no layers (teach) too
             k(*args)
         servo_angles_deg("zyx", np.eye(3), [0.0, 0.0, 0.0], [[-90.0] * 3, [90.0] * 3])
@@ -230,8 +230,6 @@ class TickMath:
         goal, _ = self.goal_ticks(np.zeros((len(self._sets), 3)), np.zeros(len(mid)))
         if len(mid):
             safety.step(safety.start(safety.Limits.from_profile(self.profile), mid), goal, 0.0)
-        SyncWriteBuilder(116, 4, [1]).build([2048])
-        crc16(b"\xff\xff\xfd\x00")
 
     def _check_coverage(self, sets, sources: tuple[str, ...] | None) -> None:
         """Every set's joints are the profile's, each in one set only. Errors name the

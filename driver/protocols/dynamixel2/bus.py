@@ -31,7 +31,7 @@ from driver.bus.base import ServoBus
 from driver.bus.sdkport import PacketHandlerIO, open_port, read_packet
 from driver.bus.transport import RecordedRequests
 from driver.errors import BusError, PortError
-from driver.protocols.dynamixel2.packet import SyncWriteBuilder, crc16
+from driver.protocols.dynamixel2.packet import SyncWriteBuilder, crc16, warm
 from driver.protocols.dynamixel2.table import DYNAMIXEL_X
 
 log = logging.getLogger(__name__)
@@ -75,6 +75,7 @@ class DynamixelBus(PacketHandlerIO, ServoBus):
         goal = self.table["goal_position"]
         self._goal_register = (goal.address, goal.size)
         self._builders: dict[tuple[int, ...], SyncWriteBuilder] = {}
+        warm()  # the goal packet's compiled code, before any servo is touched
         # {ids: (a read's addresses by id, `_one_start` of them)}
         self._starts: dict[tuple[int, ...], tuple[dict[int, int], int | tuple[int, ...]]] = {}
 

@@ -109,3 +109,11 @@ class SyncWriteBuilder:
                       MAX_GOAL, CRC_TABLE):
             raise ValueError(f"sync write goals must lie in 0..{MAX_GOAL}; got {values.tolist()}")
         return self._packet.tobytes()
+
+
+def warm() -> None:
+    """Compile (or load from the cache) and run this module's kernels once, so the first
+    goal write of a run compiles nothing: the bus calls it when it opens its port,
+    before any servo is touched."""
+    SyncWriteBuilder(116, 4, [1]).build([2048])
+    crc16(b"\xff\xff\xfd\x00")
