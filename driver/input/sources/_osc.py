@@ -38,6 +38,7 @@ import math
 import os
 import select
 import socket
+import struct
 import threading
 import time
 from collections.abc import Iterable
@@ -64,6 +65,10 @@ HANDOFF_S = 0.025
 MAX_ACTIONS = 64
 _NUMBER_TAGS = frozenset("ifdh")
 _GET: dict = {}  # tag → python-osc's reader of it, filled at the first receiver
+#: Each numeric tag's layout, as python-osc's readers unpack it (big-endian).
+_STRUCT = {"i": "i", "f": "f", "d": "d", "h": "q"}
+#: Message heads (address and type tags) a receiver remembers the layout of at most.
+MAX_LAYOUTS = 64
 
 #: Each kind of bad input, counted in `stats`, and what its report says.
 PROBLEMS = {
@@ -107,6 +112,10 @@ class OscReceiver:
         self._lock = threading.Lock()  # the inboxes and the timed messages
         self._reading = threading.Lock()  # the socket: the thread's, or a poll's if free
         self._routes: dict[str, tuple[Inbox, str, int | str]] = {}
+        # A routed message's head (address and numeric type tags, as sent) → its address
+        # and its arguments' layout: a sender repeats the same few heads, and python-osc
+        # reads a string a byte at a time in Python.
+        self._layouts: dict[bytes, tuple[str, struct.Struct]] = {}
         self._inboxes: list[Inbox] = []
         self._waiting: list[tuple[float, int, str, tuple]] = []  # (due, seq, address, args)
         self._seq = 0
@@ -261,6 +270,17 @@ class OscReceiver:
 
     def _parse(self, dgram: bytes) -> tuple[str | None, tuple]:
         """(address, numeric arguments) of a routed message, or (None, ()) counted."""
+        # A head seen before: its arguments unpacked in one go. Anything else (a new
+        # head, a length that does not fit it) is read as below, which says what is wrong.
+        end = dgram.find(0)
+        if end > 0:
+            tags_at = (end + 4) & ~3
+            end = dgram.find(0, tags_at)
+            if end > 0:
+                args_at = (end + 4) & ~3
+                known = self._layouts.get(dgram[:args_at])
+                if known is not None and len(dgram) == args_at + known[1].size:
+                    return known[0], known[1].unpack_from(dgram, args_at)
         from pythonosc.parsing import osc_types
 
         try:
@@ -278,6 +298,7 @@ class OscReceiver:
         if not tags.startswith(",") or not set(tags[1:]) <= _NUMBER_TAGS | {"T", "F"}:
             self._problem("type", f"{address} {tags[:16]!r}: numbers only")
             return None, ()
+        args_at = index
         try:  # python-osc's readers, one per numeric tag
             params: list = []
             for tag in tags[1:]:
@@ -293,6 +314,9 @@ class OscReceiver:
             self._problem("malformed", f"{address}: {len(dgram) - index} bytes past its "
                                        "arguments")
             return None, ()
+        if len(self._layouts) < MAX_LAYOUTS and "T" not in tags and "F" not in tags:
+            layout = struct.Struct(">" + "".join(_STRUCT[t] for t in tags[1:]))
+            self._layouts[dgram[:args_at]] = (address, layout)
         return address, tuple(params)
 
     def _apply(self, address: str, args: tuple) -> None:
@@ -346,9 +370,9 @@ class _Malformed(Exception):
 def _walk(dgram: bytes, depth: int, tag_s: float, out: list, estop) -> None:
     """The messages of a packet into `out` as (time, message bytes), time 0 for at
     once; an e-stop is honoured (`estop()`) as soon as it is found."""
-    from pythonosc.parsing import osc_types
-
     if dgram.startswith(b"#bundle\x00"):
+        from pythonosc.parsing import osc_types
+
         if depth >= MAX_DEPTH:
             raise _Malformed(f"bundles nested over {MAX_DEPTH} deep")
         try:

@@ -388,3 +388,28 @@ def test_while_the_polls_keep_up_the_poll_takes_each_datagram_and_the_thread_sta
         assert checked >= 10
         client.send_message("/spatialkey/cursor", [0.0, 0.0, 0.0])  # no poll: the thread's
         wait_for(src, "reports", 21)
+
+
+def test_a_message_head_seen_before_reads_as_the_first_did_and_a_misfit_is_refused():
+    # The receiver remembers the layout of the heads (address, type tags) it has read, so
+    # a sender's next message skips python-osc's string reader: every outcome, args and
+    # refusals alike, is the same as reading each datagram afresh.
+    learning, fresh = (_osc.OscReceiver("127.0.0.1", 0) for _ in range(2))
+    try:
+        for rx in (learning, fresh):
+            rx.attach(("body",), (-1.0,) * 3, (1.0,) * 3)
+        head = message("/spatialkey/cursor", 0.5, -0.25, 1.0)
+        known = [head, head[:-4], head + b"\0" * 4, head[:-4] + b"\x7f\x80\0\0",
+                 message("/spatialkey/cursor", 1, 2**40, 0.5)]
+        datagrams = [d for d in (*known, *fuzz_datagrams(3000, seed=5), *known)
+                     if d.startswith(b"/")]
+        for d in datagrams:
+            fresh._layouts.clear()
+            got, want = learning._parse(d), fresh._parse(d)
+            assert repr(got) == repr(want), d  # repr: NaN is NaN, -0.0 keeps its sign
+        assert learning._layouts  # it did learn some
+        assert learning.stats == fresh.stats and learning.stats["malformed"] > 0
+        assert learning._parse(head[:-4]) == (None, ())  # cut short: still refused
+    finally:
+        learning.close()
+        fresh.close()
