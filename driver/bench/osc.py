@@ -30,24 +30,26 @@ LATENCY_EVERY_S = 0.0137  # as the HID reports of driver.bench.loop: unrelated t
 SUSTAINED_EVERY_S = 0.001
 #: The client (`driver.bench._remote`'s): ready, then a line on stdin and a start delay,
 #: sends a far cursor every PERIOD for SPAN seconds, then prints the monotonic time of each
-#: send as JSON.
+#: send as JSON. The two datagrams are built before, so the time is the datagram's from
+#: its send, not python-osc's building it (~0.15 ms when a send comes every 13.7 ms); it
+#: sleeps to each send: one that spun for it would take a share of a core from the loop
+#: and the simulator on a small machine, and time that, not the loop.
 _CLIENT = """
 import json, sys, time
+from pythonosc.osc_message_builder import build_msg
 from pythonosc.udp_client import SimpleUDPClient
 port, delay_s, period_s, span_s = int(sys.argv[1]), *map(float, sys.argv[2:5])
 client = SimpleUDPClient("127.0.0.1", port)
+far = [build_msg("/spatialkey/cursor", [v, -v, v / 2]) for v in (-0.8, 0.8)]
 print("ready", flush=True)
 sys.stdin.readline()  # the loop's first poll
 time.sleep(delay_s)
 sent, start = [], time.monotonic()
 for k in range(int(span_s / period_s)):
-    due = start + k * period_s
-    while (left := due - time.monotonic()) > 0:
-        if left > 0.0005:
-            time.sleep(0.0002)
-    v = 0.8 if k % 2 else -0.8
+    if (left := start + k * period_s - time.monotonic()) > 0:
+        time.sleep(left)
     sent.append(time.monotonic())
-    client.send_message("/spatialkey/cursor", [v, -v, v / 2])
+    client.send(far[k % 2])
 print(json.dumps(sent))
 """
 
