@@ -53,7 +53,8 @@ FIGURE = "bench"
 
 #: The cursor client (`driver.bench._remote`'s): ready, then a line on stdin and a start
 #: delay, puts a far cursor every PERIOD for SPAN seconds, then prints the monotonic time
-#: of each put as JSON.
+#: of each put as JSON. As the OSC bench's client: the payloads are built before and it
+#: sleeps to each put, so it times the put, and takes no core from the loop by spinning.
 _CURSOR_CLIENT = """
 import json, sys, time, zenoh
 config, key, delay_s, period_s, span_s = sys.argv[1], sys.argv[2], *map(float, sys.argv[3:6])
@@ -62,15 +63,13 @@ pub = session.declare_publisher(key, express=True)
 print("ready", flush=True)
 sys.stdin.readline()  # the loop's first poll
 time.sleep(delay_s)
+far = [json.dumps({"cursor": [v, -v, v / 2]}) for v in (-0.8, 0.8)]
 sent, start = [], time.monotonic()
 for k in range(int(span_s / period_s)):
-    due = start + k * period_s
-    while (left := due - time.monotonic()) > 0:
-        if left > 0.0005:
-            time.sleep(0.0002)
-    v = 0.8 if k % 2 else -0.8
+    if (left := start + k * period_s - time.monotonic()) > 0:
+        time.sleep(left)
     sent.append(time.monotonic())
-    pub.put(json.dumps({"cursor": [v, -v, v / 2]}))
+    pub.put(far[k % 2])
 print(json.dumps(sent), flush=True)
 session.close()
 """
