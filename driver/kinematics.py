@@ -37,8 +37,9 @@ the nearest solution jumps half a turn; near it the chain keeps to the
 reference's side (`SINGULAR_BAND`). Limits are only used to choose;
 `driver.safety` clamps.
 
-scipy's `Rotation.from_euler` builds rotations from angles (the teach direction).
-`Rotation.as_euler` is not used for the inverse: it picks one fixed branch, sets
+`spatialkey.rotations.axes_rotation` builds rotations from angles (the teach direction:
+scipy's `Rotation.from_euler`, in numpy). scipy's `Rotation.as_euler` is not used for the
+inverse: it picks one fixed branch, sets
 θ3 = 0 at gimbal lock with a warning, has no 2-axis nearest solution, and costs
 tens of microseconds per call; the solvers here are numba-compiled scalar code
 because they run for every joint on every live tick. How they are compiled is
@@ -61,9 +62,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from spatialkey.jit import kernel
+from spatialkey.rotations import axes_rotation
 
 TWIST, TWO_AXIS, TAIT_BRYAN, PROPER_EULER = 1, 2, 3, 4
 #: |cos θ2| (Tait–Bryan) or |sin θ2| (proper) below this is gimbal lock. Exact locks
@@ -120,7 +121,7 @@ def joint_rotation(axes: str, angles_deg) -> np.ndarray:
     if len(angles) != len(axes):
         raise ValueError(f"chain {axes!r} needs {len(axes)} angles, got {len(angles)}")
     chain(axes)
-    return Rotation.from_euler(axes.upper(), angles, degrees=True).as_matrix()
+    return axes_rotation(axes, angles)
 
 
 def servo_angles_deg(axes: str, rotation, previous_deg=None, limits_deg=None,

@@ -4,7 +4,7 @@ RBF fit/evaluate (`rbf`), orthonormalisation and quaternions (`rotations`),
 keyframe sets and the pose between keys (`keyframes`), their files (`files`),
 the compiled live-loop evaluator (`fast`), the compiler wrapper every compiled
 function in the project uses (`jit`: numba with a cache keyed on all it is built
-from), performance recordings (`performance`). Imports numpy and scipy (numba and
+from), performance recordings (`performance`). Imports numpy (numba and
 its llvmlite for `fast` and `jit`) only; never `driver` or `sim`.
 """
 

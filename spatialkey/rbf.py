@@ -1,8 +1,8 @@
 """The paper's radial basis function interpolator, robust on degenerate layouts.
 
 f(x) = Σ_j d_j |x − c_j| + p(x), with p of degree one (Igarashi, Moscovich &
-Hughes 2005, after Turk & O'Brien). This module owns the fit (one LU
-factorisation per key layout, all value columns solved together), evaluation
+Hughes 2005, after Turk & O'Brien). This module owns the fit (one solve of the
+layout's system for all value columns together), evaluation
 at one point or many, the cardinal weights, and the layout checks (rank,
 closest pair, condition number).
 
@@ -41,7 +41,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 #: Keys closer than this fraction of the layout's diameter count as one place.
 DUPLICATE_RTOL = 1e-6
@@ -183,8 +182,10 @@ class Fitted:
 class LinearRBF:
     """The paper's φ(r) = r interpolator with a degree-1 polynomial, damped off a flat span.
 
-    Built once per key layout: the system is factored here; `fit` then solves
-    any number of value columns against that factorisation.
+    Built once per key layout: the system is set up here; `fit` then solves it for
+    any number of value columns at once (`numpy.linalg.solve`: LAPACK's gesv, the LU
+    factorisation with partial pivoting that scipy's `lu_factor` and `lu_solve` do, with
+    no scipy to import in a live run).
     """
 
     def __init__(self, centers):
@@ -220,9 +221,8 @@ class LinearRBF:
         system[:n, n:] = poly
         system[n:, :n] = poly.T
         system[n + 1:, n + 1:] = np.diag(self.penalty)
-        self._system = system
         # Regular for distinct centres and any penalty ≥ 0 (see the module docstring).
-        self._lu = scipy.linalg.lu_factor(system, check_finite=False)
+        self._system = system
 
     def check_reach(self, x, name: str = "point") -> np.ndarray:
         """x (k, d) (or one point (d,)) as points, refused (ValueError) when one lies more
@@ -252,7 +252,7 @@ class LinearRBF:
             return 1.0
         n = len(self.centers)
         values = np.vstack([np.eye(n), np.zeros((len(self.penalty) + 1, n))])
-        damped = scipy.linalg.lu_solve(self._lu, values, check_finite=False)[n + 1 + k]
+        damped = np.linalg.solve(self._system, values)[n + 1 + k]
         free = self._system.copy()
         free[n + 1:n + 1 + self.rank, n + 1:n + 1 + self.rank] = 0.0  # no penalty on the span
         undamped = np.linalg.solve(free, values)[n + 1 + k]
@@ -275,7 +275,7 @@ class LinearRBF:
         if not np.all(np.isfinite(v)):
             raise ValueError("`values` contains non-finite numbers.")
         rhs = np.vstack([v, np.zeros((1 + len(self._frame), v.shape[1]))])
-        sol = scipy.linalg.lu_solve(self._lu, rhs, check_finite=False)
+        sol = np.linalg.solve(self._system, rhs)
         return Fitted(
             centers=self.centers,
             mean=self.mean,
@@ -294,4 +294,4 @@ class LinearRBF:
             (p - self.mean) / self._scale @ self._frame,
         ])
         # The system is symmetric, so the cardinal weights are A⁻¹ applied to each row.
-        return scipy.linalg.lu_solve(self._lu, row.T, check_finite=False)[: len(self.centers)].T
+        return np.linalg.solve(self._system, row.T)[: len(self.centers)].T

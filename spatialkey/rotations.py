@@ -41,13 +41,19 @@ which the method does not end at a rotation, gets the polar factor instead:
 the rotation nearest to it, which is defined for every matrix. Each matrix is
 scaled to unit largest entry first, so no entry size overflows.
 
-Quaternions are scalar-last (x, y, z, w), via `scipy.spatial.transform.Rotation`.
+Quaternions are scalar-last (x, y, z, w), converted as
+`scipy.spatial.transform.Rotation` converts them (the same formulas, in the same
+order: `tests/spatialkey/test_rotations.py` compares them), in numpy: importing
+scipy's `Rotation` costs a live run a tenth of a second of CPU for a few
+multiplications. `axes_rotation` is the rotation of intrinsic turns about named
+axes (`Rotation.from_euler` with upper-case axes).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 METHODS = ("polar", "paper", "gram-schmidt")
 #: The paper's refinement stops when no column moves more than this, or after this many rounds.
@@ -176,6 +182,23 @@ def rotation_error(m) -> np.ndarray:
     return np.maximum(off, np.abs(_det3(a) - 1.0))
 
 
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (k, 3, 3) from unit quaternions (k, 4), scalar last."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    return np.stack([x2 - y2 - z2 + w2, 2 * (xy - zw), 2 * (xz + yw),
+                     2 * (xy + zw), -x2 + y2 - z2 + w2, 2 * (yz - xw),
+                     2 * (xz - yw), 2 * (yz + xw), -x2 - y2 + z2 + w2],
+                    axis=-1).reshape(-1, 3, 3)
+
+
+def _normalised(q: np.ndarray) -> np.ndarray:
+    """Quaternions (k, 4) scaled to unit length."""
+    return q / np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2]
+                       + q[:, 3] * q[:, 3])[:, None]
+
+
 def quat_xyzw_to_matrix(q) -> np.ndarray:
     """Rotation matrices (..., 3, 3) from quaternions (..., 4), scalar last; normalised first."""
     a = np.asarray(q, dtype=float)
@@ -184,12 +207,74 @@ def quat_xyzw_to_matrix(q) -> np.ndarray:
     norm = np.linalg.norm(a, axis=-1)
     if np.any(~np.isfinite(norm)) or np.any(norm == 0):
         raise ValueError("quaternions must be finite and non-zero")
-    flat = a.reshape(-1, 4)
-    return Rotation.from_quat(flat).as_matrix().reshape(*a.shape[:-1], 3, 3)
+    return _quat_to_matrix(_normalised(a.reshape(-1, 4))).reshape(*a.shape[:-1], 3, 3)
 
 
 def matrix_to_quat_xyzw(m) -> np.ndarray:
-    """Unit quaternions (..., 4), scalar last with w ≥ 0, from rotation matrices (..., 3, 3)."""
+    """Unit quaternions (..., 4), scalar last with w ≥ 0, from rotation matrices (..., 3, 3).
+
+    A matrix that is not orthogonal (to 1e-12) is taken as its nearest orthogonal one
+    first; one with det ≤ 0 is refused (ValueError)."""
     a = _as_matrices(m)
-    flat = a.reshape(-1, 3, 3)
-    return Rotation.from_matrix(flat).as_quat(canonical=True).reshape(*a.shape[:-2], 4)
+    flat = np.array(a.reshape(-1, 3, 3))
+    det = np.linalg.det(flat) if len(flat) else np.ones(0)
+    if np.any(det <= 0):
+        bad = int(np.flatnonzero(det <= 0)[0])
+        raise ValueError(f"Non-positive determinant (left-handed or null coordinate frame) in "
+                         f"rotation matrix {bad}: {flat[bad].tolist()}.")
+    gram = flat @ np.swapaxes(flat, -1, -2)
+    skew = ~np.all(np.isclose(gram, np.eye(3), atol=1e-12), axis=(-2, -1))
+    if skew.any():
+        u, _, vt = np.linalg.svd(flat[skew])
+        flat[skew] = u @ vt
+    # Markley's method: from the largest of the diagonal and the trace, so nothing cancels.
+    trace = flat[:, 0, 0] + flat[:, 1, 1] + flat[:, 2, 2]
+    choice = np.argmax(np.stack([flat[:, 0, 0], flat[:, 1, 1], flat[:, 2, 2], trace], -1), -1)
+    q = np.empty((len(flat), 4))
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        at = choice == i
+        r = flat[at]
+        q[at, i] = 1 - trace[at] + 2 * r[:, i, i]
+        q[at, j] = r[:, j, i] + r[:, i, j]
+        q[at, k] = r[:, k, i] + r[:, i, k]
+        q[at, 3] = r[:, k, j] - r[:, j, k]
+    at = choice == 3
+    r = flat[at]
+    q[at, 0] = r[:, 2, 1] - r[:, 1, 2]
+    q[at, 1] = r[:, 0, 2] - r[:, 2, 0]
+    q[at, 2] = r[:, 1, 0] - r[:, 0, 1]
+    q[at, 3] = 1 + trace[at]
+    q = _normalised(q)
+    # Canonical: w ≥ 0, and on w = 0 the first non-zero of x, y, z positive.
+    flip = q[:, 3] < 0
+    tied = q[:, 3] == 0
+    for c in range(3):
+        flip |= tied & (q[:, c] < 0)
+        tied &= q[:, c] == 0
+    q[flip] = -q[flip]
+    return q.reshape(*a.shape[:-2], 4)
+
+
+def axes_rotation(axes: str, angles_deg) -> np.ndarray:
+    """The rotation (3, 3) of turns by `angles_deg` about `axes` ("x", "y", "z"; 1 to 3,
+    consecutive letters different), each about the axis as the turns before left it
+    (intrinsic: R = R_a1 · R_a2 · R_a3), composed as quaternions."""
+    angles = [math.radians(float(a)) for a in np.asarray(angles_deg, dtype=float).reshape(-1)]
+    if not 1 <= len(axes) <= 3 or set(axes) - set("xyz"):
+        raise ValueError(f"axes {axes!r} must be 1 to 3 of x, y, z")
+    if len(angles) != len(axes):
+        raise ValueError(f"{len(axes)} axes {axes!r} take {len(axes)} angles, got {len(angles)}")
+    q = None
+    for axis, angle in zip(axes, angles, strict=True):
+        e = [0.0, 0.0, 0.0, math.cos(angle / 2)]
+        e["xyz".index(axis)] = math.sin(angle / 2)
+        if q is None:
+            q = e
+            continue
+        cross = (q[1] * e[2] - q[2] * e[1], q[2] * e[0] - q[0] * e[2],
+                 q[0] * e[1] - q[1] * e[0])
+        q = [q[3] * e[0] + e[3] * q[0] + cross[0], q[3] * e[1] + e[3] * q[1] + cross[1],
+             q[3] * e[2] + e[3] * q[2] + cross[2],
+             q[3] * e[3] - q[0] * e[0] - q[1] * e[1] - q[2] * e[2]]
+    return _quat_to_matrix(np.array([q]))[0]
