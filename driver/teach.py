@@ -35,8 +35,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from driver.errors import BusError, RigError
-from driver.live import unreached
-from driver.tickmath import TickMath
 from spatialkey import Keyframe, KeyframeError, KeyframeSet
 
 if TYPE_CHECKING:
@@ -139,6 +137,8 @@ class TeachSession:
     def __init__(self, profile: Profile, bus, keys_path: str | Path, joints: Sequence[str] | None = None,
                  *, sleep: Callable[[float], None] = time.sleep):
         self.profile, self.bus, self.path, self._sleep = profile, bus, Path(keys_path), sleep
+        from driver.tickmath import TickMath  # here: `taught_keys` needs none of the loop's
+
         self.keys, self.taught, self.teach_root = taught_keys(profile, self.path, joints)
         self.rig = TickMath(profile, [])
         root_servos = profile.root.servos if self.teach_root else ()
@@ -214,6 +214,8 @@ class TeachSession:
             except BusError as exc:
                 failed |= getattr(exc, "failures", None) or dict.fromkeys(
                     targets or self.rig.servo_names, exc)
+        from driver.live import unreached
+
         # Teach cannot tell which servos were on before it (a perform may have held them).
         return action, unreached(self.profile, failed, action, self.rig.servo_names)
 

@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -103,3 +104,48 @@ def test_a_stop_that_cuts_an_import_short_is_the_stop_not_a_traceback():
                          text=True, timeout=60)
     assert out.returncode == 128 + 15, out.stderr
     assert out.stderr.strip().splitlines() == ["spatialkey: interrupted (SIGTERM)"], out.stderr
+
+
+def test_a_child_refusing_its_files_has_not_imported_the_loop(tmp_path):
+    # A `--sim` child (perform, teach, play) given a wrong path or a bad file says so before
+    # the loop's imports (numba, scipy: most of a second of CPU), not after them.
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    profile = str(root / "hw_profiles" / "dxl_figure.toml")
+    keys = str(root / "spatialkey" / "examples" / "figure_keys.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"format": "spatialkey.keyframes/1", "joints": ["neck"], '
+                   '"keyframes": [{"name": 1}]}')
+    take = tmp_path / "take.jsonl"
+    take.write_text("{}\n")
+    missing = str(tmp_path / "missing.toml")
+    runs = [["perform", missing, keys, "--sim"], ["perform", profile, str(bad), "--sim"],
+            ["teach", missing, str(tmp_path / "new.json"), "--sim"],
+            ["teach", profile, str(bad), "--sim"],
+            ["play", missing, keys, str(take), "--sim"], ["play", profile, str(bad), str(take)]]
+    check = ("import sys, json; from driver.cli import main\n"
+             f"for argv in {runs!r}:\n"
+             "    code = main(argv)\n"
+             "    heavy = [m for m in ('numba', 'scipy', 'driver.live') if m in sys.modules]\n"
+             "    print(json.dumps([argv[0], code, heavy]))\n")
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True,
+                         check=True)
+    said = out.stderr.splitlines()
+    assert [line for line in said if "error:" in line] == [
+        f"spatialkey {argv[0]}: error: {why}" for argv, why in zip(runs, [
+            f"{missing}: no such profile file; check the path",
+            f"{bad}, key 'keyframes[0].name': must be a non-empty string, got 1"] * 3, strict=True)], said
+    assert [json.loads(line) for line in out.stdout.splitlines() if line.startswith("[")] == [
+        [argv[0], 1, []] for argv in runs]
+
+
+def test_importing_the_live_loop_leaves_scipy_linalg_and_spatial_unimported():
+    # Its math is numpy's: scipy.linalg (with numpy.f2py, which scipy's array API layer pulls
+    # in) and scipy.spatial cost a child a third of a second of CPU. (numba's own version
+    # check imports the bare scipy package; its first cached kernel, scipy.linalg.)
+    check = ("import sys; import driver.live; print(sorted(m for m in ('scipy.linalg', "
+             "'scipy.spatial', 'numpy.f2py') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"

@@ -53,6 +53,16 @@ def _run(args) -> int:
     import time
     from importlib.resources import files
 
+    from spatialkey.files import check_writable
+
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"cannot write the demo's files to {out}: {exc.strerror or exc}; give "
+                      "--out a folder you may write to") from None
+    for name in WRITTEN:  # every output checked before the simulator starts (and the imports)
+        check_writable(out / name, "write the demo's")
     from driver import signals
     from driver.cli.core import layout_lines
     from driver.cli.perform import exit_code, legend, phases, summary
@@ -67,17 +77,8 @@ def _run(args) -> int:
     from driver.stage import watch
     from driver.status import StatusView
     from spatialkey import KeyframeSet
-    from spatialkey.files import check_writable
     from spatialkey.performance import PerformanceWriter, read_performance
 
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise OSError(f"cannot write the demo's files to {out}: {exc.strerror or exc}; give "
-                      "--out a folder you may write to") from None
-    for name in WRITTEN:  # every output checked before the simulator starts
-        check_writable(out / name, "write the demo's")
     keys_path = str(files("spatialkey") / "examples" / "figure_keys.json")
     keys = KeyframeSet.load(keys_path)
     profile = load_profile(PROFILE)

@@ -74,16 +74,8 @@ def parse_rate(text: str) -> float | None:
 def _run(args) -> int:
     say = phases("perform", args.status != "off")
     say("loading the profile and keys")
-    from driver.hosts.run import hosts_for, loop_sleep
-    from driver.live import Layer, LiveLoop, check_timing, make_tick_math
-    from driver.panel import StatusPanel
     from driver.profile import load_profile
-    from driver.recorders import Recorder, Takes
-    from driver.session import connected_rig, layer_name, open_input, recording_header
-    from driver.stage import watch
-    from driver.status import StatusView
     from spatialkey import KeyframeSet
-    from spatialkey.performance import PerformanceWriter
 
     rate_hz = parse_rate(args.rate)
     _check_options(args)
@@ -91,9 +83,20 @@ def _run(args) -> int:
     if len(specs) not in (1, len(args.keys)):
         raise ValueError(f"{len(args.keys)} KEYS file(s) take one --input each, or one for all; "
                          f"got {len(specs)}")
+    # The files first, before the loop's imports (numba and the rest: most of a second of
+    # CPU), so a wrong path or a bad file costs little.
     profile = load_profile(args.profile)
-    check_timing(profile, rate_hz, args.feedback_every, args.feedback_group)
     sets = [KeyframeSet.load(k) for k in args.keys]
+    from driver.hosts.run import hosts_for, loop_sleep
+    from driver.live import Layer, LiveLoop, check_timing, make_tick_math
+    from driver.panel import StatusPanel
+    from driver.recorders import Recorder, Takes
+    from driver.session import connected_rig, layer_name, open_input, recording_header
+    from driver.stage import watch
+    from driver.status import StatusView
+    from spatialkey.performance import PerformanceWriter
+
+    check_timing(profile, rate_hz, args.feedback_every, args.feedback_group)
     make_tick_math(profile, sets, args.keys)  # a set that does not fit fails before the bus opens
     names: list[str] = []
     for path in args.keys:

@@ -70,21 +70,7 @@ def _run(args) -> int:
     from driver.cli.perform import exit_code, legend, open_audio, parse_rate, phases, summary
     from driver.input import QuitKey
     from driver.input.sources.recording import check_speed, recording_source
-    from driver.live import Layer, LiveLoop, check_timing, make_tick_math
-    from driver.panel import StatusPanel
-    from driver.play import (
-        check_reach,
-        export_csv,
-        playback_sound,
-        recorded_cursors,
-        recording_notes,
-        servo_tracks,
-    )
     from driver.profile import load_profile
-    from driver.session import connected_rig, layer_name, playback_config
-    from driver.sound import SoundPlays, timed_by
-    from driver.stage import stay_up, watch
-    from driver.status import StatusView
     from spatialkey import KeyframeSet
     from spatialkey.files import check_output
 
@@ -99,6 +85,23 @@ def _run(args) -> int:
                      verb="export")
     profile = load_profile(args.profile)
     sets = [KeyframeSet.load(k) for k in keys_paths]
+    # The loop's imports (numba and the rest: most of a second of CPU) after the files are
+    # read, so a wrong path or a bad file costs little.
+    from driver.live import Layer, LiveLoop, check_timing, make_tick_math
+    from driver.panel import StatusPanel
+    from driver.play import (
+        check_reach,
+        export_csv,
+        playback_sound,
+        recorded_cursors,
+        recording_notes,
+        servo_tracks,
+    )
+    from driver.session import connected_rig, layer_name, playback_config
+    from driver.sound import SoundPlays, timed_by
+    from driver.stage import stay_up, watch
+    from driver.status import StatusView
+
     rig = make_tick_math(profile, sets, keys_paths)  # a set that does not fit fails before the bus
     recorded = recorded_cursors(recordings, len(sets))
     header = recorded[0][0].header

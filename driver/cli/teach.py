@@ -44,13 +44,7 @@ def register(sub) -> None:
 
 def _run(args) -> int:
     from driver.cli.perform import phases
-    from driver.errors import BusError
-    from driver.hosts.run import hosts_for, loop_sleep
-    from driver.hosts.teach import teach_publisher
-    from driver.live import torque_text
     from driver.profile import load_profile
-    from driver.session import connected_rig, layer_name, open_input
-    from driver.stage import teach_view
     from driver.teach import ROOT, TeachSession, run_teach, taught_keys
 
     profile = load_profile(args.profile)
@@ -65,6 +59,15 @@ def _run(args) -> int:
         from spatialkey.files import check_writable
 
         check_writable(args.control, "listen on")  # the simulator's socket goes there
+    # The loop's imports (numba and the rest: most of a second of CPU) after the files are
+    # checked, so a wrong path or a bad file costs little.
+    from driver.errors import BusError
+    from driver.hosts.run import hosts_for, loop_sleep
+    from driver.hosts.teach import teach_publisher
+    from driver.live import torque_text
+    from driver.session import connected_rig, layer_name, open_input
+    from driver.stage import teach_view
+
     # The input first: a missing device fails before a bus or simulator is started.
     with contextlib.ExitStack() as stack:
         hosts = hosts_for(stack, args, profile.name)  # before the input: --input zenoh

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from spatialkey.rotations import (
     METHODS,
+    axes_rotation,
     matrix_to_quat_xyzw,
     nearest_rotation,
     orthonormalize,
@@ -105,6 +106,42 @@ def test_quaternion_round_trip_and_scalar_last_convention():
     q = matrix_to_quat_xyzw(r)
     assert q.shape == (50, 4) and np.all(q[:, 3] >= 0)
     np.testing.assert_allclose(quat_xyzw_to_matrix(q), r, atol=1e-14)
+
+
+def test_quaternion_conversions_are_scipys():
+    # Done in numpy (no scipy import in a live run), as scipy's Rotation does them: the same
+    # numbers, also for quaternions of any length and matrices a little off a rotation.
+    rng = np.random.default_rng(6)
+    q = rng.normal(size=(500, 4)) * rng.uniform(1e-3, 1e3, size=(500, 1))
+    q[:20, :3] = 0.0  # the identity, and turns about one axis
+    q[20:40, 1:] = 0.0
+    np.testing.assert_allclose(quat_xyzw_to_matrix(q), Rotation.from_quat(q).as_matrix(),
+                               rtol=0, atol=1e-15)
+    r = np.concatenate([Rotation.random(500, random_state=7).as_matrix(),
+                        [np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]])
+    for m in (r, r + rng.normal(size=r.shape) * 1e-9, r + rng.normal(size=r.shape) * 1e-3):
+        np.testing.assert_allclose(matrix_to_quat_xyzw(m),
+                                   Rotation.from_matrix(m).as_quat(canonical=True),
+                                   rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="Non-positive determinant"):
+        matrix_to_quat_xyzw(np.diag([1.0, 1, -1]))
+
+
+@pytest.mark.parametrize("axes", ["x", "y", "z", "zy", "xz", "yx", "zyx", "xyz", "xyx", "zxz"])
+def test_axes_rotation_is_scipys_intrinsic_euler(axes):
+    rng = np.random.default_rng(len(axes))
+    for angles in rng.uniform(-400, 400, size=(200, len(axes))):
+        np.testing.assert_allclose(axes_rotation(axes, angles),
+                                   Rotation.from_euler(axes.upper(), angles,
+                                                       degrees=True).as_matrix(),
+                                   rtol=0, atol=1e-15)
+
+
+def test_axes_rotation_wants_one_angle_per_axis():
+    with pytest.raises(ValueError, match=r"2 axes 'zy' take 2 angles, got 3"):
+        axes_rotation("zy", [1, 2, 3])
+    with pytest.raises(ValueError, match=r"axes 'zw' must be 1 to 3 of x, y, z"):
+        axes_rotation("zw", [1, 2])
 
 
 def test_quaternions_are_normalised():
