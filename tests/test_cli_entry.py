@@ -51,6 +51,18 @@ def test_warnings_print_as_one_line_naming_the_command(tmp_path, capsys):
     assert err == "spatialkey play: warning: take.jsonl, line 9: cut off; 8 ticks kept\n"
 
 
+def test_one_command_s_parser_is_the_whole_parser_s_for_it():
+    # `main` builds only the named command's parser (its module's alone): the same parser.
+    def commands(parser):
+        return next(a for a in parser._actions if a.dest == "command").choices
+
+    whole = commands(build_parser())
+    for name, command in whole.items():
+        alone = commands(build_parser(name))
+        assert name in alone and alone[name].format_help() == command.format_help(), name
+    assert commands(build_parser("core")).keys() == whole.keys()  # a module, not a command
+
+
 def test_the_help_lists_the_workflow_first_and_describes_every_command():
     from driver.cli import WORKFLOW, build_parser
 
@@ -128,7 +140,8 @@ def test_a_child_refusing_its_files_has_not_imported_the_loop(tmp_path):
              f"for argv in {runs!r}:\n"
              "    code = main(argv)\n"
              "    heavy = [m for m in ('numba', 'scipy', 'driver.live') if m in sys.modules]\n"
-             "    print(json.dumps([argv[0], code, heavy]))\n")
+             "    print(json.dumps([argv[0], code, heavy]))\n"
+             "print(*sorted(m for m in sys.modules if m.startswith('driver.cli.')))\n")
     out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True,
                          check=True)
     said = out.stderr.splitlines()
@@ -138,6 +151,8 @@ def test_a_child_refusing_its_files_has_not_imported_the_loop(tmp_path):
             f"{bad}, key 'keyframes[0].name': must be a non-empty string, got 1"] * 3, strict=True)], said
     assert [json.loads(line) for line in out.stdout.splitlines() if line.startswith("[")] == [
         [argv[0], 1, []] for argv in runs]
+    # Each parsed by its own command's parser: no other command's module was imported.
+    assert out.stdout.splitlines()[-1] == "driver.cli.perform driver.cli.play driver.cli.teach"
 
 
 def test_importing_the_live_loop_leaves_scipy_linalg_and_spatial_unimported():

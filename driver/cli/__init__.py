@@ -33,7 +33,10 @@ from driver import signals
 from driver.errors import RigError
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command; given `command`, one of that command alone when the
+    module of its name registers it (as a child started as ``spatialkey perform ...``
+    needs: the other commands' modules are a tenth of a second of CPU), else of every one."""
     parser = argparse.ArgumentParser(
         prog="spatialkey",
         description="Puppeteer a servo figure live with spatial keyframing.",
@@ -41,22 +44,24 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action=_Version, nargs=0,
                         help="show the program's version number and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        module = importlib.import_module(f"{__name__}.{info.name}")
-        register = getattr(module, "register", None)
+    names = sorted(info.name for info in pkgutil.iter_modules(__path__)
+                   if not info.name.startswith("_"))
+    own = command.replace("-", "_") if command else None
+    for name in [own] if own in names else names:
+        register = getattr(importlib.import_module(f"{__name__}.{name}"), "register", None)
         if register is not None:
             register(sub)
+    if own in names and command not in sub.choices:
+        return build_parser()  # that module registers other commands: all of them, then
     # The list reads in the order of the work (argparse lists the commands in the order of
     # its `_choices_actions`; the modules register alphabetically). Commands not named in
     # WORKFLOW come after the named ones, bench last.
     rank = {name: i for i, name in enumerate(WORKFLOW)}
     sub._choices_actions.sort(key=lambda a: (a.dest == "bench", rank.get(a.dest, len(rank))))
     for action in sub._choices_actions:  # `spatialkey CMD --help` says what CMD is for
-        command = sub.choices[action.dest]
-        if command.description is None and action.help:
-            command.description = action.help[0].upper() + action.help[1:] + "."
+        its = sub.choices[action.dest]
+        if its.description is None and action.help:
+            its.description = action.help[0].upper() + action.help[1:] + "."
     return parser
 
 
@@ -93,8 +98,9 @@ def main(argv: list[str] | None = None) -> int:
         with warnings.catch_warnings(), signals.stop_signals(exiting=True):
             if _EARLY_STOPS:
                 raise signals.Interrupted(_EARLY_STOPS[0])
-            parser = build_parser()
-            args = parser.parse_args(argv)
+            given = sys.argv[1:] if argv is None else argv
+            parser = build_parser(given[0] if given and not given[0].startswith("-") else None)
+            args = parser.parse_args(given)
             func = getattr(args, "func", None)
             if func is None:
                 parser.print_help()
