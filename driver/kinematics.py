@@ -39,11 +39,10 @@ reference's side (`SINGULAR_BAND`). Limits are only used to choose;
 
 `spatialkey.rotations.axes_rotation` builds rotations from angles (the teach direction:
 scipy's `Rotation.from_euler`, in numpy). scipy's `Rotation.as_euler` is not used for the
-inverse: it picks one fixed branch, sets
-θ3 = 0 at gimbal lock with a warning, has no 2-axis nearest solution, and costs
-tens of microseconds per call; the solvers here are numba-compiled scalar code
-because they run for every joint on every live tick. How they are compiled is
-chosen for the first run as much as for the tick (measured with a fresh cache,
+inverse: it picks one fixed branch, sets θ3 = 0 at gimbal lock with a warning, has no
+2-axis nearest solution, and costs tens of microseconds per call; the solvers here are
+numba-compiled scalar code because they run for every joint on every live tick. How they
+are compiled is chosen for the first run as much as for the tick (measured with a fresh cache,
 `spatialkey bench --only startup`): `solve` and the scalar helpers `_near`,
 `_pick` and `_outside` are compiled once each and called, not inlined
 (numba's ``inline="always"`` re-types the callee at every call site: inlining
