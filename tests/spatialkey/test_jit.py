@@ -30,6 +30,78 @@ def run_python(code: str, env_extra: dict, cwd: Path | None = None, path: list |
     return done
 
 
+#: The forking interpreter of `Runs`: it loads numba (and has it compile a function of its
+#: own, which sets up numba's compiler) but nothing of the project's, then for each line of
+#: its input (a program, as JSON) forks a process that runs it as ``python -c`` would, its
+#: output in files, and answers its exit status.
+_FORKER = r"""
+import json, os, sys, tempfile, traceback
+import numba
+numba.njit(lambda x: x + 1.0)(1.0)
+answers = os.fdopen(os.dup(1), "w")
+os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+for line in sys.stdin:
+    code = json.loads(line)
+    out, err = tempfile.TemporaryFile(), tempfile.TemporaryFile()
+    pid = os.fork()
+    if pid == 0:
+        os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+        os.dup2(out.fileno(), 1)
+        os.dup2(err.fileno(), 2)
+        status = 0
+        try:
+            exec(compile(code, "<string>", "exec"), {"__name__": "__main__"})
+        except SystemExit as exc:
+            status = exc.code if isinstance(exc.code, int) else (exc.code is not None)
+        except BaseException:
+            traceback.print_exc()
+            status = 1
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    status = os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+    out.seek(0), err.seek(0)
+    answers.write(json.dumps([status, out.read().decode(), err.read().decode()]) + "\n")
+    answers.flush()
+"""
+
+
+class Runs:
+    """`run_python(code, env_extra, cwd, path)` again and again, cheaper: each run is a
+    process of its own (forked), which imports, keys, loads, compiles and saves its kernels
+    itself, with the environment, folder and path a new interpreter would have; only numba's
+    own loading (about a second of CPU a run) is done once, before any of the project's
+    code or a cache is touched. What the runs share is the cache on disk, as runs do."""
+
+    def __init__(self, env_extra: dict, cwd: Path, path: list):
+        env = dict(os.environ, **env_extra)
+        env["PYTHONPATH"] = os.pathsep.join(map(str, path))
+        self._forker = subprocess.Popen([sys.executable, "-c", _FORKER], env=env, cwd=cwd,
+                                        stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                        text=True)
+
+    def __call__(self, code: str) -> subprocess.CompletedProcess:
+        import json
+
+        self._forker.stdin.write(json.dumps(textwrap.dedent(code)) + "\n")
+        self._forker.stdin.flush()
+        answer = self._forker.stdout.readline()
+        assert answer, f"the forking interpreter ended: {self._forker.wait()}"
+        status, stdout, stderr = json.loads(answer)
+        assert status == 0, stderr[-3000:]
+        return subprocess.CompletedProcess(code, status, stdout, stderr)
+
+    def close(self) -> None:
+        self._forker.stdin.close()
+        try:
+            self._forker.wait(timeout=60)
+        finally:
+            if self._forker.poll() is None:
+                self._forker.kill()
+                self._forker.wait()
+            self._forker.stdout.close()
+
+
 def write_package(folder: Path, step: int) -> None:
     pkg = folder / "kpkg"
     pkg.mkdir(exist_ok=True)
@@ -67,49 +139,66 @@ def kernel_env(cache: Path) -> dict:
 def compiled_cache(tmp_path_factory) -> Path:
     """A cache folder that `kpkg` at step 1 was compiled into, once for the module: the
     first run with an empty cache is a miss that compiles (asserted here). A cache is filed
-    by what its kernels are built from, not by where the package sits, so each test's copy
-    (`cache_from`) serves its own step-1 package from the start."""
+    by what its kernels are built from, not by where the package sits, so a copy of it
+    (`step_one`) serves the step-1 package of another folder from the start."""
     folder = tmp_path_factory.mktemp("compiled")
     write_package(folder, 1)
-    done = run_python(KERNEL_RUN, kernel_env(folder / "cache"), cwd=folder, path=[folder, ROOT])
+    run = Runs(kernel_env(folder / "cache"), folder, [folder, ROOT])
+    try:
+        done = run(KERNEL_RUN)
+    finally:
+        run.close()
     assert done.stdout.split() == ["14.0", "0", "1"]  # compiled
     return folder / "cache"
 
 
-def cache_from(compiled: Path, tmp_path: Path) -> Path:
-    """`kpkg` at step 1 in `tmp_path`, and a copy of the compiled cache for it: its env."""
+@pytest.fixture(scope="module")
+def _workspace(tmp_path_factory):
+    """The folder the module's tests put `kpkg` and its cache in, and its `Runs`."""
+    folder = tmp_path_factory.mktemp("kpkg")
+    run = Runs(kernel_env(folder / "cache"), folder, [folder, ROOT])
+    yield folder, run
+    run.close()
+
+
+@pytest.fixture
+def step_one(_workspace, compiled_cache):
+    """(folder, run): `kpkg` at step 1 in `folder`, made anew, with a fresh copy of the
+    compiled cache for it in ``folder / "cache"``; `run(code)` runs code there, as
+    `run_python` would. Nothing of a test before is left in the folder."""
     import shutil
 
-    write_package(tmp_path, 1)
-    shutil.copytree(compiled, tmp_path / "cache")
-    return tmp_path / "cache"
+    folder, run = _workspace
+    for name in ("kpkg", "cache"):
+        shutil.rmtree(folder / name, ignore_errors=True)
+    write_package(folder, 1)
+    shutil.copytree(compiled_cache, folder / "cache")
+    return folder, run
 
 
 @pytest.mark.slow
-def test_editing_a_module_a_kernel_calls_invalidates_its_cache(tmp_path, compiled_cache):
-    env = kernel_env(cache_from(compiled_cache, tmp_path))  # compiled (the fixture asserts)
-    path = [tmp_path, ROOT]
+def test_editing_a_module_a_kernel_calls_invalidates_its_cache(step_one):
+    folder, run = step_one  # compiled (the fixture asserts)
 
     def result():
-        value, hits, misses = run_python(KERNEL_RUN, env, cwd=tmp_path, path=path).stdout.split()
+        value, hits, misses = run(KERNEL_RUN).stdout.split()
         return float(value), int(hits), int(misses)
 
     assert result() == (14.0, 1, 0)  # served from the cache
-    write_package(tmp_path, 2)  # only the callee's and the constant's modules change
+    write_package(folder, 2)  # only the callee's and the constant's modules change
     assert result() == (26.0, 0, 1)  # compiled again: the old entry is not served
     assert result() == (26.0, 1, 0)
 
 
 @pytest.mark.slow
-def test_editing_only_a_constant_a_kernel_imports_invalidates_its_cache(tmp_path,
-                                                                         compiled_cache):
-    env = kernel_env(cache_from(compiled_cache, tmp_path))
+def test_editing_only_a_constant_a_kernel_imports_invalidates_its_cache(step_one):
+    folder, runs_here = step_one
 
     def run():
-        return run_python(KERNEL_RUN, env, cwd=tmp_path, path=[tmp_path, ROOT]).stdout
+        return runs_here(KERNEL_RUN).stdout
 
     assert run().split()[:3] == ["14.0", "1", "0"]  # served from the cache
-    (tmp_path / "kpkg" / "consts.py").write_text("SCALE = 100.0\n")
+    (folder / "kpkg" / "consts.py").write_text("SCALE = 100.0\n")
     assert run().split()[:3] == ["104.0", "0", "1"]
 
 
@@ -224,21 +313,23 @@ def _age(path: Path, days: float) -> None:
 
 
 @pytest.mark.slow
-def test_old_keys_of_a_kernel_are_pruned_once_unused_for_a_month(tmp_path, compiled_cache):
+def test_old_keys_of_a_kernel_are_pruned_once_unused_for_a_month(step_one):
     from spatialkey.jit import LAST_USED
 
-    env = kernel_env(cache_from(compiled_cache, tmp_path))  # step 1 compiled
-    cache = tmp_path / "cache" / "spatialkey"
-    path = [tmp_path, ROOT]
+    workspace, run_here = step_one  # step 1 compiled
+    cache = workspace / "cache" / "spatialkey"
+    results = []  # each run's (value, hits, misses)
 
     def run(step):
-        write_package(tmp_path, step)
-        run_python(KERNEL_RUN, env, cwd=tmp_path, path=path)
+        write_package(workspace, step)
+        value, hits, misses = run_here(KERNEL_RUN).stdout.split()
+        results.append((float(value), int(hits), int(misses)))
         return {p.name for p in cache.iterdir()}
 
     first = {p.name for p in cache.iterdir()}  # two kernels (twice, and bump that it
     # inlines), a key folder each
     second = run(2) - first  # the edit filed both under new keys
+    assert results == [(26.0, 0, 1)]
     assert len(first) == len(second) == 2
     old = [cache / name for name in sorted(first)]
     assert all((folder / LAST_USED).exists() for folder in old)
@@ -256,9 +347,9 @@ def test_old_keys_of_a_kernel_are_pruned_once_unused_for_a_month(tmp_path, compi
     (old[0] / "other.kernel-7.py311.nbi").unlink()
     _age(old[0], 31)
     assert run(2) == {"notes", *second}  # nothing else in it: the folder goes too
-    # The current keys' folders keep the kernel cached throughout.
-    value, hits, misses = run_python(KERNEL_RUN, env, cwd=tmp_path, path=path).stdout.split()
-    assert (float(value), int(hits), int(misses)) == (26.0, 1, 0)
+    # The current keys' folders keep the kernel cached throughout: each run's prune (as it
+    # imports the kernels) leaves it a hit, the last run's too.
+    assert results[1:] == [(26.0, 1, 0)] * 3
 
 
 def test_pruning_that_fails_never_fails_the_run_and_keeps_the_current_key(tmp_path):
@@ -286,14 +377,14 @@ def test_pruning_that_fails_never_fails_the_run_and_keeps_the_current_key(tmp_pa
 
 
 @pytest.mark.parametrize("damaged", [".nbc", ".nbi"], ids=["data", "index"])
-def test_a_damaged_cache_file_is_compiled_again_and_mended(tmp_path, damaged, compiled_cache):
+def test_a_damaged_cache_file_is_compiled_again_and_mended(damaged, step_one):
     # A file cut off by a crash or a full disk used to raise UnpicklingError on every run.
-    env = kernel_env(cache_from(compiled_cache, tmp_path))  # compiled (the fixture asserts)
+    folder, runs_here = step_one  # compiled (the fixture asserts)
 
     def run():
-        return run_python(KERNEL_RUN, env, cwd=tmp_path, path=[tmp_path, ROOT])
+        return runs_here(KERNEL_RUN)
 
-    (cut,) = (tmp_path / "cache").rglob(f"top.twice-*{damaged}")
+    (cut,) = (folder / "cache").rglob(f"top.twice-*{damaged}")
     cut.write_bytes(cut.read_bytes()[:20])
     again = run()
     assert again.stdout.split() == ["14.0", "0", "1"]  # a miss: compiled, not failed
@@ -304,10 +395,13 @@ def test_a_damaged_cache_file_is_compiled_again_and_mended(tmp_path, damaged, co
     assert mended.stdout.split() == ["14.0", "1", "0"] and "CacheWarning" not in mended.stderr
 
 
+PERFORM_SHORT = ("--input", "figure8", "--duration", "0.2", "--status", "off")
+
+
 def _start_perform(env_extra: dict, preexec_fn=None) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "driver.cli", "perform", str(FIGURE), str(FIGURE_KEYS), "--sim",
-         "--input", "figure8", "--duration", "0.2", "--status", "off"],
+         *PERFORM_SHORT],
         env=dict(os.environ, PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1", **env_extra),
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         preexec_fn=preexec_fn)
@@ -330,21 +424,63 @@ def _perform(env_extra: dict, preexec_fn=None) -> subprocess.CompletedProcess:
     return _finish_perform(_start_perform(env_extra, preexec_fn))
 
 
-def test_a_rig_command_runs_uncached_on_a_full_disk_and_mends_a_damaged_cache(tmp_path):
+@pytest.fixture(scope="module")
+def rig_cache(tmp_path_factory) -> Path:
+    """A cache folder (NUMBA_CACHE_DIR) holding every kernel a `perform --sim` of the figure
+    loads: this process's own key folders of them, copied once a run of it here has loaded
+    or compiled and saved them (a key folder is filed by what its kernels are built from,
+    so it serves from anywhere); else, where this process runs uncached, a run's."""
+    import shutil
+
+    from numba.core.dispatcher import Dispatcher
+
+    from spatialkey import jit
+    from tests.cli_run import run_cli
+
+    done = run_cli("perform", FIGURE, FIGURE_KEYS, "--sim", *PERFORM_SHORT)
+    assert done.returncode == 0, done.stderr
+    seed = tmp_path_factory.mktemp("rig") / "cache"
+    (seed / "spatialkey").mkdir(parents=True)
+    for name, module in list(sys.modules.items()):
+        if name.partition(".")[0] not in ("driver", "spatialkey"):
+            continue
+        for value in list(vars(module).values()):
+            if isinstance(value, Dispatcher) and jit.cache_location(value) is not None:
+                folder = Path(jit.cache_location(value))
+                if folder.is_dir():
+                    shutil.copytree(folder, seed / "spatialkey" / folder.name,
+                                    dirs_exist_ok=True)
+    if not any(seed.rglob("tickmath._tick-*.nbc")):
+        _perform({"NUMBA_CACHE_DIR": str(seed)})
+    return seed
+
+
+def test_a_rig_command_runs_uncached_on_a_full_disk_and_mends_a_damaged_cache(tmp_path,
+                                                                             rig_cache):
     # A file-size limit fails the cache's writes in the kernel, as a full disk does (EFBIG
-    # here, ENOSPC there: the same path). The command runs, and one line says it is uncached.
-    # Meanwhile, with room, a run in a cache of its own saves it; a data file of that cache
-    # cut off afterwards is compiled again. (Two cold compiles at once, not one after the other.)
+    # here, ENOSPC there: the same path). The command runs, and one line says it is uncached,
+    # however many kernels fail to save: here the tick and a kernel it calls, which are not
+    # in its cache (the rest of the rig's are). Meanwhile a run whose cache has every kernel
+    # but the tick's data file cut off compiles it again. (The two runs at once.)
     import resource
+    import shutil
 
     full_cache, cache = tmp_path / "full", tmp_path / "cache"
+    shutil.copytree(rig_cache, full_cache)
+    shutil.copytree(rig_cache, cache)
+    unsaved = ("tickmath._tick-", "kinematics.twist_angle-")
+    for prefix in unsaved:
+        for file in full_cache.rglob(prefix + "*"):
+            file.unlink()
+    (tick,) = cache.rglob("tickmath._tick-*.nbc")
+    tick.write_bytes(tick.read_bytes()[:100])
 
     def full():
         resource.setrlimit(resource.RLIMIT_FSIZE, (256, 256))
 
     on_full = _start_perform({"NUMBA_CACHE_DIR": str(full_cache)}, full)
     try:
-        with_room = _start_perform({"NUMBA_CACHE_DIR": str(cache)})
+        mending = _start_perform({"NUMBA_CACHE_DIR": str(cache)})
     except BaseException:
         on_full.kill()
         _finish_perform(on_full)
@@ -352,21 +488,21 @@ def test_a_rig_command_runs_uncached_on_a_full_disk_and_mends_a_damaged_cache(tm
     try:
         done = _finish_perform(on_full)
     except BaseException:
-        with_room.kill()
-        with_room.communicate()
+        mending.kill()
+        mending.communicate()
         raise
-    _finish_perform(with_room)
     lines = [line for line in done.stderr.splitlines() if "cache" in line]
     assert lines == [f"spatialkey perform: warning: cannot save compiled code in "
                      f"{full_cache / 'spatialkey'} (File too large): running uncached, so the "
                      "next run compiles again (about 10 s); free space there, or set "
                      "NUMBA_CACHE_DIR to a folder with room"], done.stderr
-    (tick,) = cache.rglob("tickmath._tick-*.nbc")
-    tick.write_bytes(tick.read_bytes()[:100])
-    done = _perform({"NUMBA_CACHE_DIR": str(cache)})
+    assert not [f for prefix in unsaved for f in full_cache.rglob(prefix + "*")]  # none saved
+    done = _finish_perform(mending)
     lines = [line for line in done.stderr.splitlines() if "cache" in line]
     assert len(lines) == 1, done.stderr
     assert lines[0].startswith(f"spatialkey perform: warning: a file of the compiled-code cache "
                                f"in {cache / 'spatialkey'} is damaged (UnpicklingError: "), \
         done.stderr
     assert "exit: ran its 0.2 s" in done.stdout + done.stderr
+    (mended,) = cache.rglob("tickmath._tick-*.nbc")
+    assert mended.stat().st_size > 100  # saved over the cut-off file
