@@ -4,8 +4,9 @@ an e-stop put by another process → the packet that turns the last servo's torq
 the wire (the stop's one SYNC_WRITE of Torque Enable 0), and → the last servo's own
 torque-off write that confirms it; the
 loop's rate with 1000 cursor samples a second arriving; and the start skew of a cue
-across four ``show`` processes (a master and three followers, `driver.hosts.cues`),
-from each figure's published cursor path fitted onto the master's.
+across four ``show`` processes (a master and three followers, `driver.hosts.cues`; two
+followers in a quick run), from each figure's published cursor path fitted onto the
+master's.
 
 The rig is `driver.bench.loop`'s: six XL430 on a simulated 1 Mbps bus (the wiretapped
 simulator logs each request's wire start), a feedback read every 4th tick. The other
@@ -243,6 +244,7 @@ def _record_take(profile: Profile, keys_path: Path, take: Path, duration_s: floa
 
 
 SKEW_FIGURES = 4
+SKEW_FIGURES_QUICK = 3  # a master and two followers: still a GO to several
 
 
 def _cue_skew(folder: Path, configs: tuple[str, str], n_figures: int = SKEW_FIGURES) -> dict:
@@ -348,7 +350,8 @@ def run(quick: bool = False) -> dict:
         waited = _estop_trials(stop_profile, keys, configs, max(4, trials // 4),
                                cut_short=False)
         (folder / "skew").mkdir()
-        skew = _cue_skew(folder / "skew", configs)
+        skew = _cue_skew(folder / "skew", configs,
+                         SKEW_FIGURES_QUICK if quick else SKEW_FIGURES)
     out: dict = {"repeats": repeats, "load_avg_before": load_before,
                  "load_avg_after": os.getloadavg()[0]}
     beside_hid(out, runs, "zenoh", "zenoh_samples")

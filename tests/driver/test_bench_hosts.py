@@ -21,5 +21,6 @@ def test_quick_run_reports_latency_beside_hid_the_estop_the_cue_skew_and_the_rat
     assert figures["sustained_sent"] >= 900  # a second at 1000 a second
     assert figures["sustained_dropped"] == 0  # every sample a good cursor
     assert figures["ratio"] == figures["sustained_rate_hz"] / figures["idle_rate_hz"]
+    assert figures["skew_figures"] == hosts.SKEW_FIGURES_QUICK  # a master, two followers
     assert len(figures["skew_ms"]) == figures["skew_figures"] - 1  # each follower's
     assert figures["skew_max_ms"] == max(abs(s) for s in figures["skew_ms"])
