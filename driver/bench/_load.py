@@ -3,7 +3,8 @@
 `machine_load()` starts, at normal priority, `CPU_BURNERS_PER_CORE` busy loops per core
 and one memory-bandwidth hog (numpy copying `HOG_BYTES` back and forth, which also
 evicts the caches the measured processes rely on), and stops them, by their pids, on
-the way out, however the block ends. Two test suites beside a run load this shared
+the way out, however the block ends. The block starts once each of them runs (it writes
+a byte when it does), not after a fixed wait. Two test suites beside a run load this shared
 2-core machine to a load average of 4-6; this is that, made repeatable.
 
 Plain child processes (`subprocess`), because the burners must be separate processes
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import subprocess
 import sys
 import time
@@ -21,11 +23,12 @@ from collections.abc import Iterator
 
 CPU_BURNERS_PER_CORE = 2
 HOG_BYTES = 64 << 20
-_BURN = "while True: pass"
-_HOG = ("import numpy as np\n"
+_BURN = "import os\nos.write(1, b'.')\nwhile True: pass"
+_HOG = ("import os\nimport numpy as np\n"
         f"a = np.ones({HOG_BYTES // 8}); b = np.empty_like(a)\n"
+        "np.copyto(b, a); os.write(1, b'.')\n"
         "while True: np.copyto(b, a); np.copyto(a, b)")
-SETTLE_S = 0.5  # for the burners to start and the hog to allocate
+START_TIMEOUT_S = 60.0  # for each to be running: generous, for a loaded machine
 
 
 @contextlib.contextmanager
@@ -37,12 +40,20 @@ def machine_load(burners: int | None = None, hog: bool = True) -> Iterator[int]:
     try:
         for code in [_BURN] * count + [_HOG] * hog:
             procs.append(subprocess.Popen([sys.executable, "-c", code],
-                                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                           stderr=subprocess.DEVNULL))
-        time.sleep(SETTLE_S)
+        end_s = time.monotonic() + START_TIMEOUT_S
+        for proc in procs:
+            assert proc.stdout is not None
+            ready = select.select([proc.stdout], [], [], max(0.0, end_s - time.monotonic()))[0]
+            if not ready or not proc.stdout.read(1):
+                raise RuntimeError(f"bench: a load process did not start within "
+                                   f"{START_TIMEOUT_S:g} s (exit code {proc.poll()})")
         yield len(procs)
     finally:
         for proc in procs:
             proc.kill()
         for proc in procs:
             proc.wait()
+            if proc.stdout is not None:
+                proc.stdout.close()

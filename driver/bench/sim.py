@@ -375,7 +375,8 @@ class _Outside:
 
 def outside_clients_loaded(blocks: int, cycles: int, quick: bool = False) -> dict:
     """Both SDKs' outside clients against ``sim serve`` at each priority, interleaved in
-    blocks, while `machine_load` loads the machine: per SDK and priority, the reads, the
+    blocks, while `machine_load` loads the machine (started once the simulators run: their
+    start is not what is measured): per SDK and priority, the reads, the
     SDK's timeouts (and how many of them had the reply already waiting), the reads whose
     replies the simulator had not all written by the SDK's deadline, and reply times."""
     import tempfile
@@ -384,15 +385,16 @@ def outside_clients_loaded(blocks: int, cycles: int, quick: bool = False) -> dic
 
     figures: dict[str, float] = {}
     load = machine_load(1, hog=False) if quick else machine_load()
-    with tempfile.TemporaryDirectory(prefix="skb") as tmp, load as load_procs:
-        figures["loaded_load_procs"] = load_procs
+    with tempfile.TemporaryDirectory(prefix="skb") as tmp:
         runs = [(sdk_key, priority, os.path.join(tmp, f"{sdk_key}-{priority}.sock"))
                 for sdk_key in OUTSIDE for priority in PRIORITIES]
-        with _sim_serves([(OUTSIDE[k][0], OUTSIDE[k][3], p, c) for k, p, c in runs]) as ports:
+        with _sim_serves([(OUTSIDE[k][0], OUTSIDE[k][3], p, c) for k, p, c in runs]) as ports, \
+                load as load_procs:
+            figures["loaded_load_procs"] = load_procs
             served = {(k, p): (port, c) for (k, p, c), port in zip(runs, ports, strict=True)}
             for sdk_key in OUTSIDE:
                 figures.update(_outside_figures(sdk_key, served, blocks, cycles))
-        figures["loaded_load_avg_1min"] = os.getloadavg()[0]
+            figures["loaded_load_avg_1min"] = os.getloadavg()[0]
     return figures
 
 
