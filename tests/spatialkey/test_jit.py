@@ -80,11 +80,13 @@ class Runs:
                                         stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                         text=True)
 
-    def __call__(self, code: str) -> subprocess.CompletedProcess:
+    def __call__(self, code: str, timeout: float = 600) -> subprocess.CompletedProcess:
         import json
+        import select
 
         self._forker.stdin.write(json.dumps(textwrap.dedent(code)) + "\n")
         self._forker.stdin.flush()
+        assert select.select([self._forker.stdout], [], [], timeout)[0], f"no answer in {timeout} s"
         answer = self._forker.stdout.readline()
         assert answer, f"the forking interpreter ended: {self._forker.wait()}"
         status, stdout, stderr = json.loads(answer)
