@@ -1,9 +1,12 @@
 """The live screens as a performer sees them, on a terminal (a pty) or in a log: the keys
 each shows, q, the keys that belong to teach, takes, the closing line, play's progress,
-and the startup's phases. The commands run as a user runs them, against the simulator."""
+and the startup's phases. The commands run as a user runs them, against the simulator: on
+a pty as children, and where only what a log (no terminal) shows is tested, in this
+process (`run_cli`, its standard input empty as a child's /dev/null)."""
 
 from __future__ import annotations
 
+import os
 import re
 
 from spatialkey.performance import read_performance
@@ -36,8 +39,6 @@ class Screen:
                           timeout_s)
 
     def press(self, keys: bytes, expect: str) -> None:
-        import os
-
         mark = len(self.text())
         os.write(self.master, keys)
         self.cmd.wait_for(lambda: expect in self.text()[mark:], expect, 30.0)
@@ -118,9 +119,10 @@ def test_a_log_gets_the_keys_once_and_a_duration_says_when_it_stops(tmp_path, fi
     profile = figure_profile(tmp_path)
     with start_sim(profile) as sim:
         path = figure_profile(tmp_path, port=sim.port).path
-        cmd = Command("perform", path, figure, "--input", "figure8", "--duration", "1.5",
-                      "--status", "plain")
-        assert cmd.finish(120) == 0, cmd.stderr
+        with open(os.devnull) as nothing:
+            cmd = run_cli("perform", path, figure, "--input", "figure8", "--duration", "1.5",
+                          "--status", "plain", stdin=nothing)
+        assert cmd.returncode == 0, cmd.stderr
     lines = cmd.stdout.splitlines()
     legend = [line for line in lines if "stops after 1.5 s" in line]
     assert legend == ["stops after 1.5 s (Ctrl-C sooner)"]  # no tty: no q; a script's no e-stop
@@ -138,8 +140,9 @@ def test_play_shows_its_progress_and_total(tmp_path, figure):  # noqa: F811
                       "--record", take, "--status", "off")
         assert rec.returncode == 0, rec.stderr
         total = read_performance(take).times_s[-1]
-        cmd = Command("play", path, figure, take, "--status", "plain")
-        assert cmd.finish(120) == 0, cmd.stderr
+        with open(os.devnull) as nothing:
+            cmd = run_cli("play", path, figure, take, "--status", "plain", stdin=nothing)
+        assert cmd.returncode == 0, cmd.stderr
     progress = re.findall(r"played (\d+\.\d) of (\d+\.\d) s \((\d+)%\)", cmd.stdout)
     assert len(progress) >= 2, cmd.stdout
     assert {t for _, t, _ in progress} == {f"{total:.1f}"}
@@ -154,8 +157,6 @@ def test_q_stops_devices_watch(tmp_path):
     try:
         screen.wait("(no e-stop on this input); q or Ctrl-C stops")  # no buttons to press
         screen.press(b"", "cursor ")
-        import os
-
         os.write(master, b"q")
         assert cmd.finish() == 0, cmd.stderr
     finally:
