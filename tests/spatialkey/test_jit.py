@@ -450,7 +450,9 @@ def rig_cache(tmp_path_factory) -> Path:
             if isinstance(value, Dispatcher) and jit.cache_location(value) is not None:
                 folder = Path(jit.cache_location(value))
                 if folder.is_dir():
+                    # Not numba's temporary files: another process's save in progress.
                     shutil.copytree(folder, seed / "spatialkey" / folder.name,
+                                    ignore=shutil.ignore_patterns("*.tmp.*"),
                                     dirs_exist_ok=True)
     if not any(seed.rglob("tickmath._tick-*.nbc")):
         _perform({"NUMBA_CACHE_DIR": str(seed)})
