@@ -68,6 +68,12 @@ class Servo:
         self.regs = bytearray(self.table.size)
         self._readers, self._writers = self.table.readers, self.table.writers
         self._id_address = self.table["id"].address
+        # Registers read on every request, one byte each on every model: read in place.
+        self._torque_at = self.table["torque_enable"].address
+        self._baud_at = self.table["baud_rate"].address
+        self._delay_at = self.table["return_delay_time"].address
+        self._error_reader = self._readers.get(self._error_field)  # None: kept elsewhere (1.0)
+        self._temperature_limit_reader = self._readers[self._temperature_limit_field]
         self._baud_rates = model.listen_rates
         # (address, length) of a read, or its source addresses (`_sources`) → the published
         # fields it needs
@@ -132,16 +138,16 @@ class Servo:
 
     @property
     def baudrate(self) -> int | None:
-        return self._baud_rates.get(self.get("baud_rate"))
+        return self._baud_rates.get(self.regs[self._baud_at])
 
     @property
     def torque_on(self) -> bool:
-        return self.get("torque_enable") != 0
+        return self.regs[self._torque_at] != 0
 
     @property
     def return_delay_s(self) -> float:
         # Both vendors count Return Delay Time in 2 µs units.
-        return 2e-6 * self.get("return_delay_time") + self.delay_reply_s
+        return 2e-6 * self.regs[self._delay_at] + self.delay_reply_s
 
     def read(self, address: int, length: int) -> bytes:
         if self._touches_indirect(address, length):
@@ -161,6 +167,8 @@ class Servo:
             return DATA_LENGTH_ERROR
         if address + len(data) > self.table.size:
             return ACCESS_ERROR
+        if not self._touches_indirect(address, len(data)):
+            return self._direct_write_error(address, data)
         for run_address, run in self._runs(address, data):
             error = self._direct_write_error(run_address, run)
             if error:
@@ -170,31 +178,31 @@ class Servo:
     def write(self, address: int, data: bytes, now_s: float) -> None:
         """Apply a validated write, with the side effects the firmware has."""
         self.advance(now_s)
+        regs = self.regs
         for run_address, run in self._runs(address, data):
-            written = self.table.overlapping(run_address, len(run))
-            old = {f.name: self.get(f.name) for f in written}
+            old = [(name, reader(regs))
+                   for name, reader in self.table.write_plan(run_address, len(run)).written]
             # The encoder angle is the state, so a new homing offset or direction makes the
             # present position jump, as on the real servo.
-            self.regs[run_address:run_address + len(run)] = run
-            for f in written:
-                self._after_write(f.name, old[f.name])
+            regs[run_address:run_address + len(run)] = run
+            for name, value in old:
+                self._after_write(name, value)
         self._fresh.clear()
 
     def _direct_write_error(self, address: int, data: bytes) -> int:
-        fields = self.table.overlapping(address, len(data))
+        plan = self.table.write_plan(address, len(data))
         # A byte no field holds: the X-series firmware answers Access Error, and the write
         # changes nothing (a field cut in two is a length error, below).
-        if self.undefined_write_refused and self.table.holes_only(address, len(data)):
+        if plan.holes_only and self.undefined_write_refused:
             return ACCESS_ERROR
-        for f in fields:
-            if f.address < address or f.address + f.size > address + len(data):
-                return DATA_LENGTH_ERROR
-            if f.access == "R":
+        for check in plan.checks:
+            if check.refused is not None:
+                return DATA_LENGTH_ERROR if check.refused == "cut" else ACCESS_ERROR
+            f = check.field
+            if f.area == EEPROM and self.eeprom_needs_torque_off and self.torque_on:
                 return ACCESS_ERROR
-            if f.area == EEPROM and self.torque_on and self.eeprom_needs_torque_off:
-                return ACCESS_ERROR
-            value = f.decode(data[f.address - address:f.address - address + f.size])
-            if not f.in_range(value):
+            value = check.decode(data)
+            if (f.lo is not None and value < f.lo) or (f.hi is not None and value > f.hi):
                 return DATA_RANGE_ERROR
             limit_error = self._value_error(f.name, value)
             if limit_error:
@@ -280,7 +288,7 @@ class Servo:
         Unloading Condition) has the bit (e-manual, Shutdown (63): a bit cleared there
         still reports the error, but the torque stays on)."""
         bit = HARDWARE_ERROR_BITS[kind]
-        self.set(self._error_field, self.get(self._error_field) | bit)
+        self.set(self._error_field, self._error_reader(self.regs) | bit)
         if self.shutdown_bits:
             self.set("torque_enable", 0)
         self._fresh.clear()
@@ -292,7 +300,7 @@ class Servo:
 
     @property
     def hardware_error_bits(self) -> int:
-        return self.get(self._error_field)
+        return self._error_reader(self.regs)
 
     def brownout(self, now_s: float) -> None:
         """Supply dipped: RAM back to defaults, EEPROM as last persisted, errors cleared."""
@@ -367,7 +375,8 @@ class Servo:
                                       a_max=a_max, dt=dt)
         self._heat(dt)
         self.t_s = now_s
-        self._check_supply()
+        if self.sag is not None:
+            self._check_supply()
         self._fresh.clear()
 
     def _heat(self, dt: float) -> None:
@@ -375,8 +384,10 @@ class Servo:
         on the way raises the overheating error there (and cools from then on if the
         shutdown cut the torque)."""
         target = AMBIENT_C + _STALL_RISE_C * self.effort() ** 2
-        limit = float(self.get(self._temperature_limit_field))
         t0 = self.temperature_c
+        if t0 == target:  # at rest and at ambient: nothing to integrate
+            return
+        limit = float(self._temperature_limit_reader(self.regs))
         if t0 < limit < target:
             cross_s = _THERMAL_TAU_S * math.log((target - t0) / (target - limit))
             if cross_s <= dt:
@@ -414,10 +425,11 @@ class Servo:
             if wanted is None:  # a handful of distinct reads per client: cache them
                 wanted = self._wanted[address, length] = tuple(
                     f.name for f in self.table.overlapping(address, length) if f.name in publishers)
+        fresh, regs, writers = self._fresh, self.regs, self._writers
         for name in wanted:
-            if name not in self._fresh:
-                self.set(name, publishers[name]())
-                self._fresh.add(name)
+            if name not in fresh:
+                writers[name](regs, publishers[name]())
+                fresh.add(name)
 
     def _push_against_obstacle(self, drive, dt: float) -> None:
         """The horn cannot move; the controller's effort saturates with the error it
@@ -435,7 +447,7 @@ class Servo:
 
     def effort(self) -> float:
         """Signed share of stall torque the motor spends (acceleration + viscous friction)."""
-        if not self.torque_on:
+        if not self.regs[self._torque_at]:
             return 0.0
         if self.blocked:
             return self._push

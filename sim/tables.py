@@ -57,15 +57,24 @@ class Field:
     def in_range(self, value: int) -> bool:
         return (self.lo is None or value >= self.lo) and (self.hi is None or value <= self.hi)
 
-    def reader(self) -> Callable[[bytearray], int]:
-        """`decode` of this field straight from the register bytes. A servo reads ~40
-        fields per servo per sync write + sync read, so the common cases skip the generic
-        decode: one unsigned byte is a C-level item lookup, a 2- or 4-byte field one
-        precompiled `struct` unpack (a third of `int.from_bytes` on a slice)."""
-        a, end = self.address, self.address + self.size
-        if self.sign_bit is not None or self.size not in _STRUCT_CODES:
+    def reader(self, at: int | None = None) -> Callable[[bytes | bytearray], int]:
+        """`decode` of this field straight from the register bytes (or from bytes holding
+        it at offset `at`: a write's data). A servo reads ~40 fields per servo per sync
+        write + sync read, so the common cases skip the generic decode: one unsigned byte
+        is a C-level item lookup, a 2- or 4-byte field one precompiled `struct` unpack (a
+        third of `int.from_bytes` on a slice)."""
+        a = self.address if at is None else at
+        end = a + self.size
+        if self.size not in _STRUCT_CODES or (self.sign_bit is not None and self.signed):
             decode = self.decode
             return lambda regs: decode(regs[a:end])
+        if self.sign_bit is not None:  # sign-magnitude (Feetech)
+            unpack, bit = self._struct(signed=False).unpack_from, 1 << self.sign_bit
+
+            def read_sign_magnitude(regs: bytes | bytearray) -> int:
+                value = unpack(regs, a)[0]
+                return -(value & ~bit) if value & bit else value
+            return read_sign_magnitude
         if self.size == 1 and not self.signed:
             return operator.itemgetter(a)
         unpack = self._struct(self.signed).unpack_from
@@ -74,11 +83,18 @@ class Field:
     def writer(self) -> Callable[[bytearray, int], None]:
         """`encode` of this field straight into the register bytes (raw, no range check)."""
         a, end, encode = self.address, self.address + self.size, self.encode
-        if self.sign_bit is not None or self.size not in _STRUCT_CODES:
+        if self.size not in _STRUCT_CODES:
             def write(regs: bytearray, value: int) -> None:
                 regs[a:end] = encode(int(value))
             return write
         pack, mask = self._struct(signed=False).pack_into, (1 << (8 * self.size)) - 1
+        if self.sign_bit is not None:  # sign-magnitude (Feetech)
+            bit = 1 << self.sign_bit
+
+            def write_sign_magnitude(regs: bytearray, value: int) -> None:
+                value = int(value)
+                pack(regs, a, ((-value) | bit if value < 0 else value) & mask)
+            return write_sign_magnitude
 
         def write_masked(regs: bytearray, value: int) -> None:
             pack(regs, a, int(value) & mask)
@@ -90,6 +106,28 @@ class Field:
 
 
 _STRUCT_CODES = {1: "b", 2: "h", 4: "i"}
+
+
+@dataclass(frozen=True)
+class WriteCheck:
+    """One field a write reaches: refused whatever the value (`refused`: the write cuts it
+    in two, or it is read-only), or else its value, `decode`d from the written data, is
+    checked."""
+
+    field: Field
+    refused: Literal["cut", "read_only"] | None
+    decode: Callable[[bytes], int] | None
+
+
+@dataclass(frozen=True)
+class WritePlan:
+    """A write's range as the table lays it out: whether it holds only bytes no field has
+    (and cuts none), each field's check in address order up to the first refused
+    outright, and (name, reader) of every field it overlaps."""
+
+    holes_only: bool
+    checks: tuple[WriteCheck, ...]
+    written: tuple[tuple[str, Callable[[bytearray], int]], ...]
 
 
 @dataclass(frozen=True)
@@ -163,6 +201,26 @@ class ControlTable:
                      and all(f.address >= address and f.address + f.size <= address + length
                              for f in fields))
             self._holes_cache[key] = found
+        return found
+
+    def write_plan(self, address: int, length: int) -> WritePlan:
+        """What a write of `length` bytes at `address` is checked against (see `WritePlan`),
+        worked out once per range: a client writes the same few ranges over and over."""
+        key = ("write", address, length)
+        found = self._overlap_cache.get(key)
+        if found is None:
+            checks = []
+            for f in self.overlapping(address, length):
+                if f.address < address or f.address + f.size > address + length:
+                    checks.append(WriteCheck(f, "cut", None))
+                    break
+                if f.access == "R":
+                    checks.append(WriteCheck(f, "read_only", None))
+                    break
+                checks.append(WriteCheck(f, None, f.reader(at=f.address - address)))
+            found = WritePlan(self.holes_only(address, length), tuple(checks), tuple(
+                (f.name, self.readers[f.name]) for f in self.overlapping(address, length)))
+            self._overlap_cache[key] = found
         return found
 
     def with_changes(self, drop: tuple[str, ...] = (), **changes: dict) -> ControlTable:

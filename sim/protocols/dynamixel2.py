@@ -349,18 +349,32 @@ class DynamixelServo(Servo):
     last_instruction_s = float("-inf")
     _timed_profile: tuple[float, float] | None = None  # (v_max, a_max) of a time-based move
 
+    def __init__(self, model, servo_id, now_s=0.0, baudrate=None):
+        # What every motion step and goal write reads, found once (one byte each, or a
+        # reader of the field).
+        table = model.table
+        self._watchdog_at = table["bus_watchdog"].address
+        self._mode_at = table["operating_mode"].address
+        self._drive_mode_at = table["drive_mode"].address
+        readers = table.readers
+        self._goal_reader = readers["goal_position"]
+        self._offset_reader = readers["homing_offset"]
+        self._profile_v_reader = readers["profile_velocity"]
+        self._profile_a_reader = readers["profile_acceleration"]
+        super().__init__(model, servo_id, now_s, baudrate)
+
     def heard(self, now_s: float) -> None:
         """An instruction packet went by on the bus (any ID), which feeds the watchdog."""
-        if 0 < self.get("bus_watchdog") <= 127:
+        if 0 < self.regs[self._watchdog_at] <= 127:
             self.advance(now_s)
         self.last_instruction_s = now_s
 
     @property
     def _watchdog_tripped(self) -> bool:
-        return self.get("bus_watchdog") == _WATCHDOG_ERROR
+        return self.regs[self._watchdog_at] == _WATCHDOG_ERROR
 
     def advance(self, now_s: float) -> None:
-        watchdog = self.get("bus_watchdog")
+        watchdog = self.regs[self._watchdog_at]
         if 0 < watchdog <= 127 and self.torque_on:
             trip_s = self.last_instruction_s + watchdog * 0.020
             if trip_s < now_s:
@@ -369,32 +383,35 @@ class DynamixelServo(Servo):
         super().advance(now_s)
 
     def _present_from_encoder(self, encoder: float) -> float:
-        raw = self.model.ticks_per_rev - encoder if self.get("drive_mode") & 1 else encoder
-        return raw + self.get("homing_offset")
+        regs = self.regs
+        raw = self.model.ticks_per_rev - encoder if regs[self._drive_mode_at] & 1 else encoder
+        return raw + self._offset_reader(regs)
 
     def _encoder_from_present(self, present: float) -> float:
-        raw = present - self.get("homing_offset")
-        return self.model.ticks_per_rev - raw if self.get("drive_mode") & 1 else raw
+        regs = self.regs
+        raw = present - self._offset_reader(regs)
+        return self.model.ticks_per_rev - raw if regs[self._drive_mode_at] & 1 else raw
 
     def _direction(self) -> int:
-        return -1 if self.get("drive_mode") & 1 else 1
+        return -1 if self.regs[self._drive_mode_at] & 1 else 1
 
     def _rpm_to_tps(self, rpm: float) -> float:
         return rpm * self.model.ticks_per_rev / 60.0
 
     def _drive(self):
-        mode = self.get("operating_mode")
+        regs = self.regs
+        mode = regs[self._mode_at]
         no_load = self.model.no_load_speed_tps
-        accel_units = self.get("profile_acceleration")
+        accel_units = self._profile_a_reader(regs)
         a_max = (self._rpm_to_tps(accel_units * _RPM_PER_MIN_PER_ACCEL_UNIT) / 60.0
                  if accel_units else self.model.max_accel_tps2)
-        if self._watchdog_tripped:  # brake to a stop and stay there, torque on
+        if regs[self._watchdog_at] == _WATCHDOG_ERROR:  # brake to a stop and stay there, torque on
             return None, 0.0, no_load, a_max
         if mode in (3, 4, 5):
-            goal = self._encoder_from_present(self.get("goal_position"))
+            goal = self._encoder_from_present(self._goal_reader(regs))
             if self._timed_profile is not None:
                 return (goal, 0.0, *self._timed_profile)
-            v_units = self.get("profile_velocity")
+            v_units = self._profile_v_reader(regs)
             v_max = min(no_load, self._rpm_to_tps(v_units * _RPM_PER_VELOCITY_UNIT)) if v_units else no_load
             return goal, 0.0, v_max, a_max
         if mode == 1:
@@ -406,13 +423,12 @@ class DynamixelServo(Servo):
         return None, self._direction() * v, no_load, a_max
 
     def _value_error(self, name: str, value: int) -> int:
-        mode = self.get("operating_mode")
         if name == "operating_mode" and value not in self.model.operating_modes:
             return DATA_RANGE_ERROR
         if name.startswith("goal_") and self._watchdog_tripped:
             return DATA_RANGE_ERROR
         if name == "goal_position":
-            if mode == 3:
+            if self.regs[self._mode_at] == 3:
                 lo, hi = self.get("min_position_limit"), self.get("max_position_limit")
                 return DATA_LIMIT_ERROR if not lo <= value <= hi else OK
             return DATA_RANGE_ERROR if abs(value) > 1_048_575 else OK
@@ -434,12 +450,12 @@ class DynamixelServo(Servo):
         self._fresh.clear()
 
     def _after_write(self, name: str, old: int) -> None:
-        if (name in _GOALS and self.get("drive_mode") & _TORQUE_ON_BY_GOAL_UPDATE
+        if (name in _GOALS and self.regs[self._drive_mode_at] & _TORQUE_ON_BY_GOAL_UPDATE
                 and not self.torque_on and not self.shutdown_bits):
             # e-manual, Drive Mode (10) bit 3, Torque On by Goal Update: a goal written with
             # torque off turns the torque on and the horn heads for that goal.
             self.set("torque_enable", 1)
-        if name == "operating_mode" and self.get("operating_mode") in _SINGLE_TURN_MODES:
+        if name == "operating_mode" and self.regs[self._mode_at] in _SINGLE_TURN_MODES:
             self.clear_multi_turn(self.t_s)  # leaving multi-turn folds back into one turn
         super()._after_write(name, old)
         if name in ("goal_position", "torque_enable", "drive_mode"):
@@ -448,8 +464,10 @@ class DynamixelServo(Servo):
     def _plan_timed_profile(self) -> tuple[float, float] | None:
         """Drive Mode bit 2 (time-based profile): Profile Velocity is the move's duration and
         Profile Acceleration its ramp time, both in ms, fixed when the goal is written."""
+        if not self.regs[self._drive_mode_at] & _TIME_BASED_PROFILE:
+            return None
         total_ms = self.get("profile_velocity")
-        if not self.get("drive_mode") & _TIME_BASED_PROFILE or not total_ms:
+        if not total_ms:
             return None
         distance = abs(self._encoder_from_present(self.get("goal_position")) - self.motion.position)
         ramp_s = min(self.get("profile_acceleration"), total_ms / 2) / 1000
