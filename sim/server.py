@@ -58,7 +58,6 @@ from __future__ import annotations
 import collections
 import contextlib
 import ctypes
-import dataclasses
 import fcntl
 import json
 import math
@@ -240,8 +239,9 @@ class BusServer:
         # one servo per ID in each, so each obeys the request once.
         layers: list[dict[int, Servo]] = [{}]
         corrupt_target = False
+        rates = (baudrate, None)
         for s in self._servos:
-            if s.silent(t) or s.baudrate not in (baudrate, None):
+            if s.silent(t) or s.baudrate not in rates:
                 continue
             if s.corrupt_request:  # fault: this servo received the packet damaged
                 if s.servo_id != req.servo_id:
@@ -257,18 +257,19 @@ class BusServer:
                     layers.append(layer := {})
             layer[sid] = s
         if corrupt_target:  # its CRC fails: Dynamixel answers CRC Error, Feetech nothing
-            req = dataclasses.replace(req, checksum_ok=False)
+            req = req._replace(checksum_ok=False)
         # Every servo on an ID answers at once: the replies collide on the wire.
         # A read changes nothing, so a layer is asked it with the first layer around it,
         # and a Sync/Bulk Read chain reaches a servo sharing an id wherever it sits.
         primary = layers[0]
-        echoes: dict[int, list[Segment]] = collections.defaultdict(list)
+        echoes: dict[int, list[Segment]] = {}
         for layer in layers[1:]:
             heard = {**primary, **layer} if req.instruction in self.codec.read_only else layer
             for seg in self.codec.handle(req, heard, t):
                 if seg.servo_id in layer:
-                    echoes[seg.servo_id].append(seg)
+                    echoes.setdefault(seg.servo_id, []).append(seg)
         at_once: list[Segment] = []  # replies sent together (a Protocol 1.0 broadcast PING)
+        outbox = self.outbox
         for seg in self.codec.handle(req, primary, t):
             if seg.at_once:
                 at_once.append(seg)
@@ -281,7 +282,7 @@ class BusServer:
             if self.bit_error_rate:
                 data = self._flip_bits(data)
             t += seg.delay_s + len(data) * byte_s
-            self.outbox.append((t, data))
+            outbox.append((t, data))
             c["packets_out"] += 1
             c["bytes_out"] += len(data)
         if at_once:
@@ -291,7 +292,7 @@ class BusServer:
             for seg in at_once:
                 sid = seg.servo_id
                 damaged = sid not in echoes and primary[sid].corrupt_reply
-                sent += [dataclasses.replace(seg, data=self._corrupt(seg.data)) if damaged
+                sent += [seg._replace(data=self._corrupt(seg.data)) if damaged
                          else seg, *echoes.get(sid, ())]
             delays_s = [seg.delay_s for seg in sent]
             bits = _start_bits(delays_s, baudrate)

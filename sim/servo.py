@@ -363,7 +363,7 @@ class Servo:
         dt = now_s - self.t_s
         if dt <= 0:
             return
-        drive = self._drive() if self.torque_on else None
+        drive = self._drive() if self.regs[self._torque_at] else None
         m = self.motion
         if drive is None:  # torque off: the horn rests where it is (or where a hand puts it)
             self.motion = Motion(m.position, 0.0, 0.0)
@@ -406,8 +406,25 @@ class Servo:
 
         Lazy, because most advances (every write) are never read, and most reads want a
         few fields."""
+        self._refresh(now_s, address, length)
+
+    def answer_read(self, now_s: float, address: int, length: int) -> tuple[int, bytes]:
+        """A READ of `length` bytes at `address` at `now_s`: `refresh`, then (error, the
+        bytes read: none on an error)."""
+        sources = self._refresh(now_s, address, length)
+        error = self.read_error(address, length)
+        if error:
+            return error, b""
+        if sources is not None:  # through Indirect Data: where `refresh` found they come from
+            return OK, bytes(map(self.regs.__getitem__, sources))
+        return OK, self.read(address, length)
+
+    def _refresh(self, now_s: float, address: int | None, length: int) -> tuple[int, ...] | None:
+        """`refresh`; the source addresses of the bytes read if the read reaches Indirect
+        Data, else None."""
         self.advance(now_s)
         publishers = self._publishers
+        sources = None
         if address is None:
             wanted = publishers.keys()
         elif self._touches_indirect(address, length):
@@ -430,6 +447,7 @@ class Servo:
             if name not in fresh:
                 writers[name](regs, publishers[name]())
                 fresh.add(name)
+        return sources
 
     def _push_against_obstacle(self, drive, dt: float) -> None:
         """The horn cannot move; the controller's effort saturates with the error it
@@ -516,7 +534,7 @@ class Servo:
                 self.set("torque_enable", 0)  # shutdown holds until reboot
             elif self.get("torque_enable") and not old:
                 self.set("goal_position", self._hold_goal())
-        if self.table[name].area == EEPROM:
+        if self.table.by_name[name].area == EEPROM:
             self._persisted = self._persisted_after_write()
 
     def _persisted_after_write(self) -> bytes:

@@ -13,15 +13,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from sim.servo import Servo
 
 BITS_PER_BYTE = 10  # start + 8 data + stop
 
 
-@dataclass(frozen=True)
-class Request:
+# Request and Segment are immutable named tuples rather than frozen dataclasses: one of
+# each is built per packet and per reply, and a named tuple builds in half the time.
+class Request(NamedTuple):
     servo_id: int
     instruction: int
     params: bytes
@@ -30,8 +31,7 @@ class Request:
     checksum_ok: bool = True
 
 
-@dataclass(frozen=True)
-class Segment:
+class Segment(NamedTuple):
     servo_id: int
     data: bytes
     delay_s: float  # return delay before the first byte
@@ -144,8 +144,14 @@ class StreamBuffer:
         return t
 
     def drop(self, n: int, garbage: bool = True) -> None:
+        if not n:
+            return
         if garbage:
             self.garbage_bytes += n
+        if n >= len(self.buf):  # the usual end of a feed: one whole packet taken
+            self.buf.clear()
+            self._chunks.clear()
+            return
         del self.buf[:n]
         self._chunks = [(max(0, s - n), t) for s, t in self._chunks]
         # Keep only the newest chunk starting at or before 0.

@@ -16,7 +16,6 @@ REBOOT or CLEAR. Status Return Level 0 answers PING only, 1 PING and READ.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 from sim import servo as sv
@@ -58,16 +57,14 @@ class Dynamixel1Codec:
             # A broadcast PING is answered by every servo, each its own Return Delay Time
             # after the request, with no reply slot per id as in 2.0: the replies overlap
             # on the wire and collide (`sim.server`).
-            return [dataclasses.replace(self._status(s, 0), at_once=broadcast) for s in chosen]
+            return [self._status(s, 0)._replace(at_once=broadcast) for s in chosen]
         if inst == READ:
             if target is None:
                 return []
             if len(p) != 2:
                 return self._reply(target, INSTRUCTION, level=1)
             address, length = p
-            target.refresh(now_s, address, length)
-            error = target.read_error(address, length)
-            data = b"" if error else target.read(address, length)
+            error, data = target.answer_read(now_s, address, length)
             return self._reply(target, _BITS[error], data, level=1)
         if inst in (WRITE, REG_WRITE):
             if len(p) < 2:
@@ -145,9 +142,8 @@ class Dynamixel1Codec:
             s = servos.get(servo_id)
             if s is None or not s.model.bulk_read or s.get("status_return_level") < 1:
                 break
-            s.refresh(now_s, address, length)
-            error = s.read_error(address, length)
-            replies.append(self._status(s, _BITS[error], b"" if error else s.read(address, length)))
+            error, data = s.answer_read(now_s, address, length)
+            replies.append(self._status(s, _BITS[error], data))
         return replies
 
 

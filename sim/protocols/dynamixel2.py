@@ -64,16 +64,23 @@ def unstuff(body: bytes) -> bytes:
     return body.replace(b"\xff\xff\xfd\xfd", b"\xff\xff\xfd")
 
 
+_ID_LEN = struct.Struct("<BH")
+_CRC_BYTES = struct.Struct("<H")
+
+
 def encode(servo_id: int, instruction: int, params: bytes = b"") -> bytes:
     """One packet (instruction, or status when `instruction` is STATUS and params start with ERR)."""
-    body = stuff(bytes([instruction]) + params)
-    head = HEADER + struct.pack("<BH", servo_id, len(body) + 2)
-    packet = head + body
-    return packet + struct.pack("<H", crc16(packet))
+    return _packet(servo_id, stuff(bytes((instruction,)) + params))
 
 
 def encode_status(servo_id: int, error: int, params: bytes = b"") -> bytes:
-    return encode(servo_id, STATUS, bytes([error]) + params)
+    return _packet(servo_id, stuff(bytes((STATUS, error)) + params))
+
+
+def _packet(servo_id: int, body: bytes) -> bytes:
+    """Header, ID, LEN, the (stuffed) `body` and the CRC."""
+    packet = HEADER + _ID_LEN.pack(servo_id, len(body) + 2) + body
+    return packet + _CRC_BYTES.pack(_CRC.calc(packet, 0))
 
 
 class Parser(FramedParser):
@@ -142,9 +149,7 @@ class DynamixelCodec:
         if len(req.params) != 4:
             return self._reply(target, sv.DATA_LENGTH_ERROR, level=1)
         address, length = struct.unpack("<HH", req.params)
-        target.refresh(now_s, address, length)
-        error = target.read_error(address, length)
-        data = b"" if error else target.read(address, length)
+        error, data = target.answer_read(now_s, address, length)
         return self._reply(target, error, data, level=1)
 
     def _write(self, req, servos, target, now_s, register: bool = False):
@@ -262,9 +267,7 @@ class DynamixelCodec:
             s = servos.get(servo_id)
             if s is None or s.get("status_return_level") < 1:
                 break
-            s.refresh(now_s, address, length)
-            error = s.read_error(address, length)
-            answers.append((s, error, b"" if error else s.read(address, length)))
+            answers.append((s, *s.answer_read(now_s, address, length)))
         if not fast:
             return [self._status(s, error, data) for s, error, data in answers]
         return self._fast_packet(answers, items)

@@ -64,10 +64,8 @@ class FeetechCodec:
             return self._reply(target, always=True) if target else []
         if inst == READ and target and len(p) == 2:
             address, length = p
-            target.refresh(now_s, address, length)
-            if target.read_error(address, length):
-                return []
-            return self._reply(target, target.read(address, length), always=True)
+            error, data = target.answer_read(now_s, address, length)
+            return [] if error else self._reply(target, data, always=True)
         if inst in (WRITE, REG_WRITE) and len(p) >= 2:
             for s in chosen:
                 if inst == WRITE:
@@ -123,10 +121,10 @@ class FeetechCodec:
             s = servos.get(servo_id)
             if s is None:
                 break  # the next servo waits for this one's reply, which never comes
-            s.refresh(now_s, address, length)
-            if s.read_error(address, length):
+            error, data = s.answer_read(now_s, address, length)
+            if error:
                 break
-            replies.append(self._status(s, s.read(address, length)))
+            replies.append(self._status(s, data))
         return replies
 
 
@@ -140,6 +138,16 @@ class FeetechServo(Servo):
     _error_field = "status"
     _temperature_limit_field = "max_temperature_limit"
     _shutdown_field = "unloading_condition"
+
+    def __init__(self, model, servo_id, now_s=0.0, baudrate=None):
+        # What every motion step reads, found once (None where the SCS has no such field).
+        readers = model.table.readers
+        self._mode_reader = readers.get("operating_mode")
+        self._offset_reader = readers.get("homing_offset")
+        self._goal_reader = readers["goal_position"]
+        self._min_angle_reader = readers["min_angle_limit"]
+        self._max_angle_reader = readers["max_angle_limit"]
+        super().__init__(model, servo_id, now_s, baudrate)
 
     def _overload_after_s(self) -> float:
         return self.get("protection_time") * 0.010  # Protection Time, 10 ms units
@@ -176,16 +184,17 @@ class FeetechServo(Servo):
 
     def _multi_turn(self) -> bool:
         # Both angle limits 0 select multi-turn position on the STS series.
-        return self.get("min_angle_limit") == 0 and self.get("max_angle_limit") == 0
+        regs = self.regs
+        return self._min_angle_reader(regs) == 0 and self._max_angle_reader(regs) == 0
 
     def _present_from_encoder(self, encoder: float) -> float:
-        present = encoder - self.get("homing_offset")
-        if self.get("operating_mode") == 0 and not self._multi_turn():
+        present = encoder - self._offset_reader(self.regs)
+        if self._mode_reader(self.regs) == 0 and not self._multi_turn():
             present %= self.model.ticks_per_rev
         return present
 
     def _encoder_from_present(self, present: float) -> float:
-        return present + self.get("homing_offset")
+        return present + self._offset_reader(self.regs)
 
     def _hold_goal(self) -> int:
         return 0 if self.get("operating_mode") == 3 else super()._hold_goal()
@@ -195,7 +204,7 @@ class FeetechServo(Servo):
         accel = self.get("acceleration")
         a_max = 100.0 * accel if accel else self.model.max_accel_tps2
         speed = self.get("goal_speed")
-        mode = self.get("operating_mode")
+        mode = self._mode_reader(self.regs)
         if mode == 1:
             return None, float(max(-no_load, min(no_load, speed))), no_load, a_max
         if mode == 2:  # PWM (open loop): no closed-loop target, coast
@@ -207,17 +216,18 @@ class FeetechServo(Servo):
     def _target_encoder(self) -> float:
         if self._step_target is not None:
             return self._step_target
-        if self.get("operating_mode") == 3:  # step mode: only a goal write moves the horn
+        if self._mode_reader(self.regs) == 3:  # step mode: only a goal write moves the horn
             return self.motion.position
         return self._position_target()
 
     def _position_target(self) -> float:
-        goal = self.get("goal_position")
-        if self.get("operating_mode") == 0 and not self._multi_turn():
-            goal = max(self.get("min_angle_limit"), min(self.get("max_angle_limit"), goal))
+        regs = self.regs
+        goal = self._goal_reader(regs)
+        if self._mode_reader(regs) == 0 and not self._multi_turn():
+            goal = max(self._min_angle_reader(regs), min(self._max_angle_reader(regs), goal))
             # Single-turn: the goal is an absolute angle within the present turn.
-            turn_base = self.motion.position - (self.motion.position - self.get("homing_offset")) % 4096
-            return turn_base + goal
+            position = self.motion.position
+            return position - (position - self._offset_reader(regs)) % 4096 + goal
         return self._encoder_from_present(goal)
 
     def _after_write(self, name: str, old: int) -> None:
