@@ -74,6 +74,11 @@ class FramedParser:
 
     def feed(self, data: bytes, now_s: float) -> list[Request]:
         s = self._stream
+        # The usual chunk: one whole packet, alone.
+        if (not s.buf and len(data) >= self.sized_by and data.startswith(self.header)
+                and self.size(data) == len(data)):
+            s.arrived(now_s)
+            return [self.request(bytes(data), now_s)]
         s.append(data, now_s)
         found = []
         while True:
@@ -133,6 +138,12 @@ class StreamBuffer:
             self.drop(len(self.buf))
         self._chunks.append((len(self.buf), now_s))
         self.buf += data
+        self._last_s = now_s
+
+    def arrived(self, now_s: float) -> None:
+        """A chunk came in at `now_s` and was taken whole, nothing left over (as `append`
+        then `drop` of all of it)."""
+        self._chunks.clear()
         self._last_s = now_s
 
     def time_at(self, offset: int) -> float:

@@ -161,6 +161,24 @@ class Dynamixel1Servo(Servo):
     _shutdown_field = "alarm_shutdown"
     _latched = 0
 
+    def __init__(self, model, servo_id, now_s=0.0, baudrate=None):
+        # What every motion step and goal write reads, found once: a field's reader, or
+        # the address of a one-byte one (None where the AX or the MX has no such field).
+        table = model.table
+        readers = table.readers
+        self._cw_reader = readers["cw_angle_limit"]
+        self._ccw_reader = readers["ccw_angle_limit"]
+        self._speed_reader = readers["moving_speed"]
+        self._goal_reader = readers["goal_position"]
+
+        def at(name: str) -> int | None:
+            return table.by_name[name].address if name in table.by_name else None
+        self._lock_at = table["lock"].address
+        self._p_gain_at = at("p_gain")
+        self._goal_accel_at = at("goal_acceleration")
+        self._margin_at = {True: at("ccw_compliance_margin"), False: at("cw_compliance_margin")}
+        super().__init__(model, servo_id, now_s, baudrate)
+
     @property
     def hardware_error_bits(self) -> int:
         return self._latched
@@ -190,11 +208,11 @@ class Dynamixel1Servo(Servo):
         self.set("torque_limit", self.get("max_torque"))  # Max Torque is loaded at power-on
 
     def _wheel(self) -> bool:
-        return self.get("cw_angle_limit") == 0 and self.get("ccw_angle_limit") == 0
+        return self._cw_reader(self.regs) == 0 and self._ccw_reader(self.regs) == 0
 
     def _multi_turn(self) -> bool:
         top = self.model.position_ticks - 1
-        return self.get("cw_angle_limit") == top and self.get("ccw_angle_limit") == top
+        return self._cw_reader(self.regs) == top and self._ccw_reader(self.regs) == top
 
     def _present_from_encoder(self, encoder: float) -> float:
         if self._multi_turn():
@@ -208,23 +226,24 @@ class Dynamixel1Servo(Servo):
         return units * self.model.velocity_unit_rpm * self.model.ticks_per_rev / 60.0
 
     def _drive(self):
+        regs = self.regs
         no_load = self.model.no_load_speed_tps
         a_max = self.model.max_accel_tps2
-        if "goal_acceleration" in self.table.by_name and self.get("goal_acceleration"):
+        if self._goal_accel_at is not None and regs[self._goal_accel_at]:
             # 8.583 deg/s² a unit (MX e-manual)
-            a_max = self.get("goal_acceleration") * 8.583 * self.model.ticks_per_rev / 360.0
-        speed = self.get("moving_speed")
+            a_max = regs[self._goal_accel_at] * 8.583 * self.model.ticks_per_rev / 360.0
+        speed = self._speed_reader(regs)
         if self._wheel():
             v = min(no_load, self._speed_tps(speed & 0x3FF))
             return None, (-v if speed & 0x400 else v), no_load, a_max
-        if "p_gain" in self.table.by_name and not self.get("p_gain"):
+        if self._p_gain_at is not None and not regs[self._p_gain_at]:
             return self.motion.position, 0.0, 0.0, a_max  # no stiffness: nothing drives it
-        goal = float(self.get("goal_position"))
+        goal = float(self._goal_reader(regs))
         position = self.motion.position
-        margin_name = "ccw_compliance_margin" if goal > position else "cw_compliance_margin"
-        if margin_name in self.table.by_name:
+        margin_at = self._margin_at[goal > position]  # CCW Compliance Margin when it rises
+        if margin_at is not None:
             # The controller gives up within the margin: the horn stops short of the goal.
-            margin = self.get(margin_name)
+            margin = regs[margin_at]
             if abs(goal - position) <= margin:
                 goal = position
             else:
@@ -233,13 +252,16 @@ class Dynamixel1Servo(Servo):
         return goal, 0.0, v_max, a_max
 
     def _value_error(self, name: str, value: int) -> int:
-        if (name == "goal_position" and not self._wheel() and not self._multi_turn()
-                and not self.get("cw_angle_limit") <= value <= self.get("ccw_angle_limit")):
-            return ANGLE_LIMIT_ERROR
+        if name == "goal_position":
+            cw, ccw = self._cw_reader(self.regs), self._ccw_reader(self.regs)
+            top = self.model.position_ticks - 1
+            wheel, multi_turn = cw == ccw == 0, cw == ccw == top  # `_wheel`, `_multi_turn`
+            if not wheel and not multi_turn and not cw <= value <= ccw:
+                return ANGLE_LIMIT_ERROR
         return OK
 
     def _direct_write_error(self, address: int, data: bytes) -> int:
-        if self.get("lock") and address < self.table.eeprom_end:
+        if self.regs[self._lock_at] and address < self.table.eeprom_end:
             return ACCESS_ERROR
         return super()._direct_write_error(address, data)
 

@@ -364,6 +364,8 @@ class DynamixelServo(Servo):
         self._offset_reader = readers["homing_offset"]
         self._profile_v_reader = readers["profile_velocity"]
         self._profile_a_reader = readers["profile_acceleration"]
+        self._min_position_reader = readers["min_position_limit"]
+        self._max_position_reader = readers["max_position_limit"]
         super().__init__(model, servo_id, now_s, baudrate)
 
     def heard(self, now_s: float) -> None:
@@ -428,11 +430,12 @@ class DynamixelServo(Servo):
     def _value_error(self, name: str, value: int) -> int:
         if name == "operating_mode" and value not in self.model.operating_modes:
             return DATA_RANGE_ERROR
-        if name.startswith("goal_") and self._watchdog_tripped:
+        regs = self.regs
+        if regs[self._watchdog_at] == _WATCHDOG_ERROR and name.startswith("goal_"):
             return DATA_RANGE_ERROR
         if name == "goal_position":
-            if self.regs[self._mode_at] == 3:
-                lo, hi = self.get("min_position_limit"), self.get("max_position_limit")
+            if regs[self._mode_at] == 3:
+                lo, hi = self._min_position_reader(regs), self._max_position_reader(regs)
                 return DATA_LIMIT_ERROR if not lo <= value <= hi else OK
             return DATA_RANGE_ERROR if abs(value) > 1_048_575 else OK
         limit = _GOAL_LIMITS.get(name)
@@ -462,7 +465,8 @@ class DynamixelServo(Servo):
             self.clear_multi_turn(self.t_s)  # leaving multi-turn folds back into one turn
         super()._after_write(name, old)
         if name in ("goal_position", "torque_enable", "drive_mode"):
-            self._timed_profile = self._plan_timed_profile()
+            self._timed_profile = (self._plan_timed_profile()
+                                   if self.regs[self._drive_mode_at] & _TIME_BASED_PROFILE else None)
 
     def _plan_timed_profile(self) -> tuple[float, float] | None:
         """Drive Mode bit 2 (time-based profile): Profile Velocity is the move's duration and

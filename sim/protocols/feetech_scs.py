@@ -32,7 +32,7 @@ class ScsServo(FeetechServo):
         return False
 
     def _pwm(self) -> bool:
-        return self.get("min_angle_limit") == 0 and self.get("max_angle_limit") == 0
+        return self._min_angle_reader(self.regs) == 0 and self._max_angle_reader(self.regs) == 0
 
     def _present_from_encoder(self, encoder: float) -> float:
         return max(0.0, min(self.model.position_ticks - 1.0, encoder))
@@ -44,16 +44,17 @@ class ScsServo(FeetechServo):
         return round(self._present_from_encoder(self.motion.position))
 
     def _drive(self):
+        regs = self.regs
         no_load = self.model.no_load_speed_tps
-        accel = self.get("acceleration")
+        accel = regs[self._accel_at]
         a_max = 100.0 * accel if accel else self.model.max_accel_tps2
         if self._pwm():
             duty = self.get("goal_time")
             v = no_load * (duty & 0x3FF) / 1000.0
             return None, (-v if duty & 0x400 else v), no_load, a_max
-        goal = max(self.get("min_angle_limit"), min(self.get("max_angle_limit"),
-                                                    self.get("goal_position")))
-        speed = self.get("goal_speed")
+        goal = max(self._min_angle_reader(regs), min(self._max_angle_reader(regs),
+                                                     self._goal_reader(regs)))
+        speed = self._speed_reader(regs)
         v_max = min(no_load, float(speed)) if speed else no_load
         return float(goal), 0.0, v_max, a_max
 

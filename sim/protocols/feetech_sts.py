@@ -147,6 +147,8 @@ class FeetechServo(Servo):
         self._goal_reader = readers["goal_position"]
         self._min_angle_reader = readers["min_angle_limit"]
         self._max_angle_reader = readers["max_angle_limit"]
+        self._speed_reader = readers["goal_speed"]
+        self._accel_at = model.table["acceleration"].address  # one byte
         super().__init__(model, servo_id, now_s, baudrate)
 
     def _overload_after_s(self) -> float:
@@ -200,11 +202,12 @@ class FeetechServo(Servo):
         return 0 if self.get("operating_mode") == 3 else super()._hold_goal()
 
     def _drive(self):
+        regs = self.regs
         no_load = self.model.no_load_speed_tps
-        accel = self.get("acceleration")
+        accel = regs[self._accel_at]
         a_max = 100.0 * accel if accel else self.model.max_accel_tps2
-        speed = self.get("goal_speed")
-        mode = self._mode_reader(self.regs)
+        speed = self._speed_reader(regs)
+        mode = self._mode_reader(regs)
         if mode == 1:
             return None, float(max(-no_load, min(no_load, speed))), no_load, a_max
         if mode == 2:  # PWM (open loop): no closed-loop target, coast
