@@ -11,11 +11,12 @@ seconds; the servo (`sim.servo`) says what drives it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 
-@dataclass(frozen=True)
-class Motion:
+class Motion(NamedTuple):
+    """The horn's state (immutable; a named tuple, as one is built on every motion step)."""
+
     position: float  # encoder ticks (physical, unwrapped)
     velocity: float  # ticks/s
     accel: float = 0.0  # ticks/s² over the last step
