@@ -239,9 +239,8 @@ class BusServer:
         # one servo per ID in each, so each obeys the request once.
         layers: list[dict[int, Servo]] = [{}]
         corrupt_target = False
-        rates = (baudrate, None)
         for s in self._servos:
-            if s.silent(t) or s.baudrate not in rates:
+            if not s.hears(t, baudrate):
                 continue
             if s.corrupt_request:  # fault: this servo received the packet damaged
                 if s.servo_id != req.servo_id:

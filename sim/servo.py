@@ -328,6 +328,14 @@ class Servo:
     def silent(self, now_s: float) -> bool:
         return self.absent or self.unplugged or now_s < self.booting_until_s
 
+    def hears(self, now_s: float, baudrate: int) -> bool:
+        """Whether a request sent at `baudrate` that ends at `now_s` reaches it: it is not
+        `silent` and its Baud Rate register says that rate (or one it cannot name)."""
+        if self.absent or self.unplugged or now_s < self.booting_until_s:
+            return False
+        rate = self._baud_rates.get(self.regs[self._baud_at])
+        return rate is None or rate == baudrate
+
     def factory_reset(self, keep: tuple[str, ...], now_s: float) -> None:
         self.advance(now_s)
         kept = {name: self.get(name) for name in keep}
