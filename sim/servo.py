@@ -179,9 +179,12 @@ class Servo:
         """Apply a validated write, with the side effects the firmware has."""
         self.advance(now_s)
         regs = self.regs
-        for run_address, run in self._runs(address, data):
-            old = [(name, reader(regs))
-                   for name, reader in self.table.write_plan(run_address, len(run)).written]
+        runs = (self._runs(address, data) if self._touches_indirect(address, len(data))
+                else ((address, data),))
+        for run_address, run in runs:
+            old = []
+            for name, reader in self.table.write_plan(run_address, len(run)).written:
+                old.append((name, reader(regs)))
             # The encoder angle is the state, so a new homing offset or direction makes the
             # present position jump, as on the real servo.
             regs[run_address:run_address + len(run)] = run
