@@ -328,12 +328,10 @@ class Servo:
         self._boot()
         self.booting_until_s = now_s + REBOOT_S
 
-    def silent(self, now_s: float) -> bool:
-        return self.absent or self.unplugged or now_s < self.booting_until_s
-
     def hears(self, now_s: float, baudrate: int) -> bool:
         """Whether a request sent at `baudrate` that ends at `now_s` reaches it: it is not
-        `silent` and its Baud Rate register says that rate (or one it cannot name)."""
+        silent (absent, unplugged or rebooting) and its Baud Rate register says that rate
+        (or one it cannot name)."""
         if self.absent or self.unplugged or now_s < self.booting_until_s:
             return False
         rate = self._baud_rates.get(self.regs[self._baud_at])
@@ -396,7 +394,7 @@ class Servo:
         shutdown cut the torque)."""
         target = AMBIENT_C + _STALL_RISE_C * self.effort() ** 2
         t0 = self.temperature_c
-        if t0 == target:  # at rest and at ambient: nothing to integrate
+        if t0 == target:  # already where this effort holds it (at rest, at ambient)
             return
         limit = float(self._temperature_limit_reader(self.regs))
         if t0 < limit < target:
