@@ -68,6 +68,12 @@ class Servo:
         self.regs = bytearray(self.table.size)
         self._readers, self._writers = self.table.readers, self.table.writers
         self._id_address = self.table["id"].address
+        # Registers read on every request, one byte each on every model: read in place.
+        self._torque_at = self.table["torque_enable"].address
+        self._baud_at = self.table["baud_rate"].address
+        self._delay_at = self.table["return_delay_time"].address
+        self._error_reader = self._readers.get(self._error_field)  # None: kept elsewhere (1.0)
+        self._temperature_limit_reader = self._readers[self._temperature_limit_field]
         self._baud_rates = model.listen_rates
         # (address, length) of a read, or its source addresses (`_sources`) → the published
         # fields it needs
@@ -132,16 +138,16 @@ class Servo:
 
     @property
     def baudrate(self) -> int | None:
-        return self._baud_rates.get(self.get("baud_rate"))
+        return self._baud_rates.get(self.regs[self._baud_at])
 
     @property
     def torque_on(self) -> bool:
-        return self.get("torque_enable") != 0
+        return self.regs[self._torque_at] != 0
 
     @property
     def return_delay_s(self) -> float:
         # Both vendors count Return Delay Time in 2 µs units.
-        return 2e-6 * self.get("return_delay_time") + self.delay_reply_s
+        return 2e-6 * self.regs[self._delay_at] + self.delay_reply_s
 
     def read(self, address: int, length: int) -> bytes:
         if self._touches_indirect(address, length):
@@ -161,6 +167,8 @@ class Servo:
             return DATA_LENGTH_ERROR
         if address + len(data) > self.table.size:
             return ACCESS_ERROR
+        if not self._touches_indirect(address, len(data)):
+            return self._direct_write_error(address, data)
         for run_address, run in self._runs(address, data):
             error = self._direct_write_error(run_address, run)
             if error:
@@ -170,31 +178,34 @@ class Servo:
     def write(self, address: int, data: bytes, now_s: float) -> None:
         """Apply a validated write, with the side effects the firmware has."""
         self.advance(now_s)
-        for run_address, run in self._runs(address, data):
-            written = self.table.overlapping(run_address, len(run))
-            old = {f.name: self.get(f.name) for f in written}
+        regs = self.regs
+        runs = (self._runs(address, data) if self._touches_indirect(address, len(data))
+                else ((address, data),))
+        for run_address, run in runs:
+            old = []
+            for name, reader in self.table.write_plan(run_address, len(run)).written:
+                old.append((name, reader(regs)))
             # The encoder angle is the state, so a new homing offset or direction makes the
             # present position jump, as on the real servo.
-            self.regs[run_address:run_address + len(run)] = run
-            for f in written:
-                self._after_write(f.name, old[f.name])
+            regs[run_address:run_address + len(run)] = run
+            for name, value in old:
+                self._after_write(name, value)
         self._fresh.clear()
 
     def _direct_write_error(self, address: int, data: bytes) -> int:
-        fields = self.table.overlapping(address, len(data))
+        plan = self.table.write_plan(address, len(data))
         # A byte no field holds: the X-series firmware answers Access Error, and the write
         # changes nothing (a field cut in two is a length error, below).
-        if self.undefined_write_refused and self.table.holes_only(address, len(data)):
+        if plan.holes_only and self.undefined_write_refused:
             return ACCESS_ERROR
-        for f in fields:
-            if f.address < address or f.address + f.size > address + len(data):
-                return DATA_LENGTH_ERROR
-            if f.access == "R":
+        for check in plan.checks:
+            if check.refused is not None:
+                return DATA_LENGTH_ERROR if check.refused == "cut" else ACCESS_ERROR
+            f = check.field
+            if f.area == EEPROM and self.eeprom_needs_torque_off and self.torque_on:
                 return ACCESS_ERROR
-            if f.area == EEPROM and self.torque_on and self.eeprom_needs_torque_off:
-                return ACCESS_ERROR
-            value = f.decode(data[f.address - address:f.address - address + f.size])
-            if not f.in_range(value):
+            value = check.decode(data)
+            if (f.lo is not None and value < f.lo) or (f.hi is not None and value > f.hi):
                 return DATA_RANGE_ERROR
             limit_error = self._value_error(f.name, value)
             if limit_error:
@@ -280,7 +291,7 @@ class Servo:
         Unloading Condition) has the bit (e-manual, Shutdown (63): a bit cleared there
         still reports the error, but the torque stays on)."""
         bit = HARDWARE_ERROR_BITS[kind]
-        self.set(self._error_field, self.get(self._error_field) | bit)
+        self.set(self._error_field, self._error_reader(self.regs) | bit)
         if self.shutdown_bits:
             self.set("torque_enable", 0)
         self._fresh.clear()
@@ -292,7 +303,7 @@ class Servo:
 
     @property
     def hardware_error_bits(self) -> int:
-        return self.get(self._error_field)
+        return self._error_reader(self.regs)
 
     def brownout(self, now_s: float) -> None:
         """Supply dipped: RAM back to defaults, EEPROM as last persisted, errors cleared."""
@@ -317,8 +328,14 @@ class Servo:
         self._boot()
         self.booting_until_s = now_s + REBOOT_S
 
-    def silent(self, now_s: float) -> bool:
-        return self.absent or self.unplugged or now_s < self.booting_until_s
+    def hears(self, now_s: float, baudrate: int) -> bool:
+        """Whether a request sent at `baudrate` that ends at `now_s` reaches it: it is not
+        silent (absent, unplugged or rebooting) and its Baud Rate register says that rate
+        (or one it cannot name)."""
+        if self.absent or self.unplugged or now_s < self.booting_until_s:
+            return False
+        rate = self._baud_rates.get(self.regs[self._baud_at])
+        return rate is None or rate == baudrate
 
     def factory_reset(self, keep: tuple[str, ...], now_s: float) -> None:
         self.advance(now_s)
@@ -355,7 +372,7 @@ class Servo:
         dt = now_s - self.t_s
         if dt <= 0:
             return
-        drive = self._drive() if self.torque_on else None
+        drive = self._drive() if self.regs[self._torque_at] else None
         m = self.motion
         if drive is None:  # torque off: the horn rests where it is (or where a hand puts it)
             self.motion = Motion(m.position, 0.0, 0.0)
@@ -367,7 +384,8 @@ class Servo:
                                       a_max=a_max, dt=dt)
         self._heat(dt)
         self.t_s = now_s
-        self._check_supply()
+        if self.sag is not None:
+            self._check_supply()
         self._fresh.clear()
 
     def _heat(self, dt: float) -> None:
@@ -375,8 +393,10 @@ class Servo:
         on the way raises the overheating error there (and cools from then on if the
         shutdown cut the torque)."""
         target = AMBIENT_C + _STALL_RISE_C * self.effort() ** 2
-        limit = float(self.get(self._temperature_limit_field))
         t0 = self.temperature_c
+        if t0 == target:  # already where this effort holds it (at rest, at ambient)
+            return
+        limit = float(self._temperature_limit_reader(self.regs))
         if t0 < limit < target:
             cross_s = _THERMAL_TAU_S * math.log((target - t0) / (target - limit))
             if cross_s <= dt:
@@ -395,8 +415,25 @@ class Servo:
 
         Lazy, because most advances (every write) are never read, and most reads want a
         few fields."""
+        self._refresh(now_s, address, length)
+
+    def answer_read(self, now_s: float, address: int, length: int) -> tuple[int, bytes]:
+        """A READ of `length` bytes at `address` at `now_s`: `refresh`, then (error, the
+        bytes read: none on an error)."""
+        sources = self._refresh(now_s, address, length)
+        error = self.read_error(address, length)
+        if error:
+            return error, b""
+        if sources is not None:  # through Indirect Data: where `refresh` found they come from
+            return OK, bytes(map(self.regs.__getitem__, sources))
+        return OK, self.read(address, length)
+
+    def _refresh(self, now_s: float, address: int | None, length: int) -> tuple[int, ...] | None:
+        """`refresh`; the source addresses of the bytes read if the read reaches Indirect
+        Data, else None."""
         self.advance(now_s)
         publishers = self._publishers
+        sources = None
         if address is None:
             wanted = publishers.keys()
         elif self._touches_indirect(address, length):
@@ -414,10 +451,12 @@ class Servo:
             if wanted is None:  # a handful of distinct reads per client: cache them
                 wanted = self._wanted[address, length] = tuple(
                     f.name for f in self.table.overlapping(address, length) if f.name in publishers)
+        fresh, regs, writers = self._fresh, self.regs, self._writers
         for name in wanted:
-            if name not in self._fresh:
-                self.set(name, publishers[name]())
-                self._fresh.add(name)
+            if name not in fresh:
+                writers[name](regs, publishers[name]())
+                fresh.add(name)
+        return sources
 
     def _push_against_obstacle(self, drive, dt: float) -> None:
         """The horn cannot move; the controller's effort saturates with the error it
@@ -435,7 +474,7 @@ class Servo:
 
     def effort(self) -> float:
         """Signed share of stall torque the motor spends (acceleration + viscous friction)."""
-        if not self.torque_on:
+        if not self.regs[self._torque_at]:
             return 0.0
         if self.blocked:
             return self._push
@@ -504,7 +543,7 @@ class Servo:
                 self.set("torque_enable", 0)  # shutdown holds until reboot
             elif self.get("torque_enable") and not old:
                 self.set("goal_position", self._hold_goal())
-        if self.table[name].area == EEPROM:
+        if self.table.by_name[name].area == EEPROM:
             self._persisted = self._persisted_after_write()
 
     def _persisted_after_write(self) -> bytes:
