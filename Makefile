@@ -1,17 +1,21 @@
 # make demo: the main job on the built-in simulated rig, no hardware.
-# make test: make lint, then the whole test suite, against the simulated bus.
+# make test: make lint beside the whole test suite, against the simulated bus.
 # make test-fast: the inner loop: the tests not marked e2e, browser or slow, no lint.
-# Both run the tests in TEST_WORKERS processes (pytest-xdist; a file's tests share one; 3:
-# most tests wait on a simulated wire or a child, so three keep two cores busy);
+# Both run the tests in TEST_WORKERS processes (pytest-xdist; a file's tests share one; 4:
+# most tests wait on a simulated wire or a child, so four keep two cores busy);
 # TEST_WORKERS=0 runs them in this one.
 # make lint: ruff, the import contracts (lint-imports) and the type checker (mypy).
 # make stage-picture: docs/stage.png made anew from a real run of the stage.
 # Each creates .venv and installs what it needs first.
 PYTHON ?= python3
+# Python writes its bytecode caches here even where the environment switches that off:
+# the suite starts ~700 interpreters, which then compile each of our modules once, not
+# each time, and pytest keeps its rewritten test modules.
+unexport PYTHONDONTWRITEBYTECODE
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-TEST_WORKERS ?= 3
+TEST_WORKERS ?= 4
 PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadscope --no-loadscope-reorder
 
 .PHONY: demo test test-fast lint bench clean browser stage-picture
@@ -26,8 +30,14 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/spatialkey demo
 
-test: lint browser
-	$(PYTEST)
+# The lint runs beside the tests (it is about 10 s of one core, most of it mypy), and
+# says its findings after them; either failing fails `make test`.
+test: $(STAMP) browser
+	@$(MAKE) --no-print-directory lint > $(VENV)/lint.log 2>&1 & lint=$$!; \
+	  $(PYTEST); tests=$$?; \
+	  wait $$lint; linted=$$?; cat $(VENV)/lint.log; \
+	  [ $$linted -eq 0 ] || echo "make test: the lint failed (above)"; \
+	  [ $$tests -eq 0 ] && [ $$linted -eq 0 ]
 
 test-fast: $(STAMP)
 	$(PYTEST) -m "not e2e and not browser and not slow"
