@@ -26,6 +26,7 @@ request's arrival stamp on time where separate processes took turns for the core
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import select
@@ -332,6 +333,10 @@ class _ServerProcess:
                 proc.wait(timeout=5)
             except (OSError, subprocess.TimeoutExpired):
                 proc.kill()
-                proc.wait()
+                # Bounded too: a stop signal raised inside an earlier `poll` of this
+                # process can leave its wait lock taken, and a wait without a timeout
+                # would then never return. Killed, the process is gone either way.
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(timeout=5)
         for stream in (proc.stdin, proc.stdout):
             stream.close()

@@ -26,7 +26,7 @@ import os
 import re
 import signal
 import sys
-import time
+import threading
 
 from driver import signals
 from driver.cli.scan import PROTOCOL_CHOICES
@@ -247,20 +247,25 @@ def _serve(args) -> int:
             control = ControlSocket(args.control, {b.name: b for b in buses})
         for bus in buses:
             print(f"{bus.name} {bus.port}", flush=True)
-        # Until a stop signal (raised as `driver.signals.Interrupted`), a bus dying, or
-        # the parent going away.
-        while True:
-            signals.check()  # a stop swallowed in an import (see there) still stops us
-            for bus in buses:
-                if not bus.is_running:
-                    print(f"spatialkey sim: bus {bus.name!r} stopped unexpectedly", file=sys.stderr)
-                    return 1
-            if args.parent is not None and os.getppid() != args.parent:
-                return 0  # the process that started us is gone: so are its clients
-            if control is not None:
-                control.poll(POLL_S)
-            else:
-                time.sleep(POLL_S)
+        # Until a stop signal, a bus dying, or the parent going away. The signal only sets
+        # a flag here, checked between rounds: raised, it could land inside a check of a
+        # bus's process and leave that process's wait lock taken for good.
+        signals.check()  # a stop swallowed in an import (see there) still stops us
+        stopped = threading.Event()
+        with signals.as_flag(stopped) as stop:
+            while not stopped.is_set():
+                for bus in buses:
+                    if not bus.is_running:
+                        print(f"spatialkey sim: bus {bus.name!r} stopped unexpectedly",
+                              file=sys.stderr)
+                        return 1
+                if args.parent is not None and os.getppid() != args.parent:
+                    return 0  # the process that started us is gone: so are its clients
+                if control is not None:
+                    control.poll(POLL_S)
+                else:
+                    stopped.wait(POLL_S)
+        raise signals.Interrupted(stop.signum or signals.received() or signal.SIGTERM)
     finally:
         with signals.holding():  # a second signal cannot leave a bus server behind
             if control is not None:

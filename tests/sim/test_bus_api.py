@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import threading
+import time
+
 import pytest
 
 from sim import SimulatedBus, running_buses
@@ -83,3 +87,26 @@ def test_reset_makes_a_fresh_bus_on_the_same_port():
         bus.inject("vanish_port")
         with pytest.raises(ValueError, match=r"port is gone .*start another bus"):
             bus.reset()
+
+
+@pytest.mark.slow  # two 5 s waits bound the stop
+def test_stop_ends_even_when_a_stop_signal_left_the_process_wait_lock_taken():
+    # A stop signal raised inside `Popen.poll` (a check of whether the bus runs), between
+    # its taking and its releasing of the process's wait lock, leaves that lock taken. A
+    # stop that then waited on the killed server without a timeout never returned: `sim
+    # serve` hung at SIGTERM. Here the lock is taken as such a signal leaves it.
+    bus = SimulatedBus("dynamixel2", {1: "XL430-W250"}).start()
+    proc = bus._proc
+    assert proc._waitpid_lock.acquire(blocking=False)
+    done = threading.Event()
+    stopper = threading.Thread(target=lambda: (bus.stop(), done.set()), daemon=True)
+    stopper.start()
+    try:
+        assert done.wait(60), "SimulatedBus.stop hung on the taken wait lock"
+        assert not bus.is_running
+        deadline = time.monotonic() + 10
+        while os.waitpid(proc.pid, os.WNOHANG) == (0, 0):  # killed: reaped here by hand
+            assert time.monotonic() < deadline, "the server process was not killed"
+            time.sleep(0.05)
+    finally:
+        proc._waitpid_lock.release()
