@@ -127,5 +127,8 @@ def _stop(child: subprocess.Popen) -> None:
             child.wait(STOP_TIMEOUT_S)
         except subprocess.TimeoutExpired:
             child.kill()
-            child.wait()
+            # Bounded: a stop signal raised inside an earlier `poll` can leave the child's
+            # wait lock taken (`sim.bus` says more); killed, the child is gone either way.
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                child.wait(STOP_TIMEOUT_S)
     child.stdout.close()

@@ -316,7 +316,10 @@ class _ServerProcess:
                 raise TimeoutError(f"simulated bus {self.name} did not answer in {timeout_s} s")
             chunk = os.read(fd, 65536)
             if not chunk:
-                code = self.proc.wait()
+                try:
+                    code = self.proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:  # its wait lock taken (see `stop`)
+                    code = "unknown"
                 raise RuntimeError(f"simulated bus {self.name} exited (code {code})")
             self._pending += chunk
         line, self._pending = self._pending.split(b"\n", 1)

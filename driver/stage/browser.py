@@ -117,7 +117,8 @@ def headless_browser(width: int = 1280, height: int = 720, nice: int = 0):
             except subprocess.TimeoutExpired:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
+                with contextlib.suppress(subprocess.TimeoutExpired):  # a taken wait lock
+                    proc.wait(10)
 
 
 def _devtools_endpoint(proc, timeout_s: float = 60.0) -> str:
