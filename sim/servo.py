@@ -205,7 +205,7 @@ class Servo:
             if f.area == EEPROM and self.eeprom_needs_torque_off and self.torque_on:
                 return ACCESS_ERROR
             value = check.decode(data)
-            if (f.lo is not None and value < f.lo) or (f.hi is not None and value > f.hi):
+            if not f.in_range(value):
                 return DATA_RANGE_ERROR
             limit_error = self._value_error(f.name, value)
             if limit_error:
@@ -334,7 +334,7 @@ class Servo:
         (or one it cannot name)."""
         if self.absent or self.unplugged or now_s < self.booting_until_s:
             return False
-        rate = self._baud_rates.get(self.regs[self._baud_at])
+        rate = self.baudrate
         return rate is None or rate == baudrate
 
     def factory_reset(self, keep: tuple[str, ...], now_s: float) -> None:

@@ -3,6 +3,7 @@ import subprocess
 import sys
 
 from driver.cli import build_parser, main
+from tests.imported import loaded_after
 
 
 def test_help_lists_every_registered_command():
@@ -31,11 +32,8 @@ def test_console_module_runs():
 def test_building_the_parser_leaves_numpy_and_scipy_unimported():
     # `spatialkey --help` and every `--sim` child build the whole parser: numpy and scipy
     # (about half a second on a busy machine) load in the handlers that use them.
-    check = ("import sys; from driver.cli import build_parser; build_parser(); "
-             "print(sorted(m for m in ('numpy', 'scipy', 'numba') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True,
-                         check=True)
-    assert out.stdout.strip() == "[]"
+    assert loaded_after("from driver.cli import build_parser; build_parser()",
+                        ("numpy", "scipy", "numba")) == []
 
 
 def test_warnings_print_as_one_line_naming_the_command(tmp_path, capsys):
@@ -159,8 +157,5 @@ def test_importing_the_live_loop_leaves_scipy_linalg_and_spatial_unimported():
     # Its math is numpy's: scipy.linalg (with numpy.f2py, which scipy's array API layer pulls
     # in) and scipy.spatial cost a child a third of a second of CPU. (numba's own version
     # check imports the bare scipy package; its first cached kernel, scipy.linalg.)
-    check = ("import sys; import driver.live; print(sorted(m for m in ('scipy.linalg', "
-             "'scipy.spatial', 'numpy.f2py') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True,
-                         check=True)
-    assert out.stdout.strip() == "[]"
+    assert loaded_after("import driver.live",
+                        ("scipy.linalg", "scipy.spatial", "numpy.f2py")) == []

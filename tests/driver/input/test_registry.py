@@ -4,8 +4,6 @@ commands' help."""
 
 import importlib
 import pkgutil
-import subprocess
-import sys
 
 import pytest
 
@@ -16,6 +14,7 @@ from driver.input import open_source, sources
 from driver.input.config import InputConfig, parse_input_config
 from driver.input.devices import FakeClock
 from spatialkey.performance import PerformanceWriter, RecordedLayer, new_header
+from tests.imported import loaded_after
 
 
 def test_every_module_of_the_package_is_a_kind_with_its_spec_and_opener():
@@ -34,11 +33,7 @@ def test_every_module_of_the_package_is_a_kind_with_its_spec_and_opener():
 
 
 def test_the_registry_is_read_without_loading_numpy():
-    check = ("import sys; from driver.input import kinds; kinds.kinds(); "
-             "print('numpy' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True,
-                         check=True)
-    assert out.stdout.strip() == "False"
+    assert loaded_after("from driver.input import kinds; kinds.kinds()", ("numpy",)) == []
 
 
 def _recording(path):
