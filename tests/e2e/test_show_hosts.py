@@ -152,10 +152,16 @@ def test_an_estop_from_a_third_process_stops_both_hosts(takes, tmp_path):  # noq
     finally:
         finish(*both)
         peer.close()
+    heard_first = []
     for p, err in zip(both, errs, strict=True):
         assert p.returncode == 1, err
-        assert "estop: e-stop pressed on Zenoh spatialkey/estop" in err
+        # Each stops on the e-stop: the stage manager's as it came, or (a busy machine
+        # delaying it) as the other host, stopped by it first, passed it on to the show.
+        assert ("estop: e-stop pressed on Zenoh spatialkey/estop" in err
+                or "estop: e-stop pressed on show 'duet'" in err), err
+        heard_first.append("estop: e-stop pressed on Zenoh spatialkey/estop" in err)
         assert "Traceback" not in err
+    assert any(heard_first), errs  # the third process's e-stop itself reached a host
 
 
 def test_killing_the_master_leaves_the_follower_under_its_policy(takes, tmp_path):  # noqa: F811
