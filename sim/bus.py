@@ -32,6 +32,7 @@ import os
 import select
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -43,6 +44,9 @@ from sim.tables import model
 
 _START_TIMEOUT_S = 30.0  # a cold interpreter on a loaded 2-core machine can be slow
 _CALL_TIMEOUT_S = 10.0
+#: How long `_ServerProcess.stop` waits for a control call in flight on another thread (its
+#: reply is normally already in the pipe) before it kills the process to end that call.
+_STOP_WAIT_S = 1.0
 # Strong references: a started bus whose object was dropped is still a running process.
 _running: set[SimulatedBus] = set()
 
@@ -295,6 +299,11 @@ class _ServerProcess:
                                      env=env)
         self._pending = b""
         self.holds_cores = False  # this server's share of `sim.priority.hold_cores_awake`
+        # One control exchange (a line out, its reply in) at a time, whichever thread asks:
+        # two threads' calls would otherwise take each other's replies, and `stop` closing
+        # the pipes beneath a call in flight left that call reading a closed descriptor,
+        # whose number the next bus's pipe then reuses (it took that bus's start reply).
+        self._lock = threading.Lock()
 
     @property
     def name(self) -> str:
@@ -304,8 +313,11 @@ class _ServerProcess:
         message = {"op": op, **args}
         if bus is not None:
             message["bus"] = bus
-        self.proc.stdin.write((json.dumps(message) + "\n").encode())
-        return self.receive(timeout_s)
+        with self._lock:
+            if self.proc.stdin.closed:
+                raise RuntimeError(f"simulated bus {self.name} is stopped")
+            self.proc.stdin.write((json.dumps(message) + "\n").encode())
+            return self.receive(timeout_s)
 
     def receive(self, timeout_s: float) -> dict:
         deadline = time.monotonic() + timeout_s
@@ -330,16 +342,27 @@ class _ServerProcess:
             self.holds_cores = False
             release_cores_awake()
         proc = self.proc
-        if proc.poll() is None:
-            try:
-                proc.stdin.write(b'{"op": "stop"}\n')
-                proc.wait(timeout=5)
-            except (OSError, subprocess.TimeoutExpired):
-                proc.kill()
-                # Bounded too: a stop signal raised inside an earlier `poll` of this
-                # process can leave its wait lock taken, and a wait without a timeout
-                # would then never return. Killed, the process is gone either way.
-                with contextlib.suppress(subprocess.TimeoutExpired):
+        locked = self._lock.acquire(timeout=_STOP_WAIT_S)
+        if not locked:
+            # A call in flight on another thread, its reply not coming: killed, the
+            # process's pipe ends, and that call ends on it ("exited").
+            proc.kill()
+            locked = self._lock.acquire(timeout=_CALL_TIMEOUT_S)
+        try:
+            if proc.poll() is None:
+                try:
+                    proc.stdin.write(b'{"op": "stop"}\n')
                     proc.wait(timeout=5)
-        for stream in (proc.stdin, proc.stdout):
-            stream.close()
+                except (OSError, ValueError, subprocess.TimeoutExpired):
+                    proc.kill()
+                    # Bounded too: a stop signal raised inside an earlier `poll` of this
+                    # process can leave its wait lock taken, and a wait without a timeout
+                    # would then never return. Killed, the process is gone either way.
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        proc.wait(timeout=5)
+            if locked:  # never beneath a call still reading them
+                for stream in (proc.stdin, proc.stdout):
+                    stream.close()
+        finally:
+            if locked:
+                self._lock.release()

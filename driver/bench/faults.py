@@ -64,6 +64,8 @@ def _stop_once(kind: str) -> tuple[float, str]:
             result = loop.run()
         finally:
             timer.cancel()
+            if timer.is_alive():  # an injection under way ends before the bus stops
+                timer.join(30)
         stopped_s = time.monotonic()
     if not faulted_s:
         raise RuntimeError(f"bench faults: the run stopped before the fault ({result.event}: "

@@ -57,6 +57,8 @@ def _run(profile, sim, tmp_path, *, during=None, after_s=0.3, clock=time.monoton
         finally:
             if timer:
                 timer.cancel()
+                if timer.is_alive():  # an injection under way ends before the bus stops
+                    timer.join(30)
     return result, read_performance(record)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import threading
 import time
 
@@ -110,3 +111,54 @@ def test_stop_ends_even_when_a_stop_signal_left_the_process_wait_lock_taken():
             time.sleep(0.05)
     finally:
         proc._waitpid_lock.release()
+
+
+def test_stop_waits_for_a_call_in_flight_on_another_thread_and_never_closes_beneath_it():
+    # A test's timer thread injected vanish_port while the run it stopped ended and the
+    # bus was stopped: `stop` closed the control pipe beneath the call still reading it,
+    # the next bus's pipe took the same descriptor number, and the old call read that
+    # bus's start reply (KeyError 'ok') while the new bus's start timed out. Here the
+    # server is frozen, so the call's reply never comes: stop must end that call (by
+    # killing the process) before it closes the pipe, and the next bus must start.
+    bus = SimulatedBus("dynamixel2", {1: "XL430-W250"}).start()
+    os.kill(bus.pid, signal.SIGSTOP)
+    ended: list[BaseException] = []
+
+    def ask():
+        try:
+            bus.ids()
+        except BaseException as exc:  # what ended the call is the finding
+            ended.append(exc)
+
+    caller = threading.Thread(target=ask, daemon=True)
+    caller.start()
+    time.sleep(0.2)  # the call is written and waits for its reply
+    bus.stop()
+    caller.join(10)
+    assert not caller.is_alive(), "a call was left reading the stopped bus's pipe"
+    assert len(ended) == 1 and isinstance(ended[0], RuntimeError), ended
+    assert "exited" in str(ended[0]) or "not running" in str(ended[0])
+    with SimulatedBus("dynamixel2", {1: "XL430-W250"}) as fresh:
+        assert fresh.ids() == [1]
+
+
+def test_two_threads_calls_each_get_their_own_reply():
+    # A call is a line out and its reply in; two threads' calls at once must not take
+    # each other's replies (a test's timer thread injects faults while the test reads).
+    with SimulatedBus("dynamixel2", {1: "XL430-W250", 2: "XL430-W250"}) as bus:
+        wrong: list[object] = []
+
+        def peeks():
+            for _ in range(300):
+                value = bus.peek(2, "id")
+                if value != 2:
+                    wrong.append(value)
+
+        other = threading.Thread(target=peeks, daemon=True)
+        other.start()
+        for _ in range(300):
+            ids = bus.ids()
+            if ids != [1, 2]:
+                wrong.append(ids)
+        other.join(60)
+        assert not other.is_alive() and wrong == []
