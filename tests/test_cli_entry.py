@@ -2,6 +2,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from driver.cli import build_parser, main
 from tests.imported import loaded_after
 
@@ -109,8 +111,31 @@ sys.exit(main(["sim", "serve"]))
 """
 
 
-def test_a_stop_that_cuts_an_import_short_is_the_stop_not_a_traceback():
-    out = subprocess.run([sys.executable, "-c", _STOPPED_IN_AN_IMPORT], capture_output=True,
+#: The same stop landing in a descriptor's __set_name__ as a class is made (numpy's
+#: `finfo` as its import runs): Python 3.11 raises RuntimeError from it.
+_STOPPED_IN_A_CLASS = """
+import os, signal, sys, time
+import driver.cli.sim as sim
+
+class Cached:
+    def __set_name__(self, owner, name):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+
+def serve(args):
+    class Limits:
+        eps = Cached()
+
+sim._serve = serve
+from driver.cli import main
+sys.exit(main(["sim", "serve"]))
+"""
+
+
+@pytest.mark.parametrize("script", [_STOPPED_IN_AN_IMPORT, _STOPPED_IN_A_CLASS],
+                         ids=["import", "class"])
+def test_a_stop_that_cuts_an_import_short_is_the_stop_not_a_traceback(script):
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 128 + 15, out.stderr
     assert out.stderr.strip().splitlines() == ["spatialkey: interrupted (SIGTERM)"], out.stderr

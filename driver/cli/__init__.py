@@ -115,10 +115,10 @@ def main(argv: list[str] | None = None) -> int:
         stop = signals.describe(getattr(exc, "signum", signal.SIGINT))
         signals.printed(f"spatialkey: interrupted ({stop})", file=sys.stderr)
         return signals.exit_status(exc)
-    except ImportError:
+    except ImportError as exc:
         # A stop signal raised inside a C extension's import (numpy's, as a command starts)
         # comes out as an ImportError: it is the stop's, not a broken install.
-        signum = signals.received()
+        signum = _stop_inside(exc) or signals.received()
         if signum is None:
             raise
         signals.printed(f"spatialkey: interrupted ({signals.describe(signum)})",
@@ -138,6 +138,32 @@ def main(argv: list[str] | None = None) -> int:
         said = "; ".join([str(exc), *getattr(exc, "__notes__", ())])
         signals.printed(f"{who}: error: {said}", file=sys.stderr)
         return 1
+    except Exception as exc:
+        # A stop signal raised where Python wraps what it meets: in a descriptor's
+        # __set_name__ as a class is made (numpy's `finfo`, as its import runs), Python
+        # 3.11 raises RuntimeError from the stop. It is the stop, not a fault.
+        signum = _stop_inside(exc)
+        if signum is None:
+            raise
+        signals.printed(f"spatialkey: interrupted ({signals.describe(signum)})",
+                        file=sys.stderr)
+        return signals.exit_status(signum)
+
+
+def _stop_inside(exc: BaseException) -> int | None:
+    """The signal of a stop (KeyboardInterrupt, `signals.Interrupted`) that `exc` was
+    raised from (its ``__cause__`` chain: what Python sets when it wraps an exception),
+    if any: SIGINT for a bare KeyboardInterrupt. Not what it was raised while handling:
+    an error met while a stopped run ends (its torque policy failing) is that error."""
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        seen.add(id(cause))
+        if isinstance(cause, KeyboardInterrupt):
+            signum = getattr(cause, "signum", signal.SIGINT)
+            return signum if isinstance(signum, int) else int(signal.SIGINT)
+        cause = cause.__cause__
+    return None
 
 
 def _warning_printer(command: str):
