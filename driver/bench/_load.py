@@ -21,6 +21,8 @@ import sys
 import time
 from collections.abc import Iterator
 
+from driver.bench._children import kill
+
 CPU_BURNERS_PER_CORE = 2
 HOG_BYTES = 64 << 20
 _BURN = "import os\nos.write(1, b'.')\nwhile True: pass"
@@ -54,6 +56,6 @@ def machine_load(burners: int | None = None, hog: bool = True) -> Iterator[int]:
         for proc in procs:
             proc.kill()
         for proc in procs:
-            proc.wait()
+            kill(proc)
             if proc.stdout is not None:
                 proc.stdout.close()

@@ -35,7 +35,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from driver.bench._children import descendants, running
+from driver.bench._children import descendants, kill, running
 
 NAME = "endings"
 TITLE = "Stop signals: perform on SIGINT/SIGTERM/SIGHUP to torque off and to exit; --sim orphans"
@@ -108,8 +108,7 @@ def _stop_once(folder: Path, signum: int) -> tuple[float, float, float]:
             exit_s = time.monotonic() - sent
         finally:
             if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+                kill(proc)
         if off_s is None and sim.peek(last_id, "torque_enable") == 0:
             off_s = exit_s  # went off between the last peek and the exit
     wire_s = len(profile.servos) * (WRITE_BYTES + STATUS_BYTES) * 10 / bus.baudrate
@@ -150,9 +149,8 @@ def _orphan_check(folder: Path) -> float:
     try:
         _until_running(proc)
         sims = descendants(proc.pid)
-        proc.kill()
+        kill(proc)
         killed = time.monotonic()
-        proc.wait()
         while any(map(running, sims)) and time.monotonic() - killed < EXIT_S:
             time.sleep(0.005)
         return (time.monotonic() - killed) * 1e3

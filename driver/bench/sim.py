@@ -22,6 +22,8 @@ import os
 import statistics
 import time
 
+from driver.bench._children import kill
+
 NAME = "sim"
 TITLE = "Simulated bus: 20-servo sync write + sync read cycles"
 
@@ -292,8 +294,7 @@ def _sim_serves(specs):
             try:
                 proc.wait(10)
             except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+                kill(proc)
             proc.stdout.close()
 
 

@@ -25,6 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from driver.bench._children import kill
+
 NAME = "simcontrol"
 TITLE = "Simulator control channel: move round trip, and a busy control client's cost to the wire"
 SERVOS = 10
@@ -63,8 +65,7 @@ def _stop(proc: subprocess.Popen) -> None:
     try:
         proc.wait(10)
     except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+        kill(proc)
 
 
 def _round_trips_us(call, n: int) -> list[float]:

@@ -11,6 +11,7 @@ Needs Debian's ``chromium`` (``make test`` installs it as root).
 
 from __future__ import annotations
 
+import contextlib
 import re
 import signal
 import subprocess
@@ -54,7 +55,9 @@ def make(out: Path, width: int = 1280, height: int = 720) -> Path:
             proc.wait(30)
         except subprocess.TimeoutExpired:
             proc.kill()
-            proc.wait()
+            # Bounded: a stop signal inside an earlier `poll` can leave its wait lock taken.
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(30)
     return out
 
 
