@@ -29,7 +29,6 @@ import contextlib
 import gc
 import math
 import signal
-import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -217,7 +216,7 @@ class LiveLoop:
         self.keys = tuple(servo_key(s.bus, s.id) for s in profile.servos)
         self.limits = safety.Limits.from_profile(profile)
         self.stats = TickStats(None if rate_hz is None else 1.0 / rate_hz)
-        self.interrupted = threading.Event()
+        self.interrupted = signals.Flag()
         # Servos (names) this run switched torque on for: None before it sent torque on;
         # set by `_start`, read by `_apply_policy`.
         self.torque_on: tuple[str, ...] | None = None

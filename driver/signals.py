@@ -174,6 +174,19 @@ def _on_signal(signum, frame) -> None:
     # "hold": acts when the region ends (`_deliver`)
 
 
+class Flag(threading.Event):
+    """The event a flag region (`as_flag`) sets on a stop signal. A `threading.Event`
+    whose lock is re-entrant: the handler runs in the main thread, and when the signal
+    lands inside the main thread's own ``wait`` on this event, between taking its lock
+    and releasing it to sleep, a plain Event's ``set`` waited for that lock for good
+    (`sim serve` hung at SIGTERM). Here the handler takes it again, sets the flag, and
+    the wait it cut into returns at its timeout (loops wait with one) or at once."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._cond = threading.Condition(threading.RLock())
+
+
 def _set_flag(flag: threading.Event) -> None:
     """Set a region's flag (`threading.Event.set`, which holds the Event's lock meanwhile):
     a stop signal landing in here is only counted (`_within_ours`)."""
@@ -314,9 +327,12 @@ def stop_signals(exiting: bool = False) -> Iterator[Stop]:
 
 
 @contextlib.contextmanager
-def as_flag(flag: threading.Event) -> Iterator[Stop]:
+def as_flag(flag: Flag) -> Iterator[Stop]:
     """Within: a stop signal sets `flag` instead of raising. The `Stop` yielded says which
     signal did (`signum`). Installs the handlers itself when no region is active."""
+    if not isinstance(flag, Flag):
+        raise TypeError(f"as_flag takes a signals.Flag, not {type(flag).__name__}: a "
+                        "threading.Event waited on in the main thread deadlocks the stop")
     with _region(Stop("flag", flag)) as frame:
         yield frame
 

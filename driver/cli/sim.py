@@ -26,7 +26,6 @@ import os
 import re
 import signal
 import sys
-import threading
 
 from driver import signals
 from driver.cli.scan import PROTOCOL_CHOICES
@@ -251,7 +250,7 @@ def _serve(args) -> int:
         # a flag here, checked between rounds: raised, it could land inside a check of a
         # bus's process and leave that process's wait lock taken for good.
         signals.check()  # a stop swallowed in an import (see there) still stops us
-        stopped = threading.Event()
+        stopped = signals.Flag()
         with signals.as_flag(stopped) as stop:
             while not stopped.is_set():
                 for bus in buses:

@@ -181,14 +181,13 @@ def test_stage_headlines_judge_the_loop_within_5_percent_and_the_page_at_30_fps(
 def test_a_stop_signal_in_a_sections_live_loop_ends_the_bench_in_that_section(
         fake_sections, capsys):
     import signal
-    import threading
 
     from driver import signals
 
     ran = []
 
     def looping(quick=False):
-        with signals.as_flag(threading.Event()):  # as the live loop runs: a flag region
+        with signals.as_flag(signals.Flag()):  # as the live loop runs: a flag region
             signal.raise_signal(signal.SIGTERM)
         ran.append("the rest of the section")  # the loop ended; the section would go on
         return {"ratio": 1.0}

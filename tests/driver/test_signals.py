@@ -45,16 +45,48 @@ def test_the_handlers_before_are_back_after():
 
 @pytest.mark.parametrize("signum", STOPS, ids=lambda s: signal.Signals(s).name)
 def test_a_flag_region_sets_its_flag_and_says_which_signal(signum):
-    flag = threading.Event()
+    flag = signals.Flag()
     with signals.stop_signals(), signals.as_flag(flag) as stop:
         signal.raise_signal(signum)  # no exception: a flag, checked between ticks
         assert flag.is_set() and stop.signum == signum
     assert not flag.is_set() or stop.signum == signum
 
 
+#: The signal landing inside the main thread's own wait on the flag, between the wait's
+#: taking the flag's lock and its releasing it to sleep (`threading.Condition.wait`).
+_INSIDE_THE_FLAGS_WAIT = """
+import signal, sys
+from driver import signals
+flag = signals.Flag() if sys.argv[1] == "Flag" else __import__("threading").Event()
+try:
+    with signals.stop_signals(), signals.as_flag(flag) as stop:
+        with flag._cond:  # the lock that wait holds there
+            signal.raise_signal(signal.SIGTERM)  # its handler runs before this returns
+        print("set" if flag.is_set() else "not set", stop.signum)
+except TypeError as exc:
+    print("refused:", exc)
+"""
+
+
+@pytest.mark.parametrize("kind", ["Flag", "Event"])
+def test_a_stop_inside_the_flags_own_wait_sets_it_and_a_plain_event_is_refused(kind):
+    # `sim serve` waits on its flag in the main thread; a SIGTERM that landed inside that
+    # wait set a plain Event from the handler, which waited on the lock the wait held:
+    # the process hung for good. A Flag's lock is re-entrant; a plain Event is refused.
+    import subprocess
+
+    out = subprocess.run([sys.executable, "-c", _INSIDE_THE_FLAGS_WAIT, kind],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    if kind == "Flag":
+        assert out.stdout.split() == ["set", str(int(signal.SIGTERM))]
+    else:
+        assert out.stdout.startswith("refused: as_flag takes a signals.Flag, not Event")
+
+
 def test_a_flag_region_alone_installs_and_restores_the_handlers():
     before = signal.getsignal(signal.SIGTERM)
-    flag = threading.Event()
+    flag = signals.Flag()
     with signals.as_flag(flag) as stop:
         signal.raise_signal(signal.SIGTERM)
     assert flag.is_set() and stop.signum == signal.SIGTERM
@@ -87,7 +119,7 @@ def test_a_held_region_acts_when_it_ends():
 
 
 def test_a_held_region_in_a_flag_region_sets_the_flag():
-    flag = threading.Event()
+    flag = signals.Flag()
     with signals.as_flag(flag) as stop:
         with signals.holding():
             signal.raise_signal(signal.SIGTERM)
@@ -103,7 +135,7 @@ def test_a_held_region_leaving_by_an_error_lets_the_error_say_what_went_wrong():
 
 
 def test_a_flag_set_after_a_raise_is_absorbed_too():
-    flag = threading.Event()
+    flag = signals.Flag()
     with pytest.raises(signals.Interrupted), signals.stop_signals():
         try:
             signal.raise_signal(signal.SIGINT)
@@ -121,7 +153,7 @@ def test_at_once_stops_inside_flag_and_held_regions_past_keyboardinterrupt_handl
     with pytest.raises(signals.Stopped) as caught, signals.stop_signals(), \
             signals.at_once() as scope:
         try:
-            with (signals.as_flag(threading.Event()) if inner == "flag"
+            with (signals.as_flag(signals.Flag()) if inner == "flag"
                   else signals.holding()):
                 signal.raise_signal(signal.SIGTERM)
                 steps.append("never")
@@ -146,7 +178,7 @@ def test_outside_the_main_thread_regions_do_nothing():
     seen = []
 
     def work():
-        flag = threading.Event()
+        flag = signals.Flag()
         with signals.stop_signals(), signals.as_flag(flag), signals.holding():
             seen.append(signal.getsignal(signal.SIGTERM))
 
@@ -300,7 +332,7 @@ def test_printed_drops_a_line_for_a_gone_terminal_and_raises_anything_else(tmp_p
 # there must not set the flag again (it would wait on that lock for good, each later signal
 # one handler deeper, until a RecursionError cut through the torque policy).
 
-class _SignalInsideSet(threading.Event):
+class _SignalInsideSet(signals.Flag):
     """An Event whose `set` sends `signum` to this process while it holds its lock, as
     `threading.Event.set` holds its Condition's (the handler runs before `os.kill` returns)."""
 
@@ -357,7 +389,7 @@ def test_a_signal_landing_as_the_first_stops_handler_begins_does_not_overtake_it
     # Ctrl-C, then at once a SIGTERM of the storm: it lands as the Ctrl-C's handler begins,
     # before its first line (sent from a trace hook there), and runs its handler first. It
     # used to take the stop for its own: 143, "interrupted (SIGTERM)", after a Ctrl-C.
-    flag = threading.Event()
+    flag = signals.Flag()
     sent = []
 
     def trace(frame, event, _arg):
@@ -386,7 +418,7 @@ def test_a_stop_swallowed_on_its_way_out_is_raised_again_and_sets_a_later_flag()
         with contextlib.suppress(BaseException):  # swallowed, as such a fallback does
             os.kill(os.getpid(), signal.SIGTERM)
         assert signals.received() == signal.SIGTERM
-        flag = threading.Event()
+        flag = signals.Flag()
         with signals.as_flag(flag) as stop:  # a loop started now stops at its first look
             assert flag.is_set() and stop.signum == signal.SIGTERM
         signals.check()
