@@ -22,12 +22,13 @@ import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from driver._toml import Table, read_toml
 from driver.errors import InputError, ProfileError
+
+if TYPE_CHECKING:  # numpy is imported where the sound is worked on: a profile's
+    import numpy as np  # [lipsync] table is read without it
 
 #: The sound files read (soundfile's formats).
 SOUND_SUFFIXES = (".wav", ".flac", ".ogg", ".aiff", ".aif")
@@ -123,6 +124,7 @@ class Envelope:
 
     def __init__(self, settings: LipsyncSettings, sample_rate_hz: float, *,
                  what: str = "the sound"):
+        import numpy as np
         from scipy import signal
 
         s = self.settings = settings
@@ -150,6 +152,8 @@ class Envelope:
 
     def feed(self, samples: np.ndarray) -> np.ndarray:
         """The values of the hops these samples (mono, full scale ±1) complete, in order."""
+        import numpy as np
+
         y, self._zi = self._sosfilt(self._sos, np.asarray(samples, dtype=np.float64),
                                     zi=self._zi)
         if len(self._pending):
@@ -199,6 +203,8 @@ def read_sound(path: str | Path) -> tuple[np.ndarray, float]:
 def envelope_of(samples: np.ndarray, sample_rate_hz: float, settings: LipsyncSettings,
                 what: str = "the sound") -> tuple[np.ndarray, np.ndarray]:
     """(t_s, values) of a whole sound: value k at the end of hop k (`Envelope`)."""
+    import numpy as np
+
     env = Envelope(settings, sample_rate_hz, what=what)
     values = env.feed(samples)
     return (np.arange(1, len(values) + 1) * env.hop_s), values

@@ -20,9 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from driver._toml import Table, read_toml
 from driver.errors import ProfileError
@@ -30,6 +28,9 @@ from driver.events import EVENTS, OFFENDING
 from driver.input.config import parse_input_config
 from driver.lipsync import parse_settings as parse_lipsync
 from driver.protocols import ServoModel, get_model, get_protocol
+
+if TYPE_CHECKING:  # numpy is imported where the arrays are made: `sim serve` and the
+    import numpy as np  # set-up commands read a profile without it
 
 AXIS_LETTERS = "xyz"
 SPACES = ("rotation", "angle")
@@ -114,6 +115,8 @@ class ServoArrays:
 
     @classmethod
     def of(cls, servos) -> ServoArrays:
+        import numpy as np
+
         def frozen(values, dtype=float):
             a = np.array(values, dtype=dtype).reshape(len(servos))
             a.flags.writeable = False
@@ -135,15 +138,21 @@ class ServoArrays:
     @property
     def conversion(self) -> np.ndarray:
         """(2, N): zero ticks and signed ticks per degree, ticks = [0] + [1] · angle."""
+        import numpy as np
+
         return np.stack([self.zero_ticks, self.direction * self.ticks_per_deg])
 
     def angles_to_ticks(self, angles_deg) -> np.ndarray:
         """`ServoSpec.angle_to_ticks` of every servo (to rounding)."""
+        import numpy as np
+
         return self.zero_ticks + self.direction * self.ticks_per_deg * np.asarray(
             angles_deg, dtype=float)
 
     def ticks_to_angles(self, ticks) -> np.ndarray:
         """`ServoSpec.ticks_to_angle` of every servo (to rounding)."""
+        import numpy as np
+
         return (np.asarray(ticks, dtype=float) - self.zero_ticks) / (
             self.direction * self.ticks_per_deg)
 

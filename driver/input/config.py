@@ -52,8 +52,8 @@ from typing import Any
 
 from driver.errors import ProfileError
 from driver.input import kinds
+from driver.input.bindings import ACTIONS, MODES, AxisBinding, MapSettings
 from driver.input.hid import AXIS_NAMES
-from driver.input.mapping import ACTIONS, MODES, AxisBinding, MapSettings
 
 CURSOR_AXES = "xyz"
 _TOP_KEYS = ("source", "device", "mode", "speed_box_per_s", "stale_after_s", "range_box",

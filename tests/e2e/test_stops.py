@@ -169,10 +169,11 @@ def test_a_stop_signal_while_plays_stage_stays_up_is_its_exit_status(tmp_path, s
 
 
 def _importing(pid: int) -> bool:
-    """`pid` has numpy loaded: past the interpreter's own start (before any code of ours
-    runs, which no program can guard), in the commands' imports or just after them."""
+    """`pid` has the simulator's CRC extension (anycrc) loaded: past the interpreter's own
+    start (before any code of ours runs, which no program can guard), in the command's
+    imports (`sim serve` reads a profile without numpy now) or just after them."""
     try:
-        return "numpy" in Path(f"/proc/{pid}/maps").read_text()
+        return "anycrc" in Path(f"/proc/{pid}/maps").read_text()
     except OSError:
         return False
 
@@ -181,12 +182,13 @@ def _importing(pid: int) -> bool:
 @pytest.mark.parametrize("signum", SIGNALS, ids=lambda s: signal.Signals(s).name)
 def test_a_stop_while_a_command_starts_is_one_line_and_its_exit_status(signum, after_s):
     # `sim serve` runs until stopped, and starts bus servers of its own once it has
-    # imported: the signal lands in its imports (about half a second here) or just after.
+    # imported: the signal lands in its imports or just after.
     cmd = Command("sim", "serve", FIGURE[0])
     try:
         deadline = time.monotonic() + READY_S
-        while not _importing(cmd.proc.pid) and time.monotonic() < deadline:
+        while not _importing(cmd.proc.pid):
             assert cmd.proc.poll() is None, cmd.stderr
+            assert time.monotonic() < deadline, "sim serve never reached its imports"
             time.sleep(0.002)
         time.sleep(after_s)
         children = descendants(cmd.proc.pid)
