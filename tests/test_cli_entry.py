@@ -38,6 +38,19 @@ def test_building_the_parser_leaves_numpy_and_scipy_unimported():
                         ("numpy", "scipy", "numba")) == []
 
 
+def test_reading_a_profile_and_its_sim_servers_leaves_numpy_unimported():
+    # `sim serve PROFILE` (every --sim child's simulator) and the set-up commands read a
+    # profile: numpy, with its BLAS threads, cost them more CPU than the rest of their
+    # start. The profile's arrays import it when first asked for.
+    from pathlib import Path
+
+    profile = Path(__file__).resolve().parents[1] / "hw_profiles" / "dxl_figure.toml"
+    code = ("from driver.profile import load_profile\n"
+            "from driver.cli.sim import bus_configs\n"
+            f"load_profile({str(profile)!r})\n")
+    assert loaded_after(code, ("numpy", "scipy", "numba")) == []
+
+
 def test_warnings_print_as_one_line_naming_the_command(tmp_path, capsys):
     import warnings
 
