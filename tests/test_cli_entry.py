@@ -197,3 +197,18 @@ def test_importing_the_live_loop_leaves_scipy_linalg_and_spatial_unimported():
     # check imports the bare scipy package; its first cached kernel, scipy.linalg.)
     assert loaded_after("import driver.live",
                         ("scipy.linalg", "scipy.spatial", "numpy.f2py")) == []
+
+
+@pytest.mark.parametrize("given, expected", [(None, "1"), ("2", "2")])
+def test_commands_run_blas_on_one_thread_unless_the_user_says(given, expected):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if given is not None:
+        env["OPENBLAS_NUM_THREADS"] = given
+    code = ("import os\nfrom driver.cli import main\n"
+            "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+            "print(os.environ['OPENBLAS_NUM_THREADS'])\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env)
+    assert out.stdout.splitlines()[-1] == expected, out.stderr

@@ -89,8 +89,17 @@ def _version() -> str:
         return "unknown"
 
 
+#: numpy's BLAS on one thread, unless the user says otherwise (docs/performing.md,
+#: "BLAS threads"): spatialkey's matrices are a few dozen rows, and OpenBLAS's threads
+#: cost each command about a tenth of a second of CPU as numpy loads, and can spin
+#: beside the live loop after a call. Set before any command imports numpy; inherited.
+BLAS_THREADS = {"OPENBLAS_NUM_THREADS": "1"}
+
+
 def main(argv: list[str] | None = None) -> int:
     who = "spatialkey"  # and the command, once it is known
+    for name, value in BLAS_THREADS.items():
+        os.environ.setdefault(name, value)
     try:
         # Ctrl-C, SIGTERM and SIGHUP (a closed terminal) all end every command as Ctrl-C
         # does (`driver.signals`), from here on: the commands' imports take most of a
