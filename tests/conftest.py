@@ -11,6 +11,13 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
+from driver.cli import BLAS_THREADS
+
+# As every spatialkey command runs (`driver.cli.BLAS_THREADS`): numpy's BLAS on one thread,
+# here and in whatever the tests start, before anything here imports numpy.
+for _name, _value in BLAS_THREADS.items():
+    os.environ.setdefault(_name, _value)
+
 # CI judges one submission once: property tests there explore the same examples on every
 # run (derandomized), so a landing is decided by the code, not by the draw. On a developer's
 # machine they keep drawing new examples, which is where new failures are found.
