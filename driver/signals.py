@@ -50,6 +50,7 @@ import contextlib
 import errno
 import os
 import signal
+import subprocess
 import sys
 import termios
 import threading
@@ -174,6 +175,14 @@ def _on_signal(signum, frame) -> None:
     # "hold": acts when the region ends (`_deliver`)
 
 
+def reap_killed(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    """Wait for a child just sent SIGKILL, `timeout_s` at most: a stop signal raised inside
+    an earlier `poll` of it can leave its wait lock taken, and a wait without a timeout
+    would then never return. Killed, it is gone either way."""
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout_s)
+
+
 class Flag(threading.Event):
     """The event a flag region (`as_flag`) sets on a stop signal. A `threading.Event`
     whose lock is re-entrant: the handler runs in the main thread, and when the signal
@@ -187,7 +196,7 @@ class Flag(threading.Event):
         self._cond = threading.Condition(threading.RLock())
 
 
-def _set_flag(flag: threading.Event) -> None:
+def _set_flag(flag: Flag) -> None:
     """Set a region's flag (`threading.Event.set`, which holds the Event's lock meanwhile):
     a stop signal landing in here is only counted (`_within_ours`)."""
     flag.set()

@@ -31,6 +31,7 @@ import time
 from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
+from driver import signals
 from driver.errors import PortError
 
 if TYPE_CHECKING:
@@ -127,8 +128,5 @@ def _stop(child: subprocess.Popen) -> None:
             child.wait(STOP_TIMEOUT_S)
         except subprocess.TimeoutExpired:
             child.kill()
-            # Bounded: a stop signal raised inside an earlier `poll` can leave the child's
-            # wait lock taken (`sim.bus` says more); killed, the child is gone either way.
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                child.wait(STOP_TIMEOUT_S)
+            signals.reap_killed(child, STOP_TIMEOUT_S)
     child.stdout.close()

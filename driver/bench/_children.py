@@ -12,21 +12,19 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import subprocess
 import time
 from collections.abc import Collection
 from pathlib import Path
+
+from driver import signals
 
 END_S = 5.0  # for a child to end on SIGTERM (a perform applies its torque policy) under load
 
 
 def kill(proc) -> None:
-    """SIGKILL a child (a `subprocess.Popen`) and reap it, the wait bounded: a stop signal
-    raised inside an earlier `poll` of it can leave its wait lock taken, and an unbounded
-    wait would then never return (`sim.bus` says more). Killed, it is gone either way."""
+    """SIGKILL a child (a `subprocess.Popen`) and reap it (`signals.reap_killed`)."""
     proc.kill()
-    with contextlib.suppress(subprocess.TimeoutExpired):
-        proc.wait(END_S)
+    signals.reap_killed(proc, END_S)
 
 
 def _table() -> dict[int, tuple[int, str]]:

@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from driver import signals
+
 CHROMIUM_NAMES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 INSTALL_HINT = ("install Chromium (Debian/Ubuntu: apt-get update && apt-get install -y "
                 "chromium) and Playwright (pip install playwright; no browser download needed)")
@@ -117,8 +119,7 @@ def headless_browser(width: int = 1280, height: int = 720, nice: int = 0):
             except subprocess.TimeoutExpired:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(proc.pid, signal.SIGKILL)
-                with contextlib.suppress(subprocess.TimeoutExpired):  # a taken wait lock
-                    proc.wait(10)
+                signals.reap_killed(proc, 10)
 
 
 def _devtools_endpoint(proc, timeout_s: float = 60.0) -> str:

@@ -11,7 +11,6 @@ Needs Debian's ``chromium`` (``make test`` installs it as root).
 
 from __future__ import annotations
 
-import contextlib
 import re
 import signal
 import subprocess
@@ -19,6 +18,8 @@ import sys
 import threading
 import time
 from pathlib import Path
+
+from driver import signals
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
@@ -55,9 +56,7 @@ def make(out: Path, width: int = 1280, height: int = 720) -> Path:
             proc.wait(30)
         except subprocess.TimeoutExpired:
             proc.kill()
-            # Bounded: a stop signal inside an earlier `poll` can leave its wait lock taken.
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.wait(30)
+            signals.reap_killed(proc, 30)
     return out
 
 
