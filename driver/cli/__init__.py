@@ -121,18 +121,7 @@ def main(argv: list[str] | None = None) -> int:
                 sys.stdout.flush()  # here, not at exit, so a closed pipe is caught below
         return code
     except KeyboardInterrupt as exc:
-        stop = signals.describe(getattr(exc, "signum", signal.SIGINT))
-        signals.printed(f"spatialkey: interrupted ({stop})", file=sys.stderr)
-        return signals.exit_status(exc)
-    except ImportError as exc:
-        # A stop signal raised inside a C extension's import (numpy's, as a command starts)
-        # comes out as an ImportError: it is the stop's, not a broken install.
-        signum = _stop_inside(exc) or signals.received()
-        if signum is None:
-            raise
-        signals.printed(f"spatialkey: interrupted ({signals.describe(signum)})",
-                        file=sys.stderr)
-        return signals.exit_status(signum)
+        return _interrupted(getattr(exc, "signum", signal.SIGINT))
     except BrokenPipeError as exc:
         if not _stdout_closed():
             print(f"{who}: error: {exc}", file=sys.stderr)
@@ -150,13 +139,21 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         # A stop signal raised where Python wraps what it meets: in a descriptor's
         # __set_name__ as a class is made (numpy's `finfo`, as its import runs), Python
-        # 3.11 raises RuntimeError from the stop. It is the stop, not a fault.
+        # 3.11 raises RuntimeError from the stop; inside a C extension's import (numpy's,
+        # as a command starts) it comes out as an ImportError with no cause. It is the
+        # stop's, not a fault or a broken install.
         signum = _stop_inside(exc)
+        if signum is None and isinstance(exc, ImportError):
+            signum = signals.received()
         if signum is None:
             raise
-        signals.printed(f"spatialkey: interrupted ({signals.describe(signum)})",
-                        file=sys.stderr)
-        return signals.exit_status(signum)
+        return _interrupted(signum)
+
+
+def _interrupted(signum: int) -> int:
+    """Say the command was stopped by `signum`, in one line; its exit status."""
+    signals.printed(f"spatialkey: interrupted ({signals.describe(signum)})", file=sys.stderr)
+    return signals.exit_status(signum)
 
 
 def _stop_inside(exc: BaseException) -> int | None:
