@@ -46,6 +46,12 @@ from its own MCU, whatever else the host runs, and a simulator woken late by a b
 host is late on the wire. That changes when the work is done, never the reply times
 reckoned from the wire, so no reply is any earlier for it.
 
+A client that flushes its port's output (pypot's DxlIO: TCOFLUSH before every packet)
+is served so as to leave the other core free while it may be writing: its flushes are no
+longer watched once the first is seen (`sim.pty`), and its requests that no servo answers
+wait in `BusServer.held` until it next waits on a reply (`BusServer.receive`;
+docs/simulator.md, "A client that flushes its output").
+
 The client's baud rate is read from the pty's termios on every chunk (on Linux a
 rate with no Bnnn constant, such as the MX's 2 250 000, from termios2, where pyserial
 sets it): a servo whose Baud Rate register says otherwise hears only framing errors
@@ -74,7 +80,7 @@ from collections.abc import Callable, Mapping, Sequence
 from sim.priority import current as current_priority
 from sim.priority import raise_priority
 from sim.protocols import PROTOCOLS, make_servo
-from sim.pty import FLUSH_READ, FLUSH_WRITE, open_pty, read_master
+from sim.pty import FLUSH_READ, FLUSH_WRITE, open_pty, read_master, set_packet_mode
 from sim.servo import HARDWARE_ERROR_BITS, Servo
 from sim.tables import MODELS, model
 from sim.wire import BITS_PER_BYTE, Codec, Parser, Request, Segment
@@ -115,6 +121,9 @@ def factory_baudrate(protocol: str, model_name: str | None = None) -> int:
         m for m in MODELS.values() if m.protocol == protocol)
     return m.baud_rates[m.table["baud_rate"].default]
 _SPIN_S = 0.00003  # a select() wakeup can still be a little late: spin the last bit
+# A client that flushes its output: how long at most its unanswered broadcasts wait to be
+# served while it sends no request that gets a reply (`BusServer.receive`).
+_HOLD_MAX_S = 0.02
 # Replies due this close together go out in one write, at the later one's time, until
 # the write holds this many bytes: a USB adapter hands bytes over no sooner (an FTDI
 # chip's latency timer is 1 ms at its lowest; a full-speed part's buffer holds 62 bytes).
@@ -192,6 +201,8 @@ class BusServer:
         self.bit_error_rate = 0.0  # fault "line_noise": each bit on the wire flips at this rate
         self._noise = random.Random(13)  # seeded: a noisy run can be replayed
         self.outbox: collections.deque[tuple[float, bytes]] = collections.deque()
+        # A flushing client's requests that no servo answers, not served yet (`receive`).
+        self.held: collections.deque[tuple[Request, int]] = collections.deque()
         # last_request_s: the arrival stamp of the last request; last_reply_s: when the
         # last reply of a transaction went to the pty (both on `clock`), so a client on the
         # same monotonic clock can tell its own scheduling from the simulator's.
@@ -199,7 +210,7 @@ class BusServer:
                              checksum_errors=0, wire_time_s=0.0, last_transaction_s=0.0,
                              late_max_s=0.0, late_total_s=0.0, end_late_total_s=0.0,
                              last_request_s=None, last_reply_s=None,
-                             client_input_flushes=0, client_output_flushes=0)
+                             client_input_flushes=0, client_flushes_output=False)
 
     @property
     def servos(self) -> dict[int, Servo]:
@@ -218,13 +229,41 @@ class BusServer:
         return found[0]
 
     def receive(self, data: bytes, now_s: float, port_baudrate: int | None = None) -> None:
-        """Bytes from the client, whose port runs at `port_baudrate` (None: as configured)."""
+        """Bytes from the client, whose port runs at `port_baudrate` (None: as configured).
+
+        From a client that flushes its output (``client_flushes_output``), a request no
+        servo answers (a broadcast of anything but a read: a SYNC WRITE, a broadcast
+        WRITE) is held, not served at once: the client, not waiting for a reply, is then
+        writing its next packet, and this process busy on the other core is what sends
+        the kernel's hand-over of that packet to the client's own core, where the
+        client's flush can beat it (docs/simulator.md). Held requests are served, in
+        order and at their own arrival times, before the next request that may be
+        answered, before any control operation, and at the latest `_HOLD_MAX_S` after the
+        first arrived, so no reply and nothing a test can peek differs from serving them
+        at once."""
         self.counters["bytes_in"] += len(data)
         baudrate = port_baudrate or self.baudrate
         if self.bit_error_rate:
             data = self._flip_bits(data)
+        hold = self.counters["client_flushes_output"]
+        codec = self.codec
         for request in self.parser.feed(data, now_s):
+            if (hold and request.servo_id == codec.broadcast_id
+                    and request.instruction not in codec.read_only):
+                self.held.append((request, baudrate))
+                continue
+            self.release()
             self._serve(request, baudrate)
+
+    def release(self) -> None:
+        """Serve the held requests (`receive`), in the order they came."""
+        held = self.held
+        while held:
+            self._serve(*held.popleft())
+
+    def release_s(self) -> float | None:
+        """When the held requests must be served at the latest (None: none held)."""
+        return self.held[0][0].t_first_s + _HOLD_MAX_S if self.held else None
 
     def _serve(self, req: Request, baudrate: int) -> None:
         c = self.counters
@@ -526,10 +565,20 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
     live = {p.master_fd: k for k, p in enumerate(ptys)}  # buses whose port is there
     inbox: collections.deque[tuple[int, bytes, float, int | None]] = collections.deque()
     pending = b""
+    watching = [p.packet for p in ptys]  # the pty in packet mode: its flushes seen
     try:
         while not _term_requested:
             now = servers[0].clock()
             next_s = None
+            release_s = None  # the first moment a held request must be served
+            for server in servers:
+                until_s = server.release_s()
+                if until_s is None:
+                    continue
+                if now >= until_s:
+                    server.release()
+                else:
+                    release_s = until_s if release_s is None else min(release_s, until_s)
             for k, server in enumerate(servers):
                 if not server.outbox:
                     continue
@@ -542,6 +591,8 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
                     due_s = server.next_write_s()
                     next_s = due_s if next_s is None else min(next_s, due_s)
             quiet = not inbox and next_s is None
+            if release_s is not None and (next_s is None or release_s < next_s):
+                next_s = release_s
             if inbox:
                 timeout_s = 0.0
             elif next_s is not None:
@@ -562,13 +613,17 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
                 if k is None:
                     continue
                 try:
-                    data, status = read_master(fd)
+                    data, status = read_master(fd, watching[k])
                 except (BlockingIOError, InterruptedError):
                     continue
                 if status:  # the client flushed its port (see `sim.pty`)
                     c = servers[k].counters
                     c["client_input_flushes"] += bool(status & FLUSH_READ)
-                    c["client_output_flushes"] += bool(status & FLUSH_WRITE)
+                    if status & FLUSH_WRITE:
+                        # Known now; watching on would wake this process at each flush,
+                        # just before the client's next write (docs/simulator.md).
+                        c["client_flushes_output"] = True
+                        watching[k] = set_packet_mode(fd, False)
                 if data:
                     inbox.append((k, data, servers[k].clock(),
                                   _port_baudrate(ptys[k].slave_fd)))
@@ -578,7 +633,13 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
                 continue
             if b"\n" in pending and not any(server.outbox for server in servers):
                 line, pending = pending.split(b"\n", 1)
+                for server in servers:
+                    server.release()  # what a control operation sees has been served
                 action, k = _handle_control(servers, line, control_out)
+                for j, server in enumerate(servers):  # a reset: watched again
+                    if (ptys[j].packet and not watching[j] and ptys[j].master_fd in live
+                            and not server.counters["client_flushes_output"]):
+                        watching[j] = set_packet_mode(ptys[j].master_fd, True)
                 if action == "stop":
                     return
                 if action in ("vanish_port", "close") and ptys[k].master_fd in live:

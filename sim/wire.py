@@ -103,6 +103,7 @@ class FramedParser:
 class Codec(Protocol):
     checksum_size: int  # bytes after the last data byte of a packet
     read_only: frozenset[int]  # instructions that change no servo's state
+    broadcast_id: int  # every servo hears it; none answers it but a read_only instruction
 
     def parser(self) -> Parser: ...
 

@@ -39,6 +39,7 @@ encode = feetech.encode  # (id, instruction or error byte, params)
 
 class Dynamixel1Codec:
     checksum_size = 1
+    broadcast_id = BROADCAST_ID
     read_only = frozenset({PING, READ, BULK_READ})  # see `DynamixelCodec.read_only`
 
     def parser(self) -> feetech.Parser:

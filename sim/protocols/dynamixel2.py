@@ -104,6 +104,7 @@ def _error(servo: Servo, number: int) -> int:
 
 class DynamixelCodec:
     checksum_size = 2
+    broadcast_id = BROADCAST_ID
     # Instructions that change nothing: a servo sharing an id can be asked them in the
     # company of the others, so a read chain reaches it (see `BusServer._serve`).
     read_only = frozenset({PING, READ, SYNC_READ, FAST_SYNC_READ, BULK_READ, FAST_BULK_READ})

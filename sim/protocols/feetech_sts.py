@@ -48,6 +48,7 @@ class Parser(FramedParser):
 
 class FeetechCodec:
     checksum_size = 1
+    broadcast_id = BROADCAST_ID
     read_only = frozenset({PING, READ, SYNC_READ})  # see `DynamixelCodec.read_only`
 
     def parser(self) -> Parser:

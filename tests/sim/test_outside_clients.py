@@ -90,14 +90,14 @@ def test_pypot_change_id_there_and_back(pypot_io, p1_bus):
 
 
 def test_the_simulator_hears_a_client_flush_its_port(pypot_io, p1_bus):
-    """pypot flushes both ways before every packet; the simulator, in packet mode, is
-    woken by each flush (that is how it gets a core at the flush) and counts them."""
-    before = p1_bus.stats()
-    pypot_io.ping(1)
-    pypot_io.ping(2)
-    assert wait_for(lambda: p1_bus.stats()["client_input_flushes"]
-                    >= before["client_input_flushes"] + 2, _LOADED_S)
-    assert p1_bus.stats()["client_output_flushes"] >= before["client_output_flushes"] + 2
+    """pypot flushes both ways before every packet: the simulator, in packet mode, sees
+    the first of them, then stops watching (`sim.pty`) and still hears every packet."""
+    assert p1_bus.stats()["client_flushes_output"] is False  # fresh: not seen yet
+    assert pypot_io.ping(1) and pypot_io.ping(2) and pypot_io.ping(3)
+    stats = p1_bus.stats()
+    assert stats["client_flushes_output"] is True
+    assert stats["client_input_flushes"] >= 1
+    assert stats["packets_in"] == 3 and stats["checksum_errors"] == 0
     assert FLUSH_READ == 1  # Linux's TIOCPKT_FLUSHREAD
 
 
