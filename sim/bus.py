@@ -36,6 +36,8 @@ import threading
 import time
 from pathlib import Path
 
+import anycrc
+
 from sim.priority import CHOICES as PRIORITIES
 from sim.priority import CoresAwake, Priority, hold_cores_awake, release_cores_awake
 from sim.protocols import PROTOCOLS
@@ -288,13 +290,19 @@ class _ServerProcess:
     """One ``python -m sim`` child and its control pipe, serving one bus or several."""
 
     def __init__(self, server_main: str, config: dict, names: list[str]):
+        # The server needs the standard library, `sim` and anycrc alone, so it starts
+        # without `site` (-S: no .pth files, no editable install's import finder), on a
+        # path of this repository and anycrc's folder: it starts on less CPU, and the
+        # tests start some 600 servers.
         root = str(Path(__file__).resolve().parent.parent)
+        crc = str(Path(anycrc.__file__).resolve().parent.parent)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            p for p in (root, os.environ.get("PYTHONPATH")) if p))
+            p for p in (root, crc, os.environ.get("PYTHONPATH")) if p))
         self.names = names
         self.shared = len(names) > 1
         self.users = set(range(len(names)))  # the buses not stopped yet
-        self.proc = subprocess.Popen([sys.executable, "-m", server_main, json.dumps(config)],
+        self.proc = subprocess.Popen([sys.executable, "-S", "-m", server_main,
+                                      json.dumps(config)],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, bufsize=0,
                                      env=env)
         self._pending = b""
