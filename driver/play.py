@@ -34,6 +34,7 @@ from spatialkey.performance import Performance, file_sha256, read_performance, s
 
 if TYPE_CHECKING:
     from driver.profile import Profile
+    from driver.sound import SoundInfo
 
 
 def recorded_cursors(paths: Sequence[str | os.PathLike], n_sets: int):
@@ -213,8 +214,9 @@ def goal_difference_deg(profile: Profile, reference: Performance, other: Perform
     return np.abs(got - expected) / per_deg
 
 
-def playback_sound(perf: Performance, given: str, force: bool = False) -> tuple[str, list[str]]:
-    """(the sound file to play `perf` with, notes): `given` (``play --audio FILE``), or
+def playback_sound(perf: Performance, given: str, force: bool = False
+                   ) -> tuple[SoundInfo, list[str]]:
+    """(the sound file to play `perf` with, read, and notes): `given` (``play --audio FILE``), or
     with ``""`` the one its header names (as written, else beside the recording). An
     `InputError` names the files: for a recording not timed on a sound and no file given,
     a missing file, or one whose SHA-256 differs from the header's (unless `force`: then
@@ -251,4 +253,4 @@ def playback_sound(perf: Performance, given: str, force: bool = False) -> tuple[
             raise InputError(f"{said}; give the same file, or --force to play the take with "
                              "this one")
         notes.append(f"warning: {said}; playing it anyway (--force)")
-    return given, notes
+    return info, notes

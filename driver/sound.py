@@ -356,14 +356,15 @@ def _output_device(device):
     return sounddevice, found
 
 
-def open_sound(path: str | os.PathLike, *, device=None, clock: Callable[[], float] = time.monotonic,
-               output: bool = True) -> Sound:
-    """The sound at `path`, ready to `start`: on `device` (a name or index; None: the
+def open_sound(path: str | os.PathLike | SoundInfo, *, device=None,
+               clock: Callable[[], float] = time.monotonic, output: bool = True) -> Sound:
+    """The sound at `path` (or of a `SoundInfo` already read: not read and hashed again),
+    ready to `start`: on `device` (a name or index; None: the
     default output), or, with no PortAudio, no default output device or
     ``output=False``, on the file clock (`Sound.silent`, `Sound.output` says why).
     `clock` is the monotonic clock `position_s` is asked on (the loop's). A file that is
     missing or not a sound, or a `device` that is not there: `InputError` naming it."""
-    info = read_info(path)
+    info = path if isinstance(path, SoundInfo) else read_info(path)
     if not output:
         return FileClockSound(info, clock, "asked for none")
     sd, found = _output_device(device)

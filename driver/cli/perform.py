@@ -169,8 +169,9 @@ def add_audio_device_argument(p) -> None:
                         "index (default: the system's default output)")
 
 
-def open_audio(stack, path: str | None, command: str, device: str | None = None):
-    """The sound of ``--audio PATH`` (`driver.sound.open_sound`, closed with `stack`) on
+def open_audio(stack, path, command: str, device: str | None = None):
+    """The sound of ``--audio PATH`` (`driver.sound.open_sound`, closed with `stack`; a
+    `driver.sound.SoundInfo` already read is not read again) on
     ``--audio-device`` `device`, or None; with no output device, the one line that says
     it plays silently."""
     if path is None:

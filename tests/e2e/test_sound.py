@@ -191,3 +191,17 @@ def test_an_audio_device_without_a_sound_is_refused(tmp_path):
                   "2", "--status", "off")
     assert ran.returncode == 1
     assert "--audio-device 2: is for --audio; give the sound too" in ran.stderr
+
+
+def test_play_audio_reads_and_hashes_its_sound_once(take, monkeypatch):
+    """The check against the take's header reads the sound; the player is handed that read,
+    not the path to read (and hash) again."""
+    import driver.sound
+
+    _, perf, wav = take
+    hashed = []
+    real = driver.sound.file_sha256
+    monkeypatch.setattr(driver.sound, "file_sha256", lambda p: hashed.append(p) or real(p))
+    ran = run_cli("play", PROFILE, KEYS, perf.path, "--sim", "--status", "off", "--audio")
+    assert ran.returncode == 0, ran.stderr
+    assert hashed == [str(wav)]
