@@ -1,6 +1,7 @@
 """The servos' own settings, checked at connect and written by `write_settings`, on both
 protocols: real SDKs against the simulator through its pty. Each bad setting a servo
-can be left in refuses the start with its own message, with torque never turned on."""
+can be left in refuses the start with its own message, with torque never turned on.
+The module's single buses share one simulator process, each reset fresh for a test."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from sim import SimulatedBus
 from sim import tables as sim_tables
 from tests.driver.bus.conftest import bus_spec, servo_specs
 from tests.driver.bus.test_rigbus import two_buses, two_sims  # noqa: F401 (fixtures)
+from tests.sim.helpers import fresh
 
 SLACK_MS = 250.0  # roomy reply timeouts: the CI machine is shared
 # For the tests whose servo never answers a read or write (Status Return Level 0): each of
@@ -30,6 +32,40 @@ SILENT_SLACK_MS = 75.0
 pytestmark = pytest.mark.filterwarnings("ignore::driver.bus.ServoConfigWarning")
 
 
+def _bus_configs():
+    """Every bus this module's tests run on: (protocol, {id: model})."""
+    yield from ((c.PROTOCOL, c.MODELS) for c in (TestDynamixel, TestFeetech))
+    yield from ((protocol, models) for protocol, (models, *_) in WIDE_CASES.items())
+    yield from ((protocol, _noisy_models(model)) for protocol, (model, *_) in NOISY.items())
+
+
+def _bus_key(protocol: str, models: dict[int, str]) -> tuple:
+    return protocol, tuple(models.items())
+
+
+@pytest.fixture(scope="module")
+def module_sims():
+    """Every bus of `_bus_configs`, each its own pty and servos, served by one simulator
+    process for the module (`SimulatedBus.start_together`); tests take theirs through
+    `fresh_sim`."""
+    sims = {_bus_key(protocol, models): SimulatedBus(protocol, models, name=f"{protocol}-{k}")
+            for k, (protocol, models) in enumerate(_bus_configs())}
+    SimulatedBus.start_together(list(sims.values()))
+    try:
+        yield sims
+    finally:
+        for sim in sims.values():
+            sim.stop()
+
+
+def fresh_sim(module_sims, protocol: str, models: dict[int, str]) -> SimulatedBus:
+    """The module's bus of `models` on `protocol`, fresh for this test (`fresh`): every
+    servo as it started, every fault cleared, every counter zero."""
+    sim = module_sims[_bus_key(protocol, models)]
+    fresh([sim])
+    return sim
+
+
 class SettingsContract:
     PROTOCOL: str
     MODELS: ClassVar[dict[int, str]]
@@ -38,9 +74,8 @@ class SettingsContract:
     LEVEL: ClassVar[tuple[str, int]]
 
     @pytest.fixture
-    def sim(self):
-        with SimulatedBus(self.PROTOCOL, self.MODELS) as sim:
-            yield sim
+    def sim(self, module_sims):
+        return fresh_sim(module_sims, self.PROTOCOL, self.MODELS)
 
     def open(self, sim, specs=None, *, slack_ms: float = SLACK_MS, **options):
         return open_bus(bus_spec(self.PROTOCOL, sim.port), specs or servo_specs(self.MODELS),
@@ -388,38 +423,38 @@ WIDE_CASES = {
 
 @pytest.mark.parametrize("protocol", sorted(WIDE_CASES))
 def test_own_limits_wider_than_the_profile_warn_once_per_bus_and_configure_narrows_them(
-        protocol):
+        module_sims, protocol):
     """A servo left at its factory range would obey a goal corrupted on the wire past the
     profile's range (a checksum misses some corruptions): connect says so, once for the bus,
     and configure sets the servo's own limits to exactly the profile's range."""
     models, zero, names, (low_at, high_at) = WIDE_CASES[protocol]
     specs = servo_specs(models, zero=zero)
     low, high = PROTOCOLS[protocol].limit_registers
-    with SimulatedBus(protocol, models) as sim:
-        sim.poke(2, high, specs[1].tick_limits[1])  # servo 2: only its low limit is wider
-        factory = {i: (sim.peek(i, low), sim.peek(i, high)) for i in models}
-        bus = open_bus(bus_spec(protocol, sim.port), specs, timeout_slack_ms=SLACK_MS)
-        with pytest.warns(ServoConfigWarning) as record:
-            bus.connect()
-        limits = {i: bus.tick_limits(i) for i in models}
-        bus.close()
-        wide = [str(w.message) for w in record if "wider than the profile's range" in
-                str(w.message)]
-        (a, b), (c, d) = limits.values()
-        assert wide == [
-            f"bus 'body': 2 servos hold their own {names} (registers {low_at}, {high_at}) wider "
-            f"than the profile's range, in ticks: 1 (body_1) {factory[1][0]}..{factory[1][1]} "
-            f"for {a}..{b}, 2 (body_2) {factory[2][0]}..{factory[2][1]} for {c}..{d}; a servo's "
-            "own limits are its last guard against a goal corrupted on the wire past the "
-            "checksum. `spatialkey configure PROFILE` sets them to the profile's range"]
-        with open_bus(bus_spec(protocol, sim.port), specs, check_settings=False) as bus:
-            settings = bus.read_settings()
-            for servo_id, findings in bus.review_settings(settings).items():
-                bus.write_settings(servo_id, {r: new for r, (_, new) in changes(findings).items()})
-        assert {i: (sim.peek(i, low), sim.peek(i, high)) for i in models} == limits
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", ServoConfigWarning)
-            open_bus(bus_spec(protocol, sim.port), specs).connect().close()
+    sim = fresh_sim(module_sims, protocol, models)
+    sim.poke(2, high, specs[1].tick_limits[1])  # servo 2: only its low limit is wider
+    factory = {i: (sim.peek(i, low), sim.peek(i, high)) for i in models}
+    bus = open_bus(bus_spec(protocol, sim.port), specs, timeout_slack_ms=SLACK_MS)
+    with pytest.warns(ServoConfigWarning) as record:
+        bus.connect()
+    limits = {i: bus.tick_limits(i) for i in models}
+    bus.close()
+    wide = [str(w.message) for w in record if "wider than the profile's range" in
+            str(w.message)]
+    (a, b), (c, d) = limits.values()
+    assert wide == [
+        f"bus 'body': 2 servos hold their own {names} (registers {low_at}, {high_at}) wider "
+        f"than the profile's range, in ticks: 1 (body_1) {factory[1][0]}..{factory[1][1]} "
+        f"for {a}..{b}, 2 (body_2) {factory[2][0]}..{factory[2][1]} for {c}..{d}; a servo's "
+        "own limits are its last guard against a goal corrupted on the wire past the "
+        "checksum. `spatialkey configure PROFILE` sets them to the profile's range"]
+    with open_bus(bus_spec(protocol, sim.port), specs, check_settings=False) as bus:
+        settings = bus.read_settings()
+        for servo_id, findings in bus.review_settings(settings).items():
+            bus.write_settings(servo_id, {r: new for r, (_, new) in changes(findings).items()})
+    assert {i: (sim.peek(i, low), sim.peek(i, high)) for i in models} == limits
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ServoConfigWarning)
+        open_bus(bus_spec(protocol, sim.port), specs).connect().close()
 
 
 # Eight servos a bus, and a bit error rate at which about 2 settings reads in 5 come back
@@ -428,17 +463,22 @@ NOISY = {"dynamixel2": ("XL430-W250", 2048, 5e-4), "dynamixel1": ("MX-28", 2048,
          "feetech-sts": ("STS3215", 2048, 1e-3), "feetech-scs": ("SCS15", 512, 1e-3)}
 
 
+def _noisy_models(model: str) -> dict[int, str]:
+    return dict.fromkeys(range(1, 9), model)
+
+
 @pytest.mark.parametrize("protocol", sorted(NOISY))
-def test_settings_are_read_through_line_noise_and_corrupt_replies_are_named_as_noise(protocol):
+def test_settings_are_read_through_line_noise_and_corrupt_replies_are_named_as_noise(
+        module_sims, protocol):
     """On a noisy line the settings are read again until a reply comes whole, rather than
     a servo being judged by a reply that never came (a Protocol 1.0 bus at a bit error rate
     of 7e-4 was refused as "Status Return Level unreadable"); a servo whose every reply
     is corrupt is named as noise, never as a setting configure would write blind."""
     model, zero, bit_error_rate = NOISY[protocol]
-    models = dict.fromkeys(range(1, 9), model)
-    with (SimulatedBus(protocol, models) as sim,
-          open_bus(bus_spec(protocol, sim.port), servo_specs(models, zero=zero),
-                   check_settings=False) as bus):
+    models = _noisy_models(model)
+    sim = fresh_sim(module_sims, protocol, models)
+    with open_bus(bus_spec(protocol, sim.port), servo_specs(models, zero=zero),
+                  check_settings=False) as bus:
         clean = bus.read_settings()
         sim.inject("line_noise", bit_error_rate=bit_error_rate)
         for _ in range(10):
