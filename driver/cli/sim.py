@@ -169,34 +169,52 @@ def parse_servo(text: str) -> tuple[int, str, int | None]:
     return int(m[1]), m[2], int(m[3]) if m[3] else None
 
 
-def bus_configs(args) -> list[tuple[str, str, list, int | None, dict[int, int],
-                                   dict[int, dict[str, int]]]]:
-    """(name, protocol, [(id, model, baud or None)], baudrate, {id: starting position},
-    {id: {register: value}} set before anyone connects) for each bus."""
+#: (name, protocol, [(id, model, baud or None)], baudrate, {id: starting position},
+#: {id: {register: value}} set before anyone connects): one bus `sim serve` serves.
+BusConfig = tuple[str, str, list, int | None, dict[int, int], dict[int, dict[str, int]]]
+
+
+def bus_configs(args) -> list[BusConfig]:
+    """The config of each bus `sim serve ARGS` serves."""
     if args.profile:
         if args.protocol or args.servo or args.baud is not None:
             raise ValueError("give either a PROFILE or --protocol/--servo/--baud, not both")
-        from driver.profile import load_profile
-        from driver.simlaunch import configured_registers
-
-        profile = load_profile(args.profile)
-        configs = []
-        for b in profile.buses:
-            servos = [s for s in profile.servos if s.bus == b.name]
-            if args.factory:
-                # Out of the box: all on id 1 at the factory rate, horns wherever they are.
-                configs.append((b.name, b.protocol, [(1, s.model) for s in servos], None, {},
-                                {}))
-                continue
-            # The figure starts at rest in its zero pose, as if posed there before power-up,
-            # and set up as `configure` leaves it.
-            configs.append((b.name, b.protocol, [(s.id, s.model) for s in servos], b.baudrate,
-                            {s.id: s.zero_ticks for s in servos},
-                            configured_registers(profile, b.name)))
-        return configs
+        return profile_bus_configs(args.profile, factory=args.factory)
     if not args.protocol or not args.servo:
         raise ValueError("give a rig PROFILE, or --protocol and at least one --servo ID:MODEL")
     return [(args.name, args.protocol, [parse_servo(t) for t in args.servo], args.baud, {}, {})]
+
+
+def profile_bus_configs(path, *, factory: bool = False) -> list[BusConfig]:
+    """`bus_configs` of the rig profile at `path`: its servos as the figure's, or as they
+    come out of the box (`factory`)."""
+    from driver.profile import load_profile
+    from driver.simlaunch import configured_registers
+
+    profile = load_profile(path)
+    configs = []
+    for b in profile.buses:
+        servos = [s for s in profile.servos if s.bus == b.name]
+        if factory:
+            # Out of the box: all on id 1 at the factory rate, horns wherever they are.
+            configs.append((b.name, b.protocol, [(1, s.model) for s in servos], None, {}, {}))
+            continue
+        # The figure starts at rest in its zero pose, as if posed there before power-up,
+        # and set up as `configure` leaves it.
+        configs.append((b.name, b.protocol, [(s.id, s.model) for s in servos], b.baudrate,
+                        {s.id: s.zero_ticks for s in servos},
+                        configured_registers(profile, b.name)))
+    return configs
+
+
+def set_up(bus, start_ticks: dict[int, int], registers: dict[int, dict[str, int]]) -> None:
+    """Give a started `sim.SimulatedBus` the registers and horn positions its config (see
+    `bus_configs`) says, before anyone connects."""
+    for servo_id, values in registers.items():
+        for field, value in values.items():
+            bus.poke(servo_id, field, value)
+    for servo_id, ticks in start_ticks.items():
+        bus.hand_move(servo_id, ticks)
 
 
 def _shared_ids(specs) -> dict[int, int]:
@@ -223,11 +241,7 @@ def _serve(args) -> int:
                          priority=args.priority) for name, protocol, servos, baud, *_ in configs])
         for bus, (name, _, servos, _, start_ticks, registers) in zip(buses, configs,
                                                                      strict=True):
-            for servo_id, values in registers.items():
-                for field, value in values.items():
-                    bus.poke(servo_id, field, value)
-            for servo_id, ticks in start_ticks.items():
-                bus.hand_move(servo_id, ticks)
+            set_up(bus, start_ticks, registers)
             for servo_id, n in _shared_ids(servos).items():
                 print(f"spatialkey sim: bus {name!r}: {n} servos share id {servo_id}; all of "
                       "them answer and their replies collide, as on a real bus", file=sys.stderr)

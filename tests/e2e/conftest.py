@@ -46,8 +46,12 @@ def factory_line(protocol: str, *servos: str):
 
 @pytest.fixture(autouse=True)
 def no_leaks():
+    """Fails a test that leaves a bus open or a simulator running (ones that a wider
+    fixture, such as a module's shared simulator, had running before it are not its)."""
+    before = set(map(id, ServoBus.open_buses)) | set(map(id, running_buses()))
     yield
-    buses, sims = list(ServoBus.open_buses), running_buses()
+    buses = [bus for bus in ServoBus.open_buses if id(bus) not in before]
+    sims = [sim for sim in running_buses() if id(sim) not in before]
     for bus in buses:
         bus.close()
     for sim in sims:

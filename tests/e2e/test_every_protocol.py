@@ -5,7 +5,10 @@ tested here with no edit, so it cannot be half-added.
 
 Each protocol's figure is the one `profile new` writes from a scan of two of its servos (its
 first two models): a joint about z per servo, and three keys. The commands run in this
-process (`driver.cli.main`), each `--sim` one against its own simulator child.
+process (`driver.cli.main`). The protocol's simulated buses share one process for the module
+(`SimulatedBus.start_together`), each test's servos fresh on them (`reset`); a command on the
+figure finds its servos as `--sim` serves them (`driver.cli.sim.set_up`). Calibrate, whose
+keys move the servos through the simulator's control channel, runs `--sim`: its own child.
 """
 
 from __future__ import annotations
@@ -23,10 +26,10 @@ import urllib.request
 import numpy as np
 import pytest
 
+from driver.cli.sim import profile_bus_configs, set_up
 from driver.kinematics import joint_rotation
 from driver.profile import load_profile
 from driver.protocols import PROTOCOLS
-from driver.simcontrol import SimControl
 from sim import SimulatedBus
 from spatialkey import KeyframeSet
 from spatialkey.performance import read_performance
@@ -34,6 +37,7 @@ from tests.bench_headlines import quick_run
 from tests.cli_run import run_cli, text_in
 from tests.e2e.conftest import hold_script, keyset
 from tests.e2e.test_stage import _free_port
+from tests.sim.helpers import fresh
 
 # Servo angles (degrees) at cursor positions; the skeleton names its servos servo_ID.
 POSES = {
@@ -70,14 +74,54 @@ def models(protocol) -> tuple[str, str]:
 
 
 @pytest.fixture(scope="module")
-def figure(protocol, models, tmp_path_factory):
+def lines(protocol, models):
+    """The protocol's simulated buses, one process for the module: "figure" (servos 1 and 2
+    of `models`), "scan" (3 and 7) and "factory" (one servo as it comes out of the box)."""
+    buses = SimulatedBus.start_together([
+        SimulatedBus(protocol.name, dict(enumerate(models, 1)), name="figure"),
+        SimulatedBus(protocol.name, {3: models[0], 7: models[1]}, name="scan"),
+        SimulatedBus(protocol.name, [(1, protocol.models[0].name)], name="factory",
+                     factory=True)])
+    try:
+        yield {bus.name: bus for bus in buses}
+    finally:
+        for bus in buses:
+            bus.stop()
+
+
+def line(lines: dict, name: str) -> SimulatedBus:
+    """The bus `name` of `lines`, its servos fresh (as it started) and every fault cleared."""
+    fresh([lines[name]])
+    return lines[name]
+
+
+def on_port(path, port: str, to):
+    """A copy of profile `path` at `to`, its bus on `port`."""
+    to.write_text(re.sub(r'port = "[^"]*"', f'port = "{port}"', path.read_text()))
+    return to
+
+
+def served(lines: dict, path, to):
+    """Profile `path`'s figure on the "figure" bus as `--sim` serves it (`sim serve PROFILE`):
+    its servos fresh, then set up as `configure` leaves them and at rest in their zero pose;
+    the profile copied to `to` with that bus's port."""
+    bus = line(lines, "figure")
+    (_, protocol, servos, baudrate, start_ticks, registers), = profile_bus_configs(path)
+    assert (protocol, servos, baudrate) == (
+        bus.protocol, [(i, m) for i, m, _ in bus.servos], bus.baudrate)
+    set_up(bus, start_ticks, registers)
+    return on_port(path, bus.port, to)
+
+
+@pytest.fixture(scope="module")
+def figure(protocol, lines, tmp_path_factory):
     """(profile path, keys path): `profile new` from a scan of servos 1 and 2, with the stall
     timeout the e2e tests use on a shared machine, and keys posed through its kinematics."""
     folder = tmp_path_factory.mktemp(protocol.name)
     path = folder / "figure.toml"
-    with SimulatedBus(protocol.name, dict(enumerate(models, 1))) as line:
-        code, out = cli("profile", "new", line.port, path, "--protocol", protocol.name,
-                        "--baud", line.baudrate)
+    bus = line(lines, "figure")
+    code, out = cli("profile", "new", bus.port, path, "--protocol", protocol.name,
+                    "--baud", bus.baudrate)
     assert code == 0, out
     path.write_text(re.sub(r"stall_timeout_ms = \d+", "stall_timeout_ms = 2000",
                            path.read_text()))
@@ -93,43 +137,42 @@ def test_profile_new_writes_the_servos_found(protocol, models, figure):
         ("servo_1", 1, models[0]), ("servo_2", 2, models[1])]
 
 
-def test_scan_finds_each_servo_with_its_model(protocol, models):
-    with SimulatedBus(protocol.name, {3: models[0], 7: models[1]}) as line:
-        code, out = cli("scan", line.port, "--protocol", protocol.name, "--baud",
-                        line.baudrate, "--json")
+def test_scan_finds_each_servo_with_its_model(protocol, models, lines):
+    bus = line(lines, "scan")
+    code, out = cli("scan", bus.port, "--protocol", protocol.name, "--baud", bus.baudrate,
+                    "--json")
     assert code == 0, out
     assert [(s["protocol"], s["id"], s["model"]) for s in json.loads(out)] == [
         (protocol.name, 3, models[0]), (protocol.name, 7, models[1])]
 
 
-def test_setup_gives_a_factory_servo_its_id_and_rate(protocol, models):
+def test_setup_gives_a_factory_servo_its_id_and_rate(protocol, lines):
     model = protocol.models[0]
-    with SimulatedBus(protocol.name, [(1, model.name)], factory=True) as line:
-        factory = line.baudrate
-        new_baud = next(b for b in SETUP_BAUDS if b != factory and b in model.baudrates)
-        code, out = cli("setup", line.port, "--id", 5, "--baud", new_baud, "--protocol",
-                        protocol.name, "--from-baud", factory)
-        assert code == 0, out
-        assert f"id 1 -> 5, {factory} -> {new_baud} baud" in out
-        assert [(s["id"], s["baudrate"]) for s in line.state()] == [(5, new_baud)]
+    bus = line(lines, "factory")
+    factory = bus.baudrate
+    new_baud = next(b for b in SETUP_BAUDS if b != factory and b in model.baudrates)
+    code, out = cli("setup", bus.port, "--id", 5, "--baud", new_baud, "--protocol",
+                    protocol.name, "--from-baud", factory)
+    assert code == 0, out
+    assert f"id 1 -> 5, {factory} -> {new_baud} baud" in out
+    assert [(s["id"], s["baudrate"]) for s in bus.state()] == [(5, new_baud)]
 
 
-def test_configure_writes_what_the_profile_needs(protocol, figure, tmp_path):
+def test_configure_writes_what_the_profile_needs(protocol, lines, figure, tmp_path):
     # Servos as they come (their own limits the model's whole range), not the configured
     # figure `--sim` serves: configure has something to write on every protocol.
     path, _ = figure
     profile = load_profile(path)
-    with SimulatedBus(protocol.name, {s.id: s.model for s in profile.servos}) as line:
-        here = tmp_path / "figure.toml"
-        here.write_text(re.sub(r'port = "[^"]*"', f'port = "{line.port}"', path.read_text()))
-        code, out = cli("configure", here, "--yes")
-        assert code == 0, out
-        low, high = protocol.limit_registers
-        for s in profile.servos:
-            assert re.search(rf"servo {s.id} \({s.name}\): \d+ registers? written and read "
-                             "back", out), out
-            assert (line.peek(s.id, low), line.peek(s.id, high)) == s.tick_limits
-        code, out = cli("configure", here, "--yes")
+    bus = line(lines, "figure")  # the profile's servos
+    here = on_port(path, bus.port, tmp_path / "figure.toml")
+    code, out = cli("configure", here, "--yes")
+    assert code == 0, out
+    low, high = protocol.limit_registers
+    for s in profile.servos:
+        assert re.search(rf"servo {s.id} \({s.name}\): \d+ registers? written and read "
+                         "back", out), out
+        assert (bus.peek(s.id, low), bus.peek(s.id, high)) == s.tick_limits
+    code, out = cli("configure", here, "--yes")
     assert code == 0 and "nothing to write" in out, out
 
 
@@ -155,9 +198,10 @@ def test_calibrate_takes_zero_limits_and_direction_from_the_hand_moves(figure, t
         assert new.max_deg == pytest.approx(high - 2, abs=0.1)
 
 
-def test_reboot_reads_every_servo_and_reboots_where_the_protocol_can(protocol, figure):
-    path, _ = figure
-    code, out = cli("reboot", path, "servo_1", "servo_2", "--sim")
+def test_reboot_reads_every_servo_and_reboots_where_the_protocol_can(protocol, lines, figure,
+                                                                     tmp_path):
+    path = served(lines, figure[0], tmp_path / "figure.toml")
+    code, out = cli("reboot", path, "servo_1", "servo_2")
     assert code == 0, out
     said = ("rebooted, no hardware error (torque is off)" if protocol.reboot else
             f"no hardware error ({protocol.label} servos cannot be rebooted over the bus)")
@@ -166,14 +210,15 @@ def test_reboot_reads_every_servo_and_reboots_where_the_protocol_can(protocol, f
 
 
 @pytest.fixture(scope="module")
-def take(figure):
-    """`perform --sim --input figure8 --record --view=PORT`, and the stage's page fetched
-    once the run ended (the stage stays up until the command's process ends: here it is
-    stopped then): (exit status, output, recording, page status, page text)."""
-    path, keys = figure
+def take(lines, figure):
+    """`perform --input figure8 --record --view=PORT` on the served figure, and the stage's
+    page fetched once the run ended (the stage stays up until the command's process ends:
+    here it is stopped then): (exit status, output, recording, page status, page text)."""
+    path = served(lines, figure[0], figure[0].parent / "performed.toml")
+    keys = figure[1]
     record = path.parent / "take.jsonl"
     stages = set(multiprocessing.active_children())
-    code, out = cli("perform", path, keys, "--sim", "--input", "figure8", "--duration", "0.6",
+    code, out = cli("perform", path, keys, "--input", "figure8", "--duration", "0.6",
                     "--record", record, "--status", "plain", "--priority", "normal",
                     f"--view={_free_port()}")
     try:
@@ -207,10 +252,10 @@ def test_the_stage_starts_and_serves_its_page(take):
     assert status == 200 and "<html" in page.lower(), out
 
 
-def test_teach_captures_the_pose_given_by_hand(figure, tmp_path):
-    path, _ = figure
+def test_teach_captures_the_pose_given_by_hand(lines, figure, tmp_path):
+    path = served(lines, figure[0], tmp_path / "figure.toml")
     profile = load_profile(path)
-    keys, socket = tmp_path / "taught.json", tmp_path / "sim.sock"
+    bus, keys = lines["figure"], tmp_path / "taught.json"
     posed = {"servo_1": 20.0, "servo_2": -15.0}
     read_fd, write_fd = os.pipe()
     out, failed, ended = io.StringIO(), [], threading.Event()
@@ -224,9 +269,8 @@ def test_teach_captures_the_pose_given_by_hand(figure, tmp_path):
                     return  # teach stopped before it started: its output says why
                 assert time.monotonic() < deadline, "teach did not start"
                 time.sleep(0.05)
-            with SimControl(socket) as control:
-                for s in profile.servos:
-                    control.move(s.id, round(s.angle_to_ticks(posed[s.name])))
+            for s in profile.servos:
+                bus.move(s.id, round(s.angle_to_ticks(posed[s.name])))
             os.write(write_fd, b"a taught\nq\n")
         except BaseException as exc:  # said by the test, below
             failed.append(exc)
@@ -236,7 +280,7 @@ def test_teach_captures_the_pose_given_by_hand(figure, tmp_path):
     hand = threading.Thread(target=by_hand, daemon=True)
     hand.start()
     with os.fdopen(read_fd) as stdin:
-        code, text = cli("teach", path, keys, "--sim", "--control", socket, "--input",
+        code, text = cli("teach", path, keys, "--input",
                          f"script:{hold_script(tmp_path, [0.3, 0.2, 0.0])}", stdin=stdin, out=out)
     ended.set()
     hand.join(10)
@@ -249,11 +293,10 @@ def test_teach_captures_the_pose_given_by_hand(figure, tmp_path):
         np.testing.assert_allclose(rotation, joint_rotation("z", [posed[servo]]), atol=1e-2)
 
 
-def test_play_drives_the_recording_through_the_keys(take, figure):
-    path, keys = figure
+def test_play_drives_the_recording_through_the_keys(take, lines, figure, tmp_path):
+    path, keys = served(lines, figure[0], tmp_path / "figure.toml"), figure[1]
     _, _, record, _, _ = take
-    code, out = cli("play", path, keys, record, "--sim", "--status", "plain", "--priority",
-                    "normal")
+    code, out = cli("play", path, keys, record, "--status", "plain", "--priority", "normal")
     assert code == 0, out
     ticks = int(re.search(r"exit: ran its [\d.]+ s; .*?(\d+) ticks in", out).group(1))
     assert ticks >= len(read_performance(record).ticks) - 5  # the whole take
