@@ -36,18 +36,27 @@ POSES = {
 }
 
 
+def factory_bus(protocol: str, *servos: str, name: str = "bus") -> SimulatedBus:
+    """Servos as they come out of the box (``ID:MODEL``; ids may repeat) on one simulated
+    line, as `spatialkey sim serve --factory` serves them (not started yet)."""
+    return SimulatedBus(protocol, [parse_servo(s) for s in servos], factory=True, name=name)
+
+
 @contextlib.contextmanager
 def factory_line(protocol: str, *servos: str):
-    """Servos as they come out of the box (``ID:MODEL``; ids may repeat) on one simulated
-    line, as `spatialkey sim serve --factory` serves them: (its port)."""
-    with SimulatedBus(protocol, [parse_servo(s) for s in servos], factory=True) as line:
+    """`factory_bus`, started for the block: (its port)."""
+    with factory_bus(protocol, *servos) as line:
         yield line.port
 
 
 @pytest.fixture(autouse=True)
 def no_leaks():
+    # A module's shared simulators (`tests.sim.helpers.fresh`), running before the test
+    # began, are not its leaks.
+    shared = set(map(id, running_buses()))
     yield
-    buses, sims = list(ServoBus.open_buses), running_buses()
+    buses = list(ServoBus.open_buses)
+    sims = [sim for sim in running_buses() if id(sim) not in shared]
     for bus in buses:
         bus.close()
     for sim in sims:

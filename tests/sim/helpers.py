@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 
@@ -41,3 +42,18 @@ def fresh(sims) -> None:
                 raise
             sim.stop()
             sim.start()
+
+
+@contextlib.contextmanager
+def served_together(sims: dict):
+    """The simulators of `sims` (its values, none started) served by one process for the
+    block (`SimulatedBus.start_together`): one interpreter started, not one a bus; each
+    keeps its own pty and servos. Yields `sims`; stops them all after."""
+    from sim import SimulatedBus
+
+    SimulatedBus.start_together(list(sims.values()))
+    try:
+        yield sims
+    finally:
+        for sim in sims.values():
+            sim.stop()
