@@ -36,11 +36,16 @@ POSES = {
 }
 
 
+def factory_bus(protocol: str, *servos: str, name: str = "bus") -> SimulatedBus:
+    """Servos as they come out of the box (``ID:MODEL``; ids may repeat) on one simulated
+    line, as `spatialkey sim serve --factory` serves them (not started yet)."""
+    return SimulatedBus(protocol, [parse_servo(s) for s in servos], factory=True, name=name)
+
+
 @contextlib.contextmanager
 def factory_line(protocol: str, *servos: str):
-    """Servos as they come out of the box (``ID:MODEL``; ids may repeat) on one simulated
-    line, as `spatialkey sim serve --factory` serves them: (its port)."""
-    with SimulatedBus(protocol, [parse_servo(s) for s in servos], factory=True) as line:
+    """`factory_bus`, started for the block: (its port)."""
+    with factory_bus(protocol, *servos) as line:
         yield line.port
 
 
