@@ -42,13 +42,6 @@ def factory_bus(protocol: str, *servos: str, name: str = "bus") -> SimulatedBus:
     return SimulatedBus(protocol, [parse_servo(s) for s in servos], factory=True, name=name)
 
 
-@contextlib.contextmanager
-def factory_line(protocol: str, *servos: str):
-    """`factory_bus`, started for the block: (its port)."""
-    with factory_bus(protocol, *servos) as line:
-        yield line.port
-
-
 @pytest.fixture(autouse=True)
 def no_leaks():
     """Fails a test that leaves a bus open or a simulator running (ones that a wider
