@@ -3,7 +3,6 @@ driver through the real SDKs and a pty. Nothing here stands in for a part of the
 
 from __future__ import annotations
 
-import contextlib
 import re
 import time
 from pathlib import Path
