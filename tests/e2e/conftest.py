@@ -21,6 +21,7 @@ from driver.session import input_config
 from driver.simlaunch import configured_registers
 from sim import SimulatedBus, running_buses
 from spatialkey import KeyframeSet
+from tests.sim.helpers import fresh
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
@@ -44,10 +45,14 @@ def factory_line(protocol: str, *servos: str):
         yield line.port
 
 
+#: Simulators a module's tests share (`shared_sim`): running between its tests, not leaked.
+_SHARED: set[SimulatedBus] = set()
+
+
 @pytest.fixture(autouse=True)
 def no_leaks():
     yield
-    buses, sims = list(ServoBus.open_buses), running_buses()
+    buses, sims = list(ServoBus.open_buses), [s for s in running_buses() if s not in _SHARED]
     for bus in buses:
         bus.close()
     for sim in sims:
@@ -89,17 +94,51 @@ def rig_bus(profile, sim: SimulatedBus, slack_ms: float | None = SLACK_MS) -> Ri
     return RigBus(profile.with_ports({"body": sim.port}), timeout_slack_ms=slack_ms)
 
 
-def start_sim(profile, configured: bool = True) -> SimulatedBus:
-    """The profile's one bus, simulated and set up as `configure` leaves it (as --sim's), or
-    (`configured` False) with its servos' own limits as they come, for configure to set."""
+def _figure_sim(profile) -> SimulatedBus:
+    """The profile's one bus as a simulator, not started."""
     (bus,) = profile.buses
-    sim = SimulatedBus(bus.protocol, {s.id: s.model for s in profile.servos},
-                       baudrate=bus.baudrate, name=bus.name).start()
-    for servo_id, values in (configured_registers(profile, bus.name) if configured
+    return SimulatedBus(bus.protocol, {s.id: s.model for s in profile.servos},
+                        baudrate=bus.baudrate, name=bus.name)
+
+
+def _set_up(sim: SimulatedBus, profile, configured: bool) -> SimulatedBus:
+    for servo_id, values in (configured_registers(profile, sim.name) if configured
                              else {}).items():
         for field, value in values.items():
             sim.poke(servo_id, field, value)
     return sim
+
+
+def start_sim(profile, configured: bool = True) -> SimulatedBus:
+    """The profile's one bus, simulated and set up as `configure` leaves it (as --sim's), or
+    (`configured` False) with its servos' own limits as they come, for configure to set."""
+    return _set_up(_figure_sim(profile).start(), profile, configured)
+
+
+@pytest.fixture(scope="module")
+def shared_sim():
+    """One simulator of the shipped figure's bus for a module's tests, which take it fresh
+    through `fresh_sim`."""
+    sim = _figure_sim(load_profile(FIGURE)).start()
+    _SHARED.add(sim)
+    try:
+        yield sim
+    finally:
+        _SHARED.discard(sim)
+        sim.stop()
+
+
+@contextlib.contextmanager
+def fresh_sim(shared: SimulatedBus, profile, configured: bool = True):
+    """`start_sim`'s bus, on the module's `shared_sim` (`tests.sim.helpers.fresh`: every servo
+    as it started, every fault cleared, a vanished port started again) rather than a new
+    process; left running for the next test. The profile must be the shipped figure's bus."""
+    (bus,) = profile.buses
+    assert (bus.protocol, bus.baudrate, bus.name) == (shared.protocol, shared.baudrate,
+                                                        shared.name), bus
+    assert [(s.id, s.model) for s in profile.servos] == [(i, m) for i, m, _ in shared.servos]
+    fresh([shared])
+    yield _set_up(shared, profile, configured)
 
 
 def keyset(profile, joints=None, poses=POSES) -> KeyframeSet:

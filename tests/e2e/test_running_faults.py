@@ -1,6 +1,7 @@
 """What the running loop reads back and acts on, end to end on the simulator: torque lost
 (a brown-out), a blocked horn, a servo forced outside its limits, a servo answering late.
-Each ends the run naming the servo, under the profile's `on_fault` policy."""
+Each ends the run naming the servo, under the profile's `on_fault` policy. The module's
+tests share one simulator process, each taking it fresh (`fresh_sim`)."""
 
 import os
 import signal
@@ -12,7 +13,7 @@ import pytest
 
 from driver.cli.perform import summary
 from spatialkey.performance import read_performance
-from tests.e2e.conftest import ROOT, STALL_MS, BusyHost, figure_profile, keyset, start_sim
+from tests.e2e.conftest import ROOT, STALL_MS, BusyHost, figure_profile, fresh_sim, keyset
 from tests.e2e.test_safety import _run
 
 
@@ -32,9 +33,9 @@ def _torque(sim, profile) -> dict[int, int]:
 
 
 @pytest.mark.parametrize("on_fault", ["hold", "torque_off"])
-def test_a_brownout_of_one_servo_stops_the_run_naming_it(tmp_path, on_fault):
+def test_a_brownout_of_one_servo_stops_the_run_naming_it(shared_sim, tmp_path, on_fault):
     profile = figure_profile(tmp_path, on_fault=on_fault)
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path,
                             during=lambda s: s.inject("brownout", servo_id=6))
         assert result.event == "torque_lost" and result.action == on_fault, result.message
@@ -47,9 +48,9 @@ def test_a_brownout_of_one_servo_stops_the_run_naming_it(tmp_path, on_fault):
         assert set(torque.values()) == ({1} if on_fault == "hold" else {0})
 
 
-def test_a_brownout_of_the_whole_bus_names_every_servo(tmp_path):
+def test_a_brownout_of_the_whole_bus_names_every_servo(shared_sim, tmp_path):
     profile = figure_profile(tmp_path, on_fault="torque_off")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, _ = _run(profile, sim, tmp_path, during=lambda s: s.inject("brownout"))
         assert result.event == "torque_lost", result.message
         for s in profile.servos:
@@ -57,12 +58,12 @@ def test_a_brownout_of_the_whole_bus_names_every_servo(tmp_path):
         assert set(_torque(sim, profile).values()) == {0}
 
 
-def test_perform_exits_non_zero_on_a_brownout(tmp_path):
+def test_perform_exits_non_zero_on_a_brownout(shared_sim, tmp_path):
     keys_path = tmp_path / "keys.json"
     record = tmp_path / "run.jsonl"
     profile = figure_profile(tmp_path)
     keyset(profile).save(keys_path)
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         profile_path = figure_profile(tmp_path, port=sim.port).path
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         child = subprocess.Popen(
@@ -87,7 +88,7 @@ def test_perform_exits_non_zero_on_a_brownout(tmp_path):
         assert read_performance(record).stop["stop"] == "torque_lost"
 
 
-def test_a_blocked_horn_is_a_tracking_fault_before_its_overload_shutdown(tmp_path):
+def test_a_blocked_horn_is_a_tracking_fault_before_its_overload_shutdown(shared_sim, tmp_path):
     # The simulated XL430 latches overload after 1 s at full push; the tracking check
     # must name the servo sooner than that.
     profile = _profile(tmp_path, "tracking_error_deg = 3.0\ntracking_timeout_ms = 300",
@@ -98,7 +99,7 @@ def test_a_blocked_horn_is_a_tracking_fault_before_its_overload_shutdown(tmp_pat
         blocked_at.append(time.monotonic())
         s.inject("blocked", servo_id=1)
 
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, during=block, after_s=1.0)
         stopped = time.monotonic()
         assert result.event == "tracking", result.message
@@ -111,7 +112,7 @@ def test_a_blocked_horn_is_a_tracking_fault_before_its_overload_shutdown(tmp_pat
         assert set(_torque(sim, profile).values()) == {0}
 
 
-def test_a_servo_forced_outside_its_limits_is_an_out_of_limits_fault(tmp_path):
+def test_a_servo_forced_outside_its_limits_is_an_out_of_limits_fault(shared_sim, tmp_path):
     profile = figure_profile(tmp_path)
 
     def force(s):
@@ -119,7 +120,7 @@ def test_a_servo_forced_outside_its_limits_is_an_out_of_limits_fault(tmp_path):
         s.inject("blocked", servo_id=4)
         s.poke(4, "homing_offset", 2048)
 
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, during=force)
         assert result.event == "out_of_limits" and result.action == "hold", result.message
         assert result.message.startswith("bus 'body' servo 4 (l_shoulder_pitch) is at tick ")
@@ -127,12 +128,12 @@ def test_a_servo_forced_outside_its_limits_is_an_out_of_limits_fault(tmp_path):
         assert perf.stop["stop"] == "out_of_limits"
 
 
-def test_a_servo_answering_late_is_named_and_the_host_is_not_blamed(tmp_path):
+def test_a_servo_answering_late_is_named_and_the_host_is_not_blamed(shared_sim, tmp_path):
     # Servo 1's replies come 0.1 s late, past the product's reply timeout (on a pty, 25 ms),
     # and the replies of the servos read after it (its sync read chain, their retries) come
     # later still, behind its own: the read names the servo that held them up.
     profile = figure_profile(tmp_path, on_fault="torque_off")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, slack_ms=None,
                             during=lambda s: s.inject("delay_reply", servo_id=1, delay_s=0.1))
         assert result.event == "servo_late", result.message
@@ -145,8 +146,8 @@ def test_a_servo_answering_late_is_named_and_the_host_is_not_blamed(tmp_path):
 
 # Replies 0.4 s late: past the tests' reply timeout (0.25 s: `SLACK_MS`), so not just slow.
 @pytest.mark.parametrize("fault, params", [("absent", {}), ("delay_reply", {"delay_s": 0.4})])
-def test_a_servo_that_stops_answering_is_stopped_within_the_stall_timeout(tmp_path, fault,
-                                                                          params):
+def test_a_servo_that_stops_answering_is_stopped_within_the_stall_timeout(shared_sim, tmp_path,
+                                                                          fault, params):
     # Whatever the reads' retries and the misses in a row add up to, the figure is stopped
     # (held: nothing to send) within stall_timeout_ms of its first missed read, which comes
     # within one read interval (feedback_every 10 at 100 Hz: 0.1 s) of the fault.
@@ -157,7 +158,7 @@ def test_a_servo_that_stops_answering_is_stopped_within_the_stall_timeout(tmp_pa
         faulted_s.append(time.monotonic())
         s.inject(fault, servo_id=1, **params)
 
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, during=fault_it, after_s=1.0)
         stopped_s = time.monotonic()
         assert result.event in ("fault", "servo_late"), result.message
@@ -168,9 +169,9 @@ def test_a_servo_that_stops_answering_is_stopped_within_the_stall_timeout(tmp_pa
         assert set(_torque(sim, profile).values()) == {1}
 
 
-def test_a_late_host_is_still_a_stall_that_says_check_machine_load(tmp_path):
+def test_a_late_host_is_still_a_stall_that_says_check_machine_load(shared_sim, tmp_path):
     profile = figure_profile(tmp_path, stall_timeout_ms=STALL_MS)
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, _ = _run(profile, sim, tmp_path, source=BusyHost(profile, at_poll=30))
         assert result.event == "stall", result.message
         assert result.message.endswith("check machine load")
@@ -190,11 +191,12 @@ def _blocked(s):
     (_wheel_mode, "out_of_limits", ""),
     (_blocked, "tracking", "tracking_error_deg = 3.0\ntracking_timeout_ms = 300"),
 ])
-def test_a_runaway_servo_goes_limp_under_hold_while_the_rest_hold(tmp_path, fault, event, safety):
+def test_a_runaway_servo_goes_limp_under_hold_while_the_rest_hold(shared_sim, tmp_path, fault,
+                                                                   event, safety):
     # Under `hold` the servo the stop is about kept torque on: a wheel-mode servo went on
     # spinning past its limits after the stop. Now it alone is switched off, and read back.
     profile = _profile(tmp_path, safety, on_fault="hold")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, during=fault, after_s=0.5)
         assert result.event == event and result.action == "hold", result.message
         assert perf.stop["stop"] == event and perf.stop["message"] == result.message
@@ -211,24 +213,24 @@ def test_a_runaway_servo_goes_limp_under_hold_while_the_rest_hold(tmp_path, faul
     assert "; torque hold on the others. " in summary(result)
 
 
-def test_a_profile_may_switch_the_whole_figure_off_for_one_event(tmp_path):
+def test_a_profile_may_switch_the_whole_figure_off_for_one_event(shared_sim, tmp_path):
     profile = _profile(tmp_path, '[safety.on_event]\nout_of_limits = "torque_off"',
                        on_fault="hold")
     assert profile.safety.action_for("out_of_limits") == "torque_off"
     assert profile.safety.action_for("stall") == "hold"
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, _ = _run(profile, sim, tmp_path, during=_wheel_mode, after_s=0.5)
         assert result.event == "out_of_limits" and result.action == "torque_off"
         assert result.torque_off_read == profile.servo_arrays.names
         assert set(_torque(sim, profile).values()) == {0}
 
 
-def test_torque_off_confirmed_by_read_back_despite_late_write_replies(tmp_path):
+def test_torque_off_confirmed_by_read_back_despite_late_write_replies(shared_sim, tmp_path):
     # The servo's replies come 0.3 s late, after the reply timeout: its torque off write
     # is not confirmed, but the servo did switch off; the read-back waits long enough to
     # hear it say so, and the stop says what was read, not "did not reach".
     profile = figure_profile(tmp_path, on_fault="torque_off")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, _ = _run(profile, sim, tmp_path,
                          during=lambda s: s.inject("delay_reply", servo_id=1, delay_s=0.3))
         assert result.event == "servo_late" and result.action == "torque_off", result.message

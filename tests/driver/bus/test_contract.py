@@ -1,6 +1,8 @@
 """One contract, every backend: the same checks against Dynamixel (dynamixel_sdk)
-and Feetech (scservo_sdk), each talking to a simulated bus through a real pty. A class shares one simulator process,
-`reset` to fresh servos before each test."""
+and Feetech (scservo_sdk), each talking to a simulated bus through a real pty. Every bus
+the module uses (a class's own, the one each class's test ends, the old XL330's) is served
+by one simulator process for the module, the wire-tapped buses by one more; a test takes
+its bus fresh (`tests.sim.helpers.fresh`: servos as they started, faults cleared)."""
 
 from __future__ import annotations
 
@@ -17,7 +19,54 @@ from driver.bus import FeedbackFault, FeedbackTimeout, backend, open_bus
 from driver.errors import BusError, PortError, SafetyStop, ServoFaultError, ServoTimeoutError
 from sim import SimulatedBus
 from tests.driver.bus.conftest import bus_spec, servo_specs
-from tests.sim.helpers import wait_for
+from tests.sim.helpers import fresh, wait_for
+
+
+def _contracts() -> list[type]:
+    """This module's contract classes: every subclass of `BusContract`, at any depth."""
+    found, todo = [], [BusContract]
+    while todo:
+        for sub in todo.pop().__subclasses__():
+            found.append(sub)
+            todo.append(sub)
+    return found
+
+
+@pytest.fixture(scope="module")
+def module_sims():
+    """{(class, "sim"): its bus, (class, "own"): the one its test ends, (TestDynamixel,
+    "old_xl330"): beside an XL430}, each its own pty and servos, served by one simulator
+    process for the module (`SimulatedBus.start_together`)."""
+    sims = {}
+    for k, contract in enumerate(_contracts()):
+        for use in ("sim", "own"):
+            sims[contract, use] = SimulatedBus(contract.PROTOCOL, contract.MODELS,
+                                               name=f"{contract.__name__}-{use}-{k}")
+    sims[TestDynamixel, "old_xl330"] = SimulatedBus(
+        TestDynamixel.PROTOCOL, {1: "XL430-W250", 3: "XL330-M288@52"}, name="old-xl330")
+    SimulatedBus.start_together(list(sims.values()))
+    try:
+        yield sims
+    finally:
+        for sim in sims.values():
+            sim.stop()
+
+
+@pytest.fixture(scope="module")
+def tapped_sims():
+    """{class: a `TappedBus` of its servos}, served by one more process for the module (its
+    server logs each request)."""
+    from driver.bench._wiretap import TappedBus
+
+    sims = {contract: TappedBus(contract.PROTOCOL, contract.MODELS,
+                                name=f"{contract.__name__}-tapped")
+            for contract in _contracts()}
+    TappedBus.start_together(list(sims.values()))
+    try:
+        yield sims
+    finally:
+        for sim in sims.values():
+            sim.stop()
 
 
 class BusContract:
@@ -35,28 +84,30 @@ class BusContract:
         """The tick `offset` 4096-tick ticks from zero, scaled to this model's resolution."""
         return self.ZERO + round(offset * self.SCALE)
 
-    @pytest.fixture(scope="class")
-    def shared_sim(self):
-        """One simulator process for the class; each test has it `reset` (`sim`)."""
-        with SimulatedBus(self.PROTOCOL, self.MODELS) as sim:
-            yield sim
-
     @pytest.fixture
-    def sim(self, shared_sim):
-        """Fresh servos, faults cleared, counters zero, on the class's simulator and port."""
-        shared_sim.reset()
-        self.prepare(shared_sim)
-        return shared_sim
+    def sim(self, module_sims):
+        """Fresh servos, faults cleared, counters zero, on the class's bus and port."""
+        sim = module_sims[type(self), "sim"]
+        fresh([sim])
+        self.prepare(sim)
+        return sim
 
     def prepare(self, sim) -> None:
         """What a class does to its fresh servos before each test."""
 
-    @contextlib.contextmanager
-    def own_sim(self):
-        """A simulator of the test's own, for a test that ends it (``vanish_port``)."""
-        with SimulatedBus(self.PROTOCOL, self.MODELS) as sim:
+    @pytest.fixture
+    def own_sim(self, module_sims):
+        """A bus of the test's own (the class's second), for a test that ends it
+        (``vanish_port``): fresh, and started again if a test ended it before."""
+
+        @contextlib.contextmanager
+        def own():
+            sim = module_sims[type(self), "own"]
+            fresh([sim])
             self.prepare(sim)
             yield sim
+
+        return own
 
     def open(self, sim, models=None, **options):
         return open_bus(bus_spec(self.PROTOCOL, sim.port),
@@ -223,12 +274,13 @@ class BusContract:
         assert [sim.peek(i, "torque_enable") for i in self.MODELS] == [
             int(i in absent) for i in self.MODELS]
 
-    def test_torque_off_is_one_sync_write_to_every_servo_before_each_is_confirmed(self):
-        from driver.bench._wiretap import TappedBus
-
+    def test_torque_off_is_one_sync_write_to_every_servo_before_each_is_confirmed(
+            self, tapped_sims):
         sync_write, write, broadcast = 0x83, 0x03, 0xFE  # alike in every protocol here
         reg = backend(self.PROTOCOL).table["torque_enable"]
-        with TappedBus(self.PROTOCOL, self.MODELS) as sim, self.open(sim) as bus:
+        sim = tapped_sims[type(self)]  # a TappedBus: fresh servos, as when it started
+        fresh([sim])
+        with self.open(sim) as bus:
             bus.set_torque(on=True)
             sim.packets()
             bus.set_torque(on=False)
@@ -351,8 +403,8 @@ class BusContract:
             assert sim.peek(1, "torque_enable") == 1
             assert bus.stats.stale == 1
 
-    def test_vanished_port_is_a_port_error_that_sticks(self):
-        with self.own_sim() as sim, self.open(sim) as bus:
+    def test_vanished_port_is_a_port_error_that_sticks(self, own_sim):
+        with own_sim() as sim, self.open(sim) as bus:
             sim.inject("vanish_port")
             with pytest.raises(PortError, match=r"port .* failed .*unplugged"):
                 for _ in range(50):  # the first write may still land in the pty's buffer
@@ -451,13 +503,14 @@ class TestDynamixel(BusContract):
         sim.inject("brownout", servo_id=3)  # the mapping is RAM: reset with it
         assert bus.read_feedback()[3].reset
 
-    def test_an_xl330_up_to_firmware_52_is_read_at_208_beside_x430s_at_224(self):
+    def test_an_xl330_up_to_firmware_52_is_read_at_208_beside_x430s_at_224(self, module_sims):
         # XL330 firmware up to v52 has Indirect Data 1 at 208 (its e-manual before July
         # 2025; ROBOTIS' xl330_m288_fw52.model): 224 is tried first and does not read back
         # the registers, 208 does, and the bus's servos differing, one Fast Bulk Read takes
         # 9 bytes of each at its own address: request 10 + 5N, reply 8 + N(9 + 4).
-        with SimulatedBus(self.PROTOCOL, {1: "XL430-W250", 3: "XL330-M288@52"}) as sim, \
-                self.open(sim, {1: "XL430-W250", 3: "XL330-M288"}) as bus:
+        sim = module_sims[type(self), "old_xl330"]
+        fresh([sim])
+        with self.open(sim, {1: "XL430-W250", 3: "XL330-M288"}) as bus:
             assert sim.peek(3, "firmware_version") == 52
             assert bus._fb_at == {1: 224, 3: 208}
             assert bus.feedback_bytes(2) == 10 + 5 * 2 + 8 + 2 * 13
