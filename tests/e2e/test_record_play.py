@@ -2,9 +2,11 @@
 
 The loop runs on a `SimClock` (time advances only as the loop sleeps), so ticks land at
 exact times and two runs can be compared tick for tick; the bus, the SDK and the
-simulated servos are real, and each run gets a fresh simulator (servos at power-on)."""
+simulated servos are real, and each run takes the module's simulator fresh (servos at
+power-on: `fresh_sim`)."""
 
 import dataclasses
+import functools
 import json
 import re
 from pathlib import Path
@@ -33,9 +35,9 @@ from tests.e2e.conftest import (
     POSES,
     SimClock,
     figure_profile,
+    fresh_sim,
     keyset,
     rig_bus,
-    start_sim,
 )
 
 
@@ -47,11 +49,11 @@ def fake_time(profile):
         profile.safety, tracking_error_deg=360.0))
 
 
-def _perform(profile, tmp_path, layer_specs, record, duration_s=1.0):
+def _perform(shared_sim, profile, tmp_path, layer_specs, record, duration_s=1.0):
     """layer_specs: [(name, KeyframeSet, input spec)]; returns (result, Performance)."""
     profile = fake_time(profile)
     clock = SimClock(100.0)
-    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+    with fresh_sim(shared_sim, profile) as sim, rig_bus(profile, sim) as bus:
         layers = []
         for name, kset, spec in layer_specs:
             path = tmp_path / f"{name}.json"
@@ -69,12 +71,18 @@ def _perform(profile, tmp_path, layer_specs, record, duration_s=1.0):
     return result, read_performance(record)
 
 
-def test_playback_through_the_same_keys_reproduces_the_goals(tmp_path):
+@pytest.fixture
+def perform(shared_sim):
+    """`_perform` on the module's simulator."""
+    return functools.partial(_perform, shared_sim)
+
+
+def test_playback_through_the_same_keys_reproduces_the_goals(tmp_path, perform):
     profile = figure_profile(tmp_path)
     keys = keyset(profile)
-    _, first = _perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "a.jsonl")
-    _, again = _perform(profile, tmp_path, [("keys", keys, f"recording:{first.path}")],
-                        tmp_path / "b.jsonl")
+    _, first = perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "a.jsonl")
+    _, again = perform(profile, tmp_path, [("keys", keys, f"recording:{first.path}")],
+                       tmp_path / "b.jsonl")
     assert len(first.ticks) >= 99 and len(again.ticks) >= 99
     n = min(len(first.ticks), len(again.ticks))
     np.testing.assert_array_equal(first.goal_ticks()[:n], again.goal_ticks()[:n])
@@ -82,10 +90,10 @@ def test_playback_through_the_same_keys_reproduces_the_goals(tmp_path):
     assert any(tk.present for tk in again.ticks)
 
 
-def test_playback_through_edited_keys_changes_only_what_was_edited(tmp_path):
+def test_playback_through_edited_keys_changes_only_what_was_edited(tmp_path, perform):
     profile = figure_profile(tmp_path)
     keys = keyset(profile)
-    _, first = _perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "a.jsonl")
+    _, first = perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "a.jsonl")
     edited = dict(POSES)
     cursor, angles = edited["right"]
     edited["right"] = (cursor, {**angles, "jaw": 0.0})
@@ -102,22 +110,22 @@ def test_playback_through_edited_keys_changes_only_what_was_edited(tmp_path):
     assert len(rows) == len(first.ticks) + 1
 
 
-def test_layered_second_pass_keeps_the_first_pass_and_adds_the_arms(tmp_path):
+def test_layered_second_pass_keeps_the_first_pass_and_adds_the_arms(tmp_path, perform):
     profile = figure_profile(tmp_path)
     head = keyset(profile, ["neck", "jaw"])
     arms = keyset(profile, ["l_shoulder", "l_elbow", "r_shoulder", "r_elbow"])
     head_servos = [i for i, s in enumerate(profile.servos) if s.name in
                    ("neck_pan", "neck_tilt", "jaw")]
     arm_servos = [i for i in range(len(profile.servos)) if i not in head_servos]
-    _, head_pass = _perform(profile, tmp_path, [("head", head, "figure8")],
-                            tmp_path / "head.jsonl")
+    _, head_pass = perform(profile, tmp_path, [("head", head, "figure8")],
+                           tmp_path / "head.jsonl")
     # Pass 1 moved only the head: the arms held their power-on position.
     assert np.all(head_pass.goal_ticks()[:, arm_servos] == 2048)
     script = tmp_path / "arms.csv"
     script.write_text("t,x,y,z\n0,0.8,0,0\n1,0,0.8,0\n")
-    _, both = _perform(profile, tmp_path, [("head", head, f"recording:{head_pass.path}"),
-                                           ("arms", arms, f"script:{script}")],
-                       tmp_path / "both.jsonl")
+    _, both = perform(profile, tmp_path, [("head", head, f"recording:{head_pass.path}"),
+                                          ("arms", arms, f"script:{script}")],
+                      tmp_path / "both.jsonl")
     n = min(len(head_pass.ticks), len(both.ticks))
     np.testing.assert_array_equal(both.goal_ticks()[:n, head_servos],
                                   head_pass.goal_ticks()[:n, head_servos])
@@ -129,11 +137,11 @@ def test_layered_second_pass_keeps_the_first_pass_and_adds_the_arms(tmp_path):
     assert angles.shape == (len(both.ticks), len(profile.servos))
 
 
-def test_play_command_exports_without_a_bus(tmp_path):
+def test_play_command_exports_without_a_bus(tmp_path, perform):
     profile = figure_profile(tmp_path)
     keys = keyset(profile)
-    _, first = _perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "a.jsonl",
-                        duration_s=0.3)
+    _, first = perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "a.jsonl",
+                       duration_s=0.3)
     out = run_cli("play", profile.path, tmp_path / "keys.json", first.path, "--no-drive",
                   "--export", tmp_path / "t.csv", "--speed", "2")
     assert out.returncode == 0, out.stderr
@@ -144,12 +152,12 @@ def test_play_command_exports_without_a_bus(tmp_path):
     assert bad.returncode == 1 and "keyframe file(s) first" in bad.stderr
 
 
-def test_play_export_writes_the_tracks_and_plays_only_when_asked(tmp_path, capsys):
+def test_play_export_writes_the_tracks_and_plays_only_when_asked(tmp_path, perform, capsys):
     # The Quick start's step: `play P keys take --sim --export tracks.csv` after a take.
     profile = figure_profile(tmp_path)
     keys = keyset(profile)
-    _, take = _perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "take.jsonl",
-                       duration_s=0.3)
+    _, take = perform(profile, tmp_path, [("keys", keys, "figure8")], tmp_path / "take.jsonl",
+                      duration_s=0.3)
     keys_json, csv_path = str(tmp_path / "keys.json"), tmp_path / "tracks.csv"
     base = ["play", str(profile.path), keys_json, str(take.path), "--export", str(csv_path)]
     assert main([*base, "--sim"]) == 0
@@ -176,13 +184,13 @@ def test_play_export_writes_the_tracks_and_plays_only_when_asked(tmp_path, capsy
     assert "--no-drive" not in helped  # the old spelling of --export alone: still taken
 
 
-def test_feedback_groups_take_the_servos_in_turn(tmp_path):
+def test_feedback_groups_take_the_servos_in_turn(tmp_path, shared_sim):
     profile = figure_profile(tmp_path)
     keys = keyset(profile)
     keys.save(tmp_path / "keys.json")
     clock = SimClock(10.0)
     profile = fake_time(profile)
-    with start_sim(profile) as sim, rig_bus(profile, sim) as bus, \
+    with fresh_sim(shared_sim, profile) as sim, rig_bus(profile, sim) as bus, \
             open_source("figure8", input_config(profile), clock) as src:
         layers = [Layer("keys", keys, str(tmp_path / "keys.json"), src, "figure8")]
         loop = LiveLoop(profile, bus, layers, duration_s=0.1, feedback_every=1, feedback_group=4,
@@ -199,11 +207,11 @@ def test_feedback_groups_take_the_servos_in_turn(tmp_path):
 
 
 def test_play_warns_about_another_profile_swapped_layers_and_edited_keys_and_refuses_bad_speeds(
-        tmp_path, capsys):
+        tmp_path, perform, capsys):
     profile = figure_profile(tmp_path)
     head, arms = keyset(profile, ["neck", "jaw"]), keyset(profile, ["l_shoulder", "l_elbow"])
-    _, both = _perform(profile, tmp_path, [("head", head, "figure8"), ("arms", arms, "figure8")],
-                       tmp_path / "both.jsonl", duration_s=0.2)
+    _, both = perform(profile, tmp_path, [("head", head, "figure8"), ("arms", arms, "figure8")],
+                      tmp_path / "both.jsonl", duration_s=0.2)
     head_json, arms_json, csv_path = (str(tmp_path / n) for n in ("head.json", "arms.json",
                                                                   "t.csv"))
 
@@ -279,7 +287,8 @@ def _edited(perf, out: Path, row: int, layer: int, cursor: str) -> Path:
     return out
 
 
-def test_play_refuses_a_cursor_the_keys_cannot_pose_before_anything_moves(tmp_path, capsys):
+def test_play_refuses_a_cursor_the_keys_cannot_pose_before_anything_moves(tmp_path, perform,
+                                                                          capsys):
     # No [cursor] box: playback's box takes in the whole recorded path, so an edited cursor
     # reaches the rig as it is, and used to stop the run there, the figure part way through.
     boxed = figure_profile(tmp_path)
@@ -289,8 +298,8 @@ def test_play_refuses_a_cursor_the_keys_cannot_pose_before_anything_moves(tmp_pa
     profile = load_profile(path)
     assert profile.cursor_box is None and boxed.cursor_box is not None
     head, arms = keyset(profile, ["neck", "jaw"]), keyset(profile, ["l_shoulder", "l_elbow"])
-    _, both = _perform(profile, tmp_path, [("head", head, "figure8"), ("arms", arms, "figure8")],
-                       tmp_path / "both.jsonl", duration_s=0.3)
+    _, both = perform(profile, tmp_path, [("head", head, "figure8"), ("arms", arms, "figure8")],
+                      tmp_path / "both.jsonl", duration_s=0.3)
     head_json, arms_json = str(tmp_path / "head.json"), str(tmp_path / "arms.json")
     far = _edited(both, tmp_path / "far.jsonl", 10, 1, "[0.0, -1e200, 0.0]")
     nan = _edited(both, tmp_path / "nan.jsonl", 3, 0, "[NaN, 0.0, 0.0]")
