@@ -38,6 +38,7 @@ from tests.e2e.conftest import (
     fresh_sim,
     keyset,
     rig_bus,
+    start_sim,
 )
 
 
@@ -49,11 +50,13 @@ def fake_time(profile):
         profile.safety, tracking_error_deg=360.0))
 
 
-def _perform(shared_sim, profile, tmp_path, layer_specs, record, duration_s=1.0):
-    """layer_specs: [(name, KeyframeSet, input spec)]; returns (result, Performance)."""
+def _perform(profile, tmp_path, layer_specs, record, duration_s=1.0, *, shared_sim=None):
+    """layer_specs: [(name, KeyframeSet, input spec)]; returns (result, Performance). On
+    `shared_sim` fresh (`fresh_sim`), else on a simulator of its own (other modules')."""
     profile = fake_time(profile)
     clock = SimClock(100.0)
-    with fresh_sim(shared_sim, profile) as sim, rig_bus(profile, sim) as bus:
+    simulated = start_sim(profile) if shared_sim is None else fresh_sim(shared_sim, profile)
+    with simulated as sim, rig_bus(profile, sim) as bus:
         layers = []
         for name, kset, spec in layer_specs:
             path = tmp_path / f"{name}.json"
@@ -74,7 +77,7 @@ def _perform(shared_sim, profile, tmp_path, layer_specs, record, duration_s=1.0)
 @pytest.fixture
 def perform(shared_sim):
     """`_perform` on the module's simulator."""
-    return functools.partial(_perform, shared_sim)
+    return functools.partial(_perform, shared_sim=shared_sim)
 
 
 def test_playback_through_the_same_keys_reproduces_the_goals(tmp_path, perform):
