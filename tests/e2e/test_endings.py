@@ -11,6 +11,7 @@ Every wait is for something the process says or writes, with margins for a loade
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -217,14 +218,16 @@ def test_teach_quit_with_a_servo_gone_silent_holds_the_others_and_names_it(tmp_p
     assert "error" not in cmd.stderr and "Traceback" not in cmd.stderr
 
 
-def _recording(tmp_path, profile, keys_path, seconds: float) -> Path:
-    """A figure-eight performance of `seconds`, recorded in loop time (fast)."""
+def _recording(tmp_path, profile, keys_path, seconds: float, sim=None) -> Path:
+    """A figure-eight performance of `seconds`, recorded in loop time (fast), on `sim` (a
+    running simulator of the profile's bus, left running) or else one of its own."""
     record = tmp_path / "take.jsonl"
     clock = SimClock(100.0)
     from spatialkey import KeyframeSet
 
     keys = KeyframeSet.load(keys_path)
-    with start_sim(profile) as sim, rig_bus(profile, sim) as bus, \
+    with (contextlib.nullcontext(sim) if sim else start_sim(profile)) as sim, \
+            rig_bus(profile, sim) as bus, \
             open_source("figure8", input_config(profile), clock) as src:
         layers = [Layer("keys", keys, str(keys_path), src, "figure8")]
         LiveLoop(profile, bus, layers, duration_s=seconds, feedback_every=10, clock=clock,

@@ -3,8 +3,8 @@ before it writes a byte, while another process holds it, and says which process;
 `perform` or a `teach` beside a running `perform` is refused and leaves it alone; the port
 is free again after each ending.
 
-The commands run as a user runs them, in subprocesses, against a simulator the test starts
-itself, so its wire counters show what reached the servos."""
+The commands run as a user runs them, in subprocesses, against the module's simulator
+(`shared_sim`), fresh for each test, so its wire counters show what reached the servos."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import subprocess
 import pytest
 
 from driver.bus import portlock
-from tests.e2e.conftest import figure_profile, keyset, start_sim
+from tests.e2e.conftest import figure_profile, fresh_sim, keyset
 from tests.e2e.test_endings import Command, _lines, _recording, _torque
 
 REFUSED = "is in use by process {pid} ("
@@ -44,11 +44,14 @@ def _commands(path, keys, port, tmp_path, take):
 @pytest.mark.parametrize("command", ["perform", "teach", "play", "configure", "reboot",
                                      "calibrate", "scan", "setup"])
 def test_every_command_is_refused_before_a_byte_while_another_process_holds_the_port(
-        tmp_path, figure, command):
+        shared_sim, tmp_path, figure, command):
     profile = figure_profile(tmp_path)
-    with start_sim(profile) as sim:
+    take = None
+    if command == "play":
+        with fresh_sim(shared_sim, profile) as sim:
+            take = _recording(tmp_path, profile, figure, 0.2, sim=sim)
+    with fresh_sim(shared_sim, profile) as sim:  # (every counter zero again)
         path = figure_profile(tmp_path, port=sim.port).path
-        take = _recording(tmp_path, profile, figure, 0.2) if command == "play" else None
         args = _commands(path, figure, sim.port, tmp_path, take)[command]
         with portlock.hold(sim.port):
             cmd = Command(*args)
@@ -61,10 +64,10 @@ def test_every_command_is_refused_before_a_byte_while_another_process_holds_the_
 
 
 def test_a_second_perform_or_a_teach_beside_a_perform_is_refused_and_leaves_it_alone(
-        tmp_path, figure):
+        shared_sim, tmp_path, figure):
     record = tmp_path / "run.jsonl"
     profile = figure_profile(tmp_path)
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         path = figure_profile(tmp_path, port=sim.port).path
         first = Command("perform", path, figure, "--input", "figure8", "--record", record,
                         "--status", "plain")

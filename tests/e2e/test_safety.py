@@ -28,9 +28,9 @@ from tests.e2e.conftest import (
     STALL_MS,
     BusyHost,
     figure_profile,
+    fresh_sim,
     keyset,
     rig_bus,
-    start_sim,
 )
 
 
@@ -67,9 +67,9 @@ def _torque(sim, profile) -> set[int]:
 
 
 @pytest.mark.parametrize("on_fault", ["hold", "torque_off"])
-def test_servo_hardware_error_stops_under_on_fault(tmp_path, on_fault):
+def test_servo_hardware_error_stops_under_on_fault(shared_sim, tmp_path, on_fault):
     profile = figure_profile(tmp_path, on_fault=on_fault)
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path,
                             during=lambda s: s.inject("hardware_error", servo_id=6,
                                                       kind="overload"))
@@ -82,12 +82,13 @@ def test_servo_hardware_error_stops_under_on_fault(tmp_path, on_fault):
         assert others == ({1} if on_fault == "hold" else {0})
 
 
-def test_an_input_voltage_error_says_torque_is_still_on_and_the_stop_switches_it_off(tmp_path):
+def test_an_input_voltage_error_says_torque_is_still_on_and_the_stop_switches_it_off(
+        shared_sim, tmp_path):
     # The default Shutdown mask (overload, overheating) does not cut torque for an input
     # voltage error: the message says what the read found, not "the servo cut its torque";
     # the stop then switches that servo off (read back), the rest hold.
     profile = figure_profile(tmp_path, on_fault="hold")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, _ = _run(profile, sim, tmp_path,
                          during=lambda s: s.inject("hardware_error", servo_id=6,
                                                    kind="input_voltage"))
@@ -101,9 +102,9 @@ def test_an_input_voltage_error_says_torque_is_still_on_and_the_stop_switches_it
         assert torque.pop(6) == 0 and set(torque.values()) == {1}
 
 
-def test_loop_stall_stops_under_on_fault(tmp_path):
+def test_loop_stall_stops_under_on_fault(shared_sim, tmp_path):
     profile = figure_profile(tmp_path, on_fault="torque_off", stall_timeout_ms=STALL_MS)
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, source=BusyHost(profile))
         assert result.event == "stall" and result.action == "torque_off"
         assert f"over the profile's stall_timeout_ms {STALL_MS}" in result.message
@@ -111,9 +112,9 @@ def test_loop_stall_stops_under_on_fault(tmp_path):
         assert _torque(sim, profile) == {0}
 
 
-def test_vanished_port_ends_the_run_and_keeps_the_recording(tmp_path):
+def test_vanished_port_ends_the_run_and_keeps_the_recording(shared_sim, tmp_path):
     profile = figure_profile(tmp_path, on_fault="torque_off")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, during=lambda s: s.inject("vanish_port"))
         assert result.event == "fault"
         assert "port" in result.message and sim.port in result.message
@@ -121,12 +122,12 @@ def test_vanished_port_ends_the_run_and_keeps_the_recording(tmp_path):
         assert perf.stop["stop"] == "fault" and len(perf.ticks) > 5
 
 
-def test_estop_button_stops_under_on_fault(tmp_path):
+def test_estop_button_stops_under_on_fault(shared_sim, tmp_path):
     profile = figure_profile(tmp_path, on_fault="torque_off",
                              extra='\n[input.buttons]\nbutton3 = "estop"\n')
     script = tmp_path / "press.csv"
     script.write_text("t,x,y,z,buttons\n0,0,0,0,0\n0.3,0.5,0,0,0\n0.31,0.5,0,0,4\n1,0,0,0,0\n")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         source = open_source(f"script:{script}", input_config(profile))
         result, perf = _run(profile, sim, tmp_path, source=source)
         assert result.event == "estop" and result.action == "torque_off"
@@ -137,7 +138,7 @@ def test_estop_button_stops_under_on_fault(tmp_path):
         assert _torque(sim, profile) == {0}
 
 
-def test_vanished_input_device_ends_the_run(tmp_path):
+def test_vanished_input_device_ends_the_run(shared_sim, tmp_path):
     from driver.bench.input import SPACEMOUSE_WIRELESS
     from driver.input.devices import DeviceInfo, FakeBackend, FakeDevice
 
@@ -145,7 +146,7 @@ def test_vanished_input_device_ends_the_run(tmp_path):
     device = FakeDevice(DeviceInfo(b"test", 0x256F, 0xC62E), SPACEMOUSE_WIRELESS, time.monotonic)
     source = open_source("joystick:256f:c62e", input_config(profile), time.monotonic,
                          backend=FakeBackend([device]))
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, source=source,
                             during=lambda _: setattr(device, "unplugged", True))
         assert result.event == "fault" and result.action == "hold"
@@ -154,21 +155,21 @@ def test_vanished_input_device_ends_the_run(tmp_path):
         assert _torque(sim, profile) == {1}
 
 
-def test_duration_ends_under_on_exit(tmp_path):
+def test_duration_ends_under_on_exit(shared_sim, tmp_path):
     profile = figure_profile(tmp_path, on_exit="torque_off")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, duration_s=0.5)
         assert result.event == "exit" and result.action == "torque_off"
         assert perf.stop["stop"] == "exit" and _torque(sim, profile) == {0}
 
 
 @pytest.mark.parametrize("on_fault", ["hold", "torque_off"])
-def test_ctrl_c_stops_the_command_cleanly(tmp_path, on_fault):
+def test_ctrl_c_stops_the_command_cleanly(shared_sim, tmp_path, on_fault):
     profile = figure_profile(tmp_path, on_fault=on_fault)
     keys_path = tmp_path / "keys.json"
     keyset(profile).save(keys_path)
     record = tmp_path / "run.jsonl"
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         profile_path = figure_profile(tmp_path, on_fault=on_fault, port=sim.port).path
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         child = subprocess.Popen(
@@ -194,7 +195,7 @@ def test_ctrl_c_stops_the_command_cleanly(tmp_path, on_fault):
         assert _torque(sim, profile) == ({1} if on_fault == "hold" else {0})
 
 
-def test_a_recording_that_fails_still_stops_the_figure_safely(tmp_path):
+def test_a_recording_that_fails_still_stops_the_figure_safely(shared_sim, tmp_path):
     # The recording goes to a pipe whose reader leaves after 20 lines: a real EPIPE.
     profile = figure_profile(tmp_path, on_fault="torque_off")
     keys = keyset(profile)
@@ -209,7 +210,7 @@ def test_a_recording_that_fails_still_stops_the_figure_safely(tmp_path):
 
     thread = threading.Thread(target=reader)
     thread.start()
-    with start_sim(profile) as sim, rig_bus(profile, sim) as bus, \
+    with fresh_sim(shared_sim, profile) as sim, rig_bus(profile, sim) as bus, \
             open_source("figure8", input_config(profile)) as src:
         layers = [Layer("keys", keys, str(tmp_path / "keys.json"), src, "figure8")]
         writer = PerformanceWriter(fifo, recording_header(profile, layers, 100.0))
@@ -227,9 +228,9 @@ def test_a_recording_that_fails_still_stops_the_figure_safely(tmp_path):
 
 
 @pytest.mark.parametrize("on_fault", ["hold", "torque_off"])
-def test_a_servo_unplugged_mid_run_ends_the_run_naming_it(tmp_path, on_fault):
+def test_a_servo_unplugged_mid_run_ends_the_run_naming_it(shared_sim, tmp_path, on_fault):
     profile = figure_profile(tmp_path, on_fault=on_fault)
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path,
                             during=lambda s: s.inject("absent", servo_id=3))
         assert result.event == "fault" and result.action == on_fault
@@ -251,7 +252,7 @@ def test_a_servo_unplugged_mid_run_ends_the_run_naming_it(tmp_path, on_fault):
             assert torque.pop(3) == 1 and set(torque.values()) == {0}
 
 
-def test_a_recording_that_fills_the_disk_still_stops_the_figure_and_says_why(tmp_path):
+def test_a_recording_that_fills_the_disk_still_stops_the_figure_and_says_why(shared_sim, tmp_path):
     profile = figure_profile(tmp_path, on_fault="torque_off")
     keys = keyset(profile)
     keys.save(tmp_path / "keys.json")
@@ -271,7 +272,7 @@ def test_a_recording_that_fills_the_disk_still_stops_the_figure_and_says_why(tmp
                 os.close(full)
             super().write_tick(*args, **kwargs)
 
-    with start_sim(profile) as sim, rig_bus(profile, sim) as bus, \
+    with fresh_sim(shared_sim, profile) as sim, rig_bus(profile, sim) as bus, \
             open_source("figure8", input_config(profile)) as src:
         layers = [Layer("keys", keys, str(tmp_path / "keys.json"), src, "figure8")]
         loop = LiveLoop(profile, bus, layers, duration_s=10.0,
@@ -325,7 +326,7 @@ def test_perform_on_a_full_disk_names_the_recording_and_what_it_holds(tmp_path):
     assert error[0].endswith(" s: torque hold") and "Traceback" not in done.stderr
 
 
-def test_a_servo_silent_for_a_moment_does_not_end_the_run(tmp_path):
+def test_a_servo_silent_for_a_moment_does_not_end_the_run(shared_sim, tmp_path):
     profile = figure_profile(tmp_path)
 
     def blip(s):
@@ -333,13 +334,13 @@ def test_a_servo_silent_for_a_moment_does_not_end_the_run(tmp_path):
         time.sleep(0.03)
         s.clear_faults(3)
 
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         result, perf = _run(profile, sim, tmp_path, during=blip, duration_s=1.0)
         assert result.event == "exit", result.message
         assert perf.ticks[-1].t > 0.9
 
 
-def test_a_storm_of_signals_after_ctrl_c_still_exits_130_without_a_traceback(tmp_path):
+def test_a_storm_of_signals_after_ctrl_c_still_exits_130_without_a_traceback(shared_sim, tmp_path):
     # Ctrl-C, then SIGINT and SIGTERM every millisecond until the process is gone: the
     # ones after the stop region ended (the policy applied, the summary printed, the
     # interpreter exiting) used to find the default handlers again and kill it (-2).
@@ -347,7 +348,7 @@ def test_a_storm_of_signals_after_ctrl_c_still_exits_130_without_a_traceback(tmp
     keys_path = tmp_path / "keys.json"
     keyset(profile).save(keys_path)
     record = tmp_path / "run.jsonl"
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         profile_path = figure_profile(tmp_path, on_fault="torque_off", port=sim.port).path
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         child = subprocess.Popen(
