@@ -2,9 +2,10 @@
 against the simulator over its pty: the goals on the wire against `play`'s, the tick
 timing, the limits on every tick, STOP, a servo fault, every protocol, and a show.
 
-The build is made once per session. The wire is read from the player's trace (every write
-to the port, as the Linux shim logs it), parsed by the simulator's own codecs; the
-simulator's registers and packet counters confirm what it received.
+The build is made once per session; the simulators once per module (every protocol's
+bus served by one process), taken fresh by each run. The wire is read from the player's
+trace (every write to the port, as the Linux shim logs it), parsed by the simulator's own
+codecs; the simulator's registers and packet counters confirm what it received.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from spatialkey.performance import (
     new_header,
     servo_key,
 )
-from tests.e2e.conftest import figure_profile, keyset, start_sim
+from tests.e2e.conftest import FIGURE, _figure_sim, figure_profile, fresh_sim, keyset, start_sim
+from tests.sim.helpers import served_together
 
 SYNC_WRITE = 0x83
 RATE_HZ = 100.0
@@ -132,12 +134,14 @@ class Run:
 
 
 def run_player(player: Path, profile, show_bin: Path, tmp_path: Path, during=None,
-               timeout_s: float = 60.0, before=None) -> Run:
-    """Run the player on a fresh simulator of `profile`; `before(sim)` acts before it
-    starts, `during(proc, sim, trace)` while it plays. The simulator's state after the
-    run is `Run.after`."""
+               timeout_s: float = 60.0, before=None, sims=None) -> Run:
+    """Run the player on a fresh simulator of `profile` (its protocol's of `sims`, the
+    fixture's, taken fresh; without `sims`, one started for the run); `before(sim)` acts
+    before it starts, `during(proc, sim, trace)` while it plays. The simulator's state
+    after the run is `Run.after`."""
     trace = tmp_path / "trace.txt"
-    with start_sim(profile) as sim:
+    with (start_sim(profile) if sims is None
+          else fresh_sim(sims[profile.buses[0].protocol], profile)) as sim:
         if before is not None:
             before(sim)
         proc = subprocess.Popen([str(player), sim.port, str(show_bin), str(trace)],
@@ -155,6 +159,17 @@ def run_player(player: Path, profile, show_bin: Path, tmp_path: Path, during=Non
                      for s in profile.servos}
         run.stats = sim.stats()
     return run
+
+
+@pytest.fixture(scope="module")
+def sims(tmp_path_factory) -> dict:
+    """The shipped figure's bus and `protocol_figure`'s of every protocol of MODELS, each a
+    simulator (not set up: `run_player` takes them fresh), served by one process for the
+    module; by protocol."""
+    folder = tmp_path_factory.mktemp("protocols")
+    profiles = [load_profile(FIGURE)] + [protocol_figure(folder, p) for p in MODELS]
+    with served_together({p.buses[0].protocol: _figure_sim(p) for p in profiles}) as buses:
+        yield buses  # running before each test began: `no_leaks` does not count them
 
 
 def wait_for(trace: Path, text: str, timeout_s: float = 30.0, times: int = 1) -> None:
@@ -192,7 +207,7 @@ def check_limits(profile, goals: np.ndarray) -> None:
 
 
 def test_the_players_goals_are_plays_within_a_tick_on_time_and_limited(player_linux, figure,
-                                                                       tmp_path, capsys):
+                                                                       tmp_path, capsys, sims):
     profile, kset, keys = figure
     # 2 s: 200 ticks to time, and the 1 s of sampling below well inside it.
     take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 2.0, wave(2.0, 3.0, 1.0))
@@ -211,7 +226,7 @@ def test_the_players_goals_are_plays_within_a_tick_on_time_and_limited(player_li
             time.sleep(0.1)
 
     run = run_player(player_linux, profile, show, tmp_path, sample,
-                     before=lambda sim: [sim.move(i, v) for i, v in moved.items()])
+                     before=lambda sim: [sim.move(i, v) for i, v in moved.items()], sims=sims)
     assert run.code == 0, run.stderr
     assert "the show is over" in run.stderr
     t, goals = run.goals()
@@ -238,7 +253,7 @@ def test_the_players_goals_are_plays_within_a_tick_on_time_and_limited(player_li
 
 
 @pytest.mark.parametrize("on_exit", ["torque_off", "hold"])
-def test_stop_applies_the_stop_policy(player_linux, tmp_path, on_exit):
+def test_stop_applies_the_stop_policy(player_linux, tmp_path, on_exit, sims):
     profile = figure_profile(tmp_path, on_exit=on_exit)
     kset = keyset(profile)
     keys = tmp_path / "keys.json"
@@ -251,7 +266,7 @@ def test_stop_applies_the_stop_policy(player_linux, tmp_path, on_exit):
         time.sleep(0.3)
         proc.send_signal(signal.SIGUSR2)
 
-    run = run_player(player_linux, profile, show, tmp_path, stop)
+    run = run_player(player_linux, profile, show, tmp_path, stop, sims=sims)
     assert run.code == 0, run.stderr
     assert "STOP" in run.stderr
     torque = {v["torque_enable"] for v in run.after.values()}
@@ -262,7 +277,7 @@ def test_stop_applies_the_stop_policy(player_linux, tmp_path, on_exit):
 
 
 @pytest.mark.parametrize("on_fault", ["hold", "torque_off"])
-def test_a_servo_fault_is_handled_as_the_profile_says(player_linux, tmp_path, on_fault):
+def test_a_servo_fault_is_handled_as_the_profile_says(player_linux, tmp_path, on_fault, sims):
     profile = figure_profile(tmp_path, on_fault=on_fault)
     kset = keyset(profile)
     keys = tmp_path / "keys.json"
@@ -274,7 +289,7 @@ def test_a_servo_fault_is_handled_as_the_profile_says(player_linux, tmp_path, on
         wait_for(trace, "cue starts")
         sim.inject("overheating", 3)
 
-    run = run_player(player_linux, profile, show, tmp_path, overheat)
+    run = run_player(player_linux, profile, show, tmp_path, overheat, sims=sims)
     assert run.code == 2, run.stderr
     assert "servo id 3 reported a hardware error (fault)" in run.stderr
     # The player switched the faulty servo off itself (a SYNC WRITE of its torque alone).
@@ -309,14 +324,14 @@ def protocol_figure(tmp_path: Path, protocol: str):
 
 
 @pytest.mark.parametrize("protocol", list(MODELS))
-def test_every_protocol_plays_plays_goals(player_linux, tmp_path, protocol):
+def test_every_protocol_plays_plays_goals(player_linux, tmp_path, protocol, sims):
     profile = protocol_figure(tmp_path, protocol)
     kset = keyset(profile)
     keys = tmp_path / "keys.json"
     kset.save(keys)
     take = write_take(tmp_path / "take.jsonl", profile, keys, kset, 1.0, wave(2.0, 3.0, 1.0))
     show = export_take(profile.path, keys, take, tmp_path / "sketch")
-    run = run_player(player_linux, profile, show, tmp_path)
+    run = run_player(player_linux, profile, show, tmp_path, sims=sims)
     assert run.code == 0, run.stderr
     _, goals = run.goals()
     expected = plays_ticks(profile, keys, take)
@@ -381,7 +396,7 @@ def segments(run: Run) -> list[tuple[str, int, int, int]]:
 
 
 def test_a_three_cue_show_with_an_idle_loop_plays_plays_goals(player_linux, figure,
-                                                              tmp_path, capsys):
+                                                              tmp_path, capsys, sims):
     profile, kset, keys = figure
     takes = {"idle": (1.0, wave(0.5, 0.7, 0.3)), "hello": (1.0, wave(2.0, 3.0, 1.0)),
              "wave": (0.6, wave(3.0, 1.0, 2.0)), "bye": (0.6, wave(1.0, 2.5, 1.5))}
@@ -407,7 +422,8 @@ def test_a_three_cue_show_with_an_idle_loop_plays_plays_goals(player_linux, figu
         wait_for(trace, "cue starts 2", times=2)  # its second play
         proc.send_signal(signal.SIGUSR1)  # ... this GO, which ends the show
 
-    run = run_player(player_linux, profile, tmp_path / "window" / "show.bin", tmp_path, operate)
+    run = run_player(player_linux, profile, tmp_path / "window" / "show.bin", tmp_path, operate,
+                     sims=sims)
     assert run.code == 0, run.stderr
     assert "the show is over" in run.stderr
     _, goals = run.goals()

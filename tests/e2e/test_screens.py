@@ -1,8 +1,9 @@
 """The live screens as a performer sees them, on a terminal (a pty) or in a log: the keys
 each shows, q, the keys that belong to teach, takes, the closing line, play's progress,
-and the startup's phases. The commands run as a user runs them, against the simulator: on
-a pty as children, and where only what a log (no terminal) shows is tested, in this
-process (`run_cli`, its standard input empty as a child's /dev/null)."""
+and the startup's phases. The commands run as a user runs them, against the module's
+simulator (fresh per test): on a pty as children, and where only what a log (no terminal)
+shows is tested, in this process (`run_cli`, its standard input empty as a child's
+/dev/null)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import re
 
 from spatialkey.performance import read_performance
 from tests.cli_run import run_cli
-from tests.e2e.conftest import figure_profile, start_sim
+from tests.e2e.conftest import figure_profile, fresh_sim
 from tests.e2e.test_endings import Command, _drain, _torque, _under_terminal, figure  # noqa: F401
 
 ANSI = re.compile(rb"\x1b\[[0-9;?]*[A-Za-z]")
@@ -45,9 +46,9 @@ class Screen:
 
 
 def test_perform_on_a_terminal_shows_its_keys_says_what_idle_keys_are_and_quits_on_q(
-        tmp_path, figure):  # noqa: F811
+        tmp_path, figure, shared_sim):  # noqa: F811
     profile = figure_profile(tmp_path, on_fault="hold")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         path = figure_profile(tmp_path, on_fault="hold", port=sim.port).path
         cmd, master = _under_terminal("perform", path, figure, "--input", "keyboard")
         screen = Screen(cmd, master)
@@ -75,10 +76,11 @@ def test_perform_on_a_terminal_shows_its_keys_says_what_idle_keys_are_and_quits_
         assert f"spatialkey perform: {phase} ..." in text
 
 
-def test_a_take_says_it_was_saved_with_its_length(tmp_path, figure):  # noqa: F811
+def test_a_take_says_it_was_saved_with_its_length(tmp_path, figure,  # noqa: F811
+                                                  shared_sim):
     profile = figure_profile(tmp_path, on_fault="hold")
     stem = tmp_path / "mytake"
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         path = figure_profile(tmp_path, on_fault="hold", port=sim.port).path
         cmd, master = _under_terminal("perform", path, figure, "--input", "keyboard",
                                       "--takes", stem)
@@ -99,9 +101,10 @@ def test_a_take_says_it_was_saved_with_its_length(tmp_path, figure):  # noqa: F8
     assert abs(float(saved.group(1)) - take.stop["t"]) <= 0.05 + 0.01
 
 
-def test_q_quits_a_performance_whose_input_is_not_the_keyboard(tmp_path, figure):  # noqa: F811
+def test_q_quits_a_performance_whose_input_is_not_the_keyboard(tmp_path, figure,  # noqa: F811
+                                                               shared_sim):
     profile = figure_profile(tmp_path, on_fault="torque_off")
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         path = figure_profile(tmp_path, on_fault="torque_off", port=sim.port).path
         cmd, master = _under_terminal("perform", path, figure, "--input", "figure8")
         screen = Screen(cmd, master)
@@ -115,9 +118,10 @@ def test_q_quits_a_performance_whose_input_is_not_the_keyboard(tmp_path, figure)
         assert set(_torque(sim, profile).values()) == {0}  # on_fault torque_off, as Ctrl-C
 
 
-def test_a_log_gets_the_keys_once_and_a_duration_says_when_it_stops(tmp_path, figure):  # noqa: F811
+def test_a_log_gets_the_keys_once_and_a_duration_says_when_it_stops(tmp_path, figure,  # noqa: F811
+                                                                    shared_sim):
     profile = figure_profile(tmp_path)
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         path = figure_profile(tmp_path, port=sim.port).path
         with open(os.devnull) as nothing:
             cmd = run_cli("perform", path, figure, "--input", "figure8", "--duration", "1.5",
@@ -130,10 +134,11 @@ def test_a_log_gets_the_keys_once_and_a_duration_says_when_it_stops(tmp_path, fi
     assert len([line for line in lines if line.startswith("exit:")]) == 1
 
 
-def test_play_shows_its_progress_and_total(tmp_path, figure):  # noqa: F811
+def test_play_shows_its_progress_and_total(tmp_path, figure,  # noqa: F811
+                                           shared_sim):
     profile = figure_profile(tmp_path)
     take = tmp_path / "take.jsonl"
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         path = figure_profile(tmp_path, port=sim.port).path
         # The take is recorded in this process (what is tested is play's screen).
         rec = run_cli("perform", path, figure, "--input", "figure8", "--duration", "1.2",

@@ -26,7 +26,7 @@ from driver.show.run import SETTLED_TICKS, ShowRunner, ShowSource, live_inputs, 
 from spatialkey.performance import PerformanceWriter, read_performance
 from tests.cli_run import Scripted, run_cli
 from tests.driver.input.test_osc import free_port
-from tests.e2e.conftest import figure_profile, keyset, rig_bus, start_sim
+from tests.e2e.conftest import figure_profile, fresh_sim, keyset, rig_bus
 
 MIDI_TABLE = """
 [input.midi]
@@ -239,7 +239,7 @@ def go_presses(path: Path, at_s) -> None:
     midi.save(path)
 
 
-def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path):
+def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path, shared_sim):
     """A MIDI note bound to go starts a cue far from where the figure is: the goals never
     move faster than the speed limit, and the take's clock starts once the figure is at
     its first pose."""
@@ -251,7 +251,7 @@ def test_each_cue_starts_bumplessly_within_the_speed_limits(takes, tmp_path):
     profile = fig.profile
     go_presses(tmp_path / "go.mid", [0.3, 1.9])  # cue 1 is over by ~1.5 s
     record = tmp_path / "goals.jsonl"
-    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+    with fresh_sim(shared_sim, profile) as sim, rig_bus(profile, sim) as bus:
         control = open_input(f"midi-file:{tmp_path / 'go.mid'}", profile)
         runner = ShowRunner(plan)
         layers = [Layer("keys", fig.sets[0], fig.keys_paths[0],
@@ -466,7 +466,7 @@ live = { layer = "keys", input = "script:up.csv" }
 """
 
 
-def test_a_cue_drives_a_layer_live_until_the_next_go(takes, tmp_path):
+def test_a_cue_drives_a_layer_live_until_the_next_go(takes, tmp_path, shared_sim):
     """A cue with a live layer and no takes: the layer follows its input (a script
     holding the "up" key's cursor) from its GO to the next, within the speed limits;
     then, the last cue over, back to rest."""
@@ -477,7 +477,7 @@ def test_a_cue_drives_a_layer_live_until_the_next_go(takes, tmp_path):
     profile = fig.profile
     go_presses(tmp_path / "go.mid", [0.3, 1.4, 2.5])  # cue 1 is over by ~1 s
     record = tmp_path / "goals.jsonl"
-    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+    with fresh_sim(shared_sim, profile) as sim, rig_bus(profile, sim) as bus:
         control = open_input(f"midi-file:{tmp_path / 'go.mid'}", profile)
         live = live_inputs(plan, lambda spec, f, i: open_input(spec, f.profile,
                                                                key_sets=[f.sets[i]]))
@@ -512,7 +512,7 @@ def test_a_cue_drives_a_layer_live_until_the_next_go(takes, tmp_path):
     assert np.all(np.abs(np.diff(goals, axis=0)) <= allowed)
 
 
-def test_a_figure_that_stops_stops_the_others_as_a_fault(takes, tmp_path):
+def test_a_figure_that_stops_stops_the_others_as_a_fault(takes, tmp_path, shared_sim):
     """Another figure's loop stopping (here: told so at 1 s, as its loop's observer would
     be) ends this figure's loop as a fault naming it, under the profile's on_fault."""
     plan = plan_show(load_show(show_file(takes, tmp_path, TWO)))
@@ -526,7 +526,7 @@ def test_a_figure_that_stops_stops_the_others_as_a_fault(takes, tmp_path):
                 runner.stopped("right", Stop("fault", "bus 'body': the port vanished",
                                              1.0, None))
 
-    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+    with fresh_sim(shared_sim, profile) as sim, rig_bus(profile, sim) as bus:
         layers = [Layer("keys", left.sets[0], left.keys_paths[0],
                         ShowSource(runner, "left", 0), "show")]
         result = LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=10.0,
@@ -538,15 +538,16 @@ def test_a_figure_that_stops_stops_the_others_as_a_fault(takes, tmp_path):
     assert 1.0 < result.duration_s < 3.0
 
 
-def test_space_on_the_terminal_is_go_and_s_stops_the_show(takes, tmp_path):
-    """The show on a terminal (a pty, a real process on a simulator it did not start):
+def test_space_on_the_terminal_is_go_and_s_stops_the_show(takes, tmp_path, shared_sim):
+    """The show on a terminal (a pty, a real process on a simulator it did not start: the
+    module's, fresh):
     its legend, space runs the next cue, the panel's line follows it, s stops."""
     from tests.e2e.test_endings import _under_terminal
     from tests.e2e.test_screens import Screen
 
     path = show_file(takes, tmp_path, SHOW.replace('[idle]\ntakes = ["idle.jsonl"]\n', ""))
     profile = figure_profile(tmp_path, extra=MIDI_TABLE)
-    with start_sim(profile) as sim:
+    with fresh_sim(shared_sim, profile) as sim:
         figure_profile(tmp_path, extra=MIDI_TABLE, port=sim.port)  # show.toml's figure.toml
         cmd, master = _under_terminal("show", path, "--priority", "normal")
         screen = Screen(cmd, master)
@@ -562,7 +563,7 @@ def test_space_on_the_terminal_is_go_and_s_stops_the_show(takes, tmp_path):
     assert code == 0, cmd.stderr
 
 
-def test_a_cue_started_part_way_in_ramps_to_the_pose_there(takes, tmp_path):
+def test_a_cue_started_part_way_in_ramps_to_the_pose_there(takes, tmp_path, shared_sim):
     """`ShowRunner.start_cue(index, now_s, from_s)` (a timecode chase's seek): the figure
     ramps to the take's pose `from_s` in, then plays the rest of it from there."""
     text = SHOW.replace('[idle]\ntakes = ["idle.jsonl"]\n', "").split('[[cue]]\nname = "far"')[0]
@@ -577,7 +578,7 @@ def test_a_cue_started_part_way_in_ramps_to_the_pose_there(takes, tmp_path):
             if tick.t_s > 0.3 and runner.current is None and runner.next == 0:
                 runner.start_cue(0, tick.now_s, from_s=0.6)
 
-    with start_sim(profile) as sim, rig_bus(profile, sim) as bus:
+    with fresh_sim(shared_sim, profile) as sim, rig_bus(profile, sim) as bus:
         layers = [Layer("keys", fig.sets[0], fig.keys_paths[0],
                         ShowSource(runner, "dxl_figure", 0), "show")]
         LiveLoop(profile, bus, layers, rate_hz=100.0, duration_s=3.0, priority="normal",
