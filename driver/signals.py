@@ -237,6 +237,7 @@ def _region(frame: Stop, exiting: bool = False) -> Iterator[Stop]:
         _set_flag(frame.flag)
     try:
         if outermost:
+            _quiet_unraisable()
             for s in STOP_SIGNALS:
                 signal.signal(s, _on_signal)
         yield frame
@@ -274,7 +275,7 @@ def _restore(exiting: bool) -> BaseException | None:
             signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
             keep_absorbing = exiting and st.ending
             if keep_absorbing:
-                _quiet_about_raced_signals()
+                _quiet_unraisable()
             for s, previous in st.saved.items():
                 signal.signal(s, signal.SIG_IGN if keep_absorbing else previous)
             break
@@ -288,19 +289,29 @@ def _restore(exiting: bool) -> BaseException | None:
 _RACED = frozenset(f"Signal {int(s)} ignored due to race condition" for s in STOP_SIGNALS)
 
 
-def _quiet_about_raced_signals() -> None:
-    """Python reports a signal that reached its C handler in any thread just as the handler
-    became SIG_IGN as an unraisable OSError ("Signal 2 ignored due to race condition", a
-    traceback on stderr). Ignoring it is what was asked for: for the stop signals, say nothing."""
+def _quiet_unraisable() -> None:
+    """Say nothing of two things Python reports as unraisable, each with a traceback on
+    stderr:
+
+    - a signal that reached its C handler in any thread just as the handler became SIG_IGN,
+      an OSError ("Signal 2 ignored due to race condition"): ignoring it is what was asked;
+    - a stop this module's handler raised where Python cannot let an exception out (a
+      callback of the import system's module locks, as `sim serve` imports, or a ``__del__``).
+      The stop is noted (`received`) and acts where the command looks next (`check`, a flag
+      region entered from then on), so it is not lost for being quiet."""
     hook = sys.unraisablehook
-    if getattr(hook, "_quiet_about_raced_signals", False):
+    if getattr(hook, "_quiet_unraisable", False):
         return
 
     def unraisable(info):
-        if not (isinstance(info.exc_value, OSError) and str(info.exc_value) in _RACED):
-            hook(info)
+        exc = info.exc_value
+        if isinstance(exc, OSError) and str(exc) in _RACED:
+            return
+        if isinstance(exc, Interrupted | Stopped) and _state.first is not None:
+            return
+        hook(info)
 
-    unraisable._quiet_about_raced_signals = True
+    unraisable._quiet_unraisable = True
     sys.unraisablehook = unraisable
 
 

@@ -430,3 +430,26 @@ def test_check_raises_nothing_without_a_stop():
     with signals.stop_signals():
         signals.check()
     signals.check()  # outside any region too
+
+
+def test_a_stop_raised_where_python_cannot_let_it_out_says_nothing_and_still_stops(
+        monkeypatch, handlers_back):
+    # As `sim serve` imports, a SIGTERM can land in a callback of the import system's module
+    # locks, where Python only reports the exception ("Exception ignored in ...", a
+    # traceback on stderr). Said nothing of; the stop is noted and raised at the next look.
+    import weakref
+
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", seen.append)
+
+    class Thing:
+        pass
+
+    with pytest.raises(signals.Interrupted) as stopped, signals.stop_signals():
+        thing = Thing()
+        ref = weakref.ref(thing, lambda _: signal.raise_signal(signal.SIGTERM))
+        del thing  # the callback runs here; the handler's raise cannot leave it
+        assert ref() is None and signals.received() == signal.SIGTERM
+        signals.check()
+    assert stopped.value.signum == signal.SIGTERM
+    assert seen == []
