@@ -4,6 +4,7 @@ driver through the real SDKs and a pty. Nothing here stands in for a part of the
 from __future__ import annotations
 
 import contextlib
+import functools
 import re
 import time
 from pathlib import Path
@@ -21,7 +22,7 @@ from driver.session import input_config
 from driver.simlaunch import configured_registers
 from sim import SimulatedBus, running_buses
 from spatialkey import KeyframeSet
-from tests.sim.helpers import fresh
+from tests.sim.helpers import fresh, fresh_in, served_together
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
@@ -41,6 +42,22 @@ def factory_bus(protocol: str, *servos: str, name: str = "bus") -> SimulatedBus:
     """Servos as they come out of the box (``ID:MODEL``; ids may repeat) on one simulated
     line, as `spatialkey sim serve --factory` serves them (not started yet)."""
     return SimulatedBus(protocol, [parse_servo(s) for s in servos], factory=True, name=name)
+
+
+@pytest.fixture(scope="module")
+def served(request):
+    """The lines of the requesting module (its ``_lines()``: {name: a `SimulatedBus` not
+    started}), each its own pty and servos, served by one simulator process."""
+    with served_together(request.module._lines()) as lines:
+        yield lines
+
+
+@pytest.fixture
+def fresh_line(served):
+    """``fresh_line(NAME)``: the module's line NAME (`served`), fresh for this test
+    (`fresh`): every servo as it started (ids, rates, EEPROM, plugged in), every fault
+    cleared."""
+    return functools.partial(fresh_in, served)
 
 
 @pytest.fixture(autouse=True)

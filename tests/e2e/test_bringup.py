@@ -21,7 +21,6 @@ from driver.profile import load_profile
 from sim import SimulatedBus
 from tests.cli_run import Scripted, run_cli
 from tests.e2e.conftest import factory_bus
-from tests.sim.helpers import fresh, served_together
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
@@ -48,24 +47,6 @@ def _lines() -> dict[str, SimulatedBus]:
         "xl430 out of the box": factory_bus("dynamixel2", "1:XL430-W250"),
         "two out of the box": factory_bus("dynamixel2", "1:XL430-W250", "1:XM430-W350"),
     }
-
-
-@pytest.fixture(scope="module")
-def served():
-    """The module's lines (`_lines`), each its own pty and servos, served by one simulator
-    process (`SimulatedBus.start_together`)."""
-    with served_together(_lines()) as lines:
-        yield lines
-
-
-@pytest.fixture
-def fresh_line(served):
-    """``fresh_line(NAME)``: the module's line NAME, fresh for this test (`fresh`): every
-    servo as it started (ids, rates, EEPROM, plugged in), every fault cleared."""
-    def take(name: str) -> SimulatedBus:
-        fresh([served[name]])
-        return served[name]
-    return take
 
 
 def cli_process(*args, timeout: float = 120) -> subprocess.CompletedProcess:

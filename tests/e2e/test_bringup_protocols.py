@@ -26,7 +26,6 @@ from spatialkey.performance import read_performance
 from tests.cli_run import Scripted, run_cli
 from tests.e2e.conftest import factory_bus
 from tests.e2e.test_bringup import ENV
-from tests.sim.helpers import fresh, served_together
 
 
 def _lines() -> dict[str, SimulatedBus]:
@@ -45,24 +44,6 @@ def _lines() -> dict[str, SimulatedBus]:
         "ping only": SimulatedBus("dynamixel1", {1: "AX-12A", 5: "MX-28"}),
         "1.0 pair": SimulatedBus("dynamixel1", {11: "AX-12A", 12: "AX-12A"}),
     }
-
-
-@pytest.fixture(scope="module")
-def served():
-    """The module's lines (`_lines`), each its own pty and servos, served by one simulator
-    process (`SimulatedBus.start_together`)."""
-    with served_together(_lines()) as lines:
-        yield lines
-
-
-@pytest.fixture
-def fresh_line(served):
-    """``fresh_line(NAME)``: the module's line NAME, fresh for this test (`fresh`): every
-    servo as it started (ids, rates, EEPROM, plugged in), every fault cleared."""
-    def take(name: str) -> SimulatedBus:
-        fresh([served[name]])
-        return served[name]
-    return take
 
 
 @contextlib.contextmanager

@@ -37,7 +37,7 @@ from tests.bench_headlines import quick_run
 from tests.cli_run import run_cli, text_in
 from tests.e2e.conftest import hold_script, keyset
 from tests.e2e.test_stage import _free_port
-from tests.sim.helpers import fresh
+from tests.sim.helpers import fresh_in, served_together
 
 # Servo angles (degrees) at cursor positions; the skeleton names its servos servo_ID.
 POSES = {
@@ -77,22 +77,12 @@ def models(protocol) -> tuple[str, str]:
 def lines(protocol, models):
     """The protocol's simulated buses, one process for the module: "figure" (servos 1 and 2
     of `models`), "scan" (3 and 7) and "factory" (one servo as it comes out of the box)."""
-    buses = SimulatedBus.start_together([
-        SimulatedBus(protocol.name, dict(enumerate(models, 1)), name="figure"),
-        SimulatedBus(protocol.name, {3: models[0], 7: models[1]}, name="scan"),
-        SimulatedBus(protocol.name, [(1, protocol.models[0].name)], name="factory",
-                     factory=True)])
-    try:
-        yield {bus.name: bus for bus in buses}
-    finally:
-        for bus in buses:
-            bus.stop()
-
-
-def line(lines: dict, name: str) -> SimulatedBus:
-    """The bus `name` of `lines`, its servos fresh (as it started) and every fault cleared."""
-    fresh([lines[name]])
-    return lines[name]
+    with served_together({
+        "figure": SimulatedBus(protocol.name, dict(enumerate(models, 1)), name="figure"),
+        "scan": SimulatedBus(protocol.name, {3: models[0], 7: models[1]}, name="scan"),
+        "factory": SimulatedBus(protocol.name, [(1, protocol.models[0].name)], name="factory",
+                                factory=True)}) as buses:
+        yield buses
 
 
 def on_port(path, port: str, to):
@@ -105,7 +95,7 @@ def served(lines: dict, path, to):
     """Profile `path`'s figure on the "figure" bus as `--sim` serves it (`sim serve PROFILE`):
     its servos fresh, then set up as `configure` leaves them and at rest in their zero pose;
     the profile copied to `to` with that bus's port."""
-    bus = line(lines, "figure")
+    bus = fresh_in(lines, "figure")
     (_, protocol, servos, baudrate, start_ticks, registers), = profile_bus_configs(path)
     assert (protocol, servos, baudrate) == (
         bus.protocol, [(i, m) for i, m, _ in bus.servos], bus.baudrate)
@@ -119,7 +109,7 @@ def figure(protocol, lines, tmp_path_factory):
     timeout the e2e tests use on a shared machine, and keys posed through its kinematics."""
     folder = tmp_path_factory.mktemp(protocol.name)
     path = folder / "figure.toml"
-    bus = line(lines, "figure")
+    bus = fresh_in(lines, "figure")
     code, out = cli("profile", "new", bus.port, path, "--protocol", protocol.name,
                     "--baud", bus.baudrate)
     assert code == 0, out
@@ -138,7 +128,7 @@ def test_profile_new_writes_the_servos_found(protocol, models, figure):
 
 
 def test_scan_finds_each_servo_with_its_model(protocol, models, lines):
-    bus = line(lines, "scan")
+    bus = fresh_in(lines, "scan")
     code, out = cli("scan", bus.port, "--protocol", protocol.name, "--baud", bus.baudrate,
                     "--json")
     assert code == 0, out
@@ -148,7 +138,7 @@ def test_scan_finds_each_servo_with_its_model(protocol, models, lines):
 
 def test_setup_gives_a_factory_servo_its_id_and_rate(protocol, lines):
     model = protocol.models[0]
-    bus = line(lines, "factory")
+    bus = fresh_in(lines, "factory")
     factory = bus.baudrate
     new_baud = next(b for b in SETUP_BAUDS if b != factory and b in model.baudrates)
     code, out = cli("setup", bus.port, "--id", 5, "--baud", new_baud, "--protocol",
@@ -163,7 +153,7 @@ def test_configure_writes_what_the_profile_needs(protocol, lines, figure, tmp_pa
     # figure `--sim` serves: configure has something to write on every protocol.
     path, _ = figure
     profile = load_profile(path)
-    bus = line(lines, "figure")  # the profile's servos
+    bus = fresh_in(lines, "figure")  # the profile's servos
     here = on_port(path, bus.port, tmp_path / "figure.toml")
     code, out = cli("configure", here, "--yes")
     assert code == 0, out

@@ -44,6 +44,13 @@ def fresh(sims) -> None:
             sim.start()
 
 
+def fresh_in(sims: dict, key):
+    """`sims[key]`, `fresh` for this test: one of a module's simulators (`served_together`)."""
+    sim = sims[key]
+    fresh([sim])
+    return sim
+
+
 @contextlib.contextmanager
 def served_together(sims: dict):
     """The simulators of `sims` (its values, none started) served by one process for the

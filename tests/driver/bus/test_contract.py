@@ -19,7 +19,7 @@ from driver.bus import FeedbackFault, FeedbackTimeout, backend, open_bus
 from driver.errors import BusError, PortError, SafetyStop, ServoFaultError, ServoTimeoutError
 from sim import SimulatedBus
 from tests.driver.bus.conftest import bus_spec, servo_specs
-from tests.sim.helpers import fresh, wait_for
+from tests.sim.helpers import fresh, served_together, wait_for
 
 
 def _contracts() -> list[type]:
@@ -44,12 +44,8 @@ def module_sims():
                                                name=f"{contract.__name__}-{use}-{k}")
     sims[TestDynamixel, "old_xl330"] = SimulatedBus(
         TestDynamixel.PROTOCOL, {1: "XL430-W250", 3: "XL330-M288@52"}, name="old-xl330")
-    SimulatedBus.start_together(list(sims.values()))
-    try:
+    with served_together(sims):
         yield sims
-    finally:
-        for sim in sims.values():
-            sim.stop()
 
 
 @pytest.fixture(scope="module")
@@ -58,15 +54,10 @@ def tapped_sims():
     server logs each request)."""
     from driver.bench._wiretap import TappedBus
 
-    sims = {contract: TappedBus(contract.PROTOCOL, contract.MODELS,
-                                name=f"{contract.__name__}-tapped")
-            for contract in _contracts()}
-    TappedBus.start_together(list(sims.values()))
-    try:
+    with served_together({contract: TappedBus(contract.PROTOCOL, contract.MODELS,
+                                              name=f"{contract.__name__}-tapped")
+                          for contract in _contracts()}) as sims:
         yield sims
-    finally:
-        for sim in sims.values():
-            sim.stop()
 
 
 class BusContract:

@@ -20,7 +20,7 @@ from sim import SimulatedBus
 from sim import tables as sim_tables
 from tests.driver.bus.conftest import bus_spec, servo_specs
 from tests.driver.bus.test_rigbus import two_buses, two_sims  # noqa: F401 (fixtures)
-from tests.sim.helpers import fresh
+from tests.sim.helpers import fresh_in, served_together
 
 SLACK_MS = 250.0  # roomy reply timeouts: the CI machine is shared
 # For the tests whose servo never answers a read or write (Status Return Level 0): each of
@@ -48,22 +48,16 @@ def module_sims():
     """Every bus of `_bus_configs`, each its own pty and servos, served by one simulator
     process for the module (`SimulatedBus.start_together`); tests take theirs through
     `fresh_sim`."""
-    sims = {_bus_key(protocol, models): SimulatedBus(protocol, models, name=f"{protocol}-{k}")
-            for k, (protocol, models) in enumerate(_bus_configs())}
-    SimulatedBus.start_together(list(sims.values()))
-    try:
+    with served_together({_bus_key(protocol, models): SimulatedBus(protocol, models,
+                                                                   name=f"{protocol}-{k}")
+                          for k, (protocol, models) in enumerate(_bus_configs())}) as sims:
         yield sims
-    finally:
-        for sim in sims.values():
-            sim.stop()
 
 
 def fresh_sim(module_sims, protocol: str, models: dict[int, str]) -> SimulatedBus:
     """The module's bus of `models` on `protocol`, fresh for this test (`fresh`): every
     servo as it started, every fault cleared, every counter zero."""
-    sim = module_sims[_bus_key(protocol, models)]
-    fresh([sim])
-    return sim
+    return fresh_in(module_sims, _bus_key(protocol, models))
 
 
 class SettingsContract:
