@@ -247,14 +247,16 @@ def _child_main(config: dict, conn) -> None:
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     os.close(devnull)
-    # A viewer yields the CPU to the loop (and to the simulator) when they both want it.
-    with contextlib.suppress(OSError):
-        os.nice(STAGE_NICE)
     try:
         stage, slot = _make_stage(config, conn)
     except Exception as exc:  # say why to the parent, which names it to the user
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
+    # A viewer yields the CPU to the loop (and to the simulator) when they both want it.
+    # Not before it is up: the parent waits for it then, with no loop running, and a
+    # niced start on a busy machine took over READY_TIMEOUT_S.
+    with contextlib.suppress(OSError):
+        os.nice(STAGE_NICE)
     conn.send(("ready", stage.url))
     period_s, due_s = 1.0 / STAGE_FPS, time.monotonic()
     seen, started, first = None, time.monotonic(), None

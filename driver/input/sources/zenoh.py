@@ -143,8 +143,17 @@ class ZenohSource(InputSource):
                 self._subs.append(session.liveliness().declare_subscriber(
                     f"{base}/{wire.INPUTS}/*", self._on_liveliness, history=True))
         self._subs += self._cursors + [q for q, _ in self._queues]
-        self.description = f"Zenoh {self.keys[0]}" + (
+        self._description = f"Zenoh {self.keys[0]}" + (
             f" (+{len(self.keys) - 1})" if len(self.keys) > 1 else "")
+
+    @property
+    def description(self) -> str:
+        """The cursor's keys; once an e-stop came, the key it came on (as a run's own watch
+        names it, whichever of the two saw it first)."""
+        estops = getattr(self, "estops", None)
+        if estops is not None and estops.pressed and estops.origin:
+            return f"Zenoh {estops.origin}"
+        return getattr(self, "_description", "Zenoh")
 
     def _bad(self, kind: str, detail: str) -> None:
         text = f"{self._wire.BAD_KINDS[kind]} ({detail})"

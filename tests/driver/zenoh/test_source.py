@@ -147,13 +147,18 @@ def test_actions_and_estops_reach_the_poll(peer):
         taken(src, "reports", src.stats["samples"] + 1)
         assert src.last.actions == ("set_key",)
         assert src.poll(1.0).actions == ()  # once
+        assert src.description == "Zenoh spatialkey/fig/cursor (+1)"
         peer.put("spatialkey/estop", b"")
         until(lambda: src.estops.pressed)
         assert "estop" in src.poll(1.1).actions
+        # The loop's stop names the key the e-stop came on, as a run's own watch does,
+        # so the message is the same whichever of the two saw it first.
+        assert src.description == "Zenoh spatialkey/estop"
     with zenoh_source() as src:
         until(lambda: src.estops.pressed,
               send=lambda: peer.put("spatialkey/fig/estop", b"anything"))
         assert "estop" in src.poll(0.01).actions
+        assert src.description == "Zenoh spatialkey/fig/estop"
 
 
 def test_a_silent_input_leaves_the_cursor_where_it_was(peer):
