@@ -8,8 +8,8 @@ the simulator (docs/simulator.md, "A client that flushes its output"). RUNS runs
 default) of 40 rounds of enable_torque, set_goal_position, get_goal_position,
 disable_torque, is_torque_enabled on four servos (an AX-12A, an MX-28, an AX-18A, an
 MX-64 at 1 Mbps), each run on a fresh `sim.SimulatedBus`; it prints the rounds whose goal
-was not applied and those whose torque stayed on (each a lost SYNC WRITE), with the load
-average before and after. A measurement, not a test: pypot is not among the test extras.
+was not applied and those whose torque stayed on (each a lost SYNC WRITE), the runs with
+any loss, and the load average before and after. A measurement, not a test: pypot is not among the test extras.
 """
 
 from __future__ import annotations
@@ -31,9 +31,10 @@ def main() -> int:
         return 2
     runs = int(sys.argv[1]) if len(sys.argv) > 1 else 30
     ids = tuple(SERVOS)
-    goal_lost = torque_left = 0
+    goal_lost = torque_left = runs_lossy = 0
     load = os.getloadavg()[0]
     for _ in range(runs):
+        before = goal_lost + torque_left
         with SimulatedBus("dynamixel1", SERVOS) as bus:
             io = DxlIO(bus.port, baudrate=1_000_000, timeout=0.05)
             try:
@@ -46,8 +47,10 @@ def main() -> int:
                     torque_left += any(io.is_torque_enabled(ids))
             finally:
                 io.close()
+        runs_lossy += goal_lost + torque_left > before
     print(f"pypot DxlIO, {runs} runs of {ROUNDS} rounds: goal not applied in {goal_lost}, "
-          f"torque left on in {torque_left} of {runs * ROUNDS} rounds; "
+          f"torque left on in {torque_left} of {runs * ROUNDS} rounds; a loss in {runs_lossy} "
+          f"of {runs} runs; "
           f"load {load:.1f} -> {os.getloadavg()[0]:.1f}")
     return 0
 
