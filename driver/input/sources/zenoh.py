@@ -155,6 +155,10 @@ class ZenohSource(InputSource):
             return f"Zenoh {estops.origin}"
         return getattr(self, "_description", "Zenoh")
 
+    @description.setter
+    def description(self, text: str) -> None:
+        self._description = text
+
     def _bad(self, kind: str, detail: str) -> None:
         text = f"{self._wire.BAD_KINDS[kind]} ({detail})"
         self.stats[kind] += 1
