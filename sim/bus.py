@@ -49,6 +49,7 @@ _CALL_TIMEOUT_S = 10.0
 #: How long `_ServerProcess.stop` waits for a control call in flight on another thread (its
 #: reply is normally already in the pipe) before it kills the process to end that call.
 _STOP_WAIT_S = 1.0
+_EXIT_WAIT_S = 5.0  # for the server to end: once told to stop, once killed, once its pipe closed
 # Strong references: a started bus whose object was dropped is still a running process.
 _running: set[SimulatedBus] = set()
 
@@ -337,7 +338,7 @@ class _ServerProcess:
             chunk = os.read(fd, 65536)
             if not chunk:
                 try:
-                    code = self.proc.wait(timeout=5)
+                    code = self.proc.wait(timeout=_EXIT_WAIT_S)
                 except subprocess.TimeoutExpired:  # its wait lock taken (see `stop`)
                     code = "unknown"
                 raise RuntimeError(f"simulated bus {self.name} exited (code {code})")
@@ -360,14 +361,14 @@ class _ServerProcess:
             if proc.poll() is None:
                 try:
                     proc.stdin.write(b'{"op": "stop"}\n')
-                    proc.wait(timeout=5)
+                    proc.wait(timeout=_EXIT_WAIT_S)
                 except (OSError, ValueError, subprocess.TimeoutExpired):
                     proc.kill()
                     # Bounded too: a stop signal raised inside an earlier `poll` of this
                     # process can leave its wait lock taken, and a wait without a timeout
                     # would then never return. Killed, the process is gone either way.
                     with contextlib.suppress(subprocess.TimeoutExpired):
-                        proc.wait(timeout=5)
+                        proc.wait(timeout=_EXIT_WAIT_S)
             if locked:  # never beneath a call still reading them
                 for stream in (proc.stdin, proc.stdout):
                     stream.close()

@@ -8,13 +8,11 @@ import subprocess
 import sys
 import threading
 
-import pytest
-
 from driver import simlaunch
 
 
-@pytest.mark.slow  # the terminate's and the kill's bounded waits
-def test_stop_ends_even_when_a_stop_signal_left_the_child_wait_lock_taken():
+def test_stop_ends_even_when_a_stop_signal_left_the_child_wait_lock_taken(monkeypatch):
+    monkeypatch.setattr(simlaunch, "STOP_TIMEOUT_S", 0.5)  # the terminate's and the kill's waits
     # A child that ignores SIGTERM, so the stop goes on to the kill.
     child = subprocess.Popen(
         [sys.executable, "-c", "import signal, time; signal.signal(signal.SIGTERM, "

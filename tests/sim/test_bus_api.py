@@ -9,6 +9,7 @@ import time
 
 import pytest
 
+import sim.bus as sim_bus
 from sim import SimulatedBus, running_buses
 
 
@@ -90,8 +91,8 @@ def test_reset_makes_a_fresh_bus_on_the_same_port():
             bus.reset()
 
 
-@pytest.mark.slow  # two 5 s waits bound the stop
-def test_stop_ends_even_when_a_stop_signal_left_the_process_wait_lock_taken():
+def test_stop_ends_even_when_a_stop_signal_left_the_process_wait_lock_taken(monkeypatch):
+    monkeypatch.setattr(sim_bus, "_EXIT_WAIT_S", 0.5)  # two such waits bound the stop
     # A stop signal raised inside `Popen.poll` (a check of whether the bus runs), between
     # its taking and its releasing of the process's wait lock, leaves that lock taken. A
     # stop that then waited on the killed server without a timeout never returned: `sim
