@@ -472,10 +472,13 @@ UNPLUGGED_SLACK_MS = 100.0
 
 
 @pytest.mark.parametrize("on_fault", ["hold", "torque_off"])
-def test_a_start_that_never_switched_torque_on_says_so(tmp_path, on_fault):
+def test_a_start_that_never_switched_torque_on_says_so(tmp_path, on_fault, monkeypatch):
     # Three servos unplugged after connect: the start's first read fails, before any
     # torque write. Nothing is held; torque off (if the policy says so) cannot reach the
     # three, and the message says this run never switched them on.
+    # The read-back of torque waits out each silent servo's slack with its retries: the
+    # unplugged slack here, not the stop's usual 500 ms (5 s of this test's 9).
+    monkeypatch.setattr("driver.bus.base.READBACK_SLACK_MS", UNPLUGGED_SLACK_MS)
     profile = figure_profile(tmp_path, on_fault=on_fault)
 
     def unplug(sim):
