@@ -28,16 +28,20 @@ if os.environ.get("CI"):
 
 TESTS = Path(__file__).resolve().parent
 E2E = TESTS / "e2e"
-#: The files that take longest (20 s and more each, summed over their tests, mostly
-#: waiting on children and wires), longest first. They are collected first, so that
-#: xdist's ``--dist loadscope --no-loadscope-reorder`` (the Makefile's), which then hands
-#: out files in collection order, starts them early: a long file handed out last runs alone at the end while the other workers idle.
+#: The files that take longest (about 15 s and more each, summed over their tests, mostly
+#: waiting on children and wires; ranked from `make test --durations=0` at load 8),
+#: longest first. They are collected first, so that xdist's ``--dist loadscope
+#: --no-loadscope-reorder`` (the Makefile's), which then hands out files in collection
+#: order, starts them early: a long file handed out last runs alone at the end while the
+#: other workers idle.
 LONG_FIRST = (
-    "e2e/test_endings.py", "spatialkey/test_jit.py", "e2e/test_bringup_protocols.py",
-    "e2e/test_every_protocol.py", "e2e/test_stops.py", "e2e/test_stage.py",
-    "e2e/test_safety.py", "e2e/test_show.py", "driver/bus/test_contract.py",
-    "e2e/test_running_faults.py", "driver/test_bench_hosts.py",
-    "driver/bus/test_servo_settings.py", "e2e/test_export_player.py",
+    "e2e/test_stops.py", "e2e/test_every_protocol.py", "e2e/test_stage.py",
+    "e2e/test_priority.py", "e2e/test_endings.py", "e2e/test_stage_session.py",
+    "spatialkey/test_jit.py", "driver/stage/test_stay_up.py", "e2e/test_port_lock.py",
+    "e2e/test_bringup_protocols.py", "e2e/test_safety.py", "driver/test_startup_bench.py",
+    "e2e/test_show.py", "e2e/test_running_faults.py", "driver/bus/test_contract.py",
+    "driver/test_bench_hosts.py", "e2e/test_show_hosts.py", "e2e/test_bringup.py",
+    "e2e/test_demo.py", "test_readme_commands.py", "e2e/test_export_player.py",
 )
 
 
