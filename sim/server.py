@@ -74,6 +74,7 @@ import signal
 import struct
 import sys
 import termios
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 
@@ -549,9 +550,11 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
     simulator processes and the client took turns, and a simulator that got a core late
     stamped its request late: the stamp is when the bytes are read, and the wire's
     schedule is reckoned from it. So every turn of the loop writes what is due, then reads
-    and stamps whatever has come in on any port, and only then serves one request: a
-    request's stamp is late by at most one other request's work (tens of µs), never
-    by the other buses' whole turns.
+    and stamps whatever has come in on any port, and only then serves one request. And
+    each port signals its arrivals (SIGIO, `_stamp_on_arrival`): the handler reads and
+    stamps them wherever the loop is, so a request that comes while another bus's is being
+    served (a 5-servo SYNC READ takes 0.1 to 0.2 ms of Python here) is stamped when it
+    came, not once that serve is done.
 
     The wire comes first: while a reply is queued or a request waits, the control pipe is
     not even watched, and control lines are answered one per turn of the loop, between
@@ -566,6 +569,33 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
     inbox: collections.deque[tuple[int, bytes, float, int | None]] = collections.deque()
     pending = b""
     watching = [p.packet for p in ptys]  # the pty in packet mode: its flushes seen
+    taking = False  # `take` is running: a signal's must not run inside it
+
+    def take(fd: int) -> None:
+        """Read what has come in on `fd`, stamp it, put it in the inbox."""
+        nonlocal taking
+        k = live.get(fd)
+        if k is None or taking:
+            return
+        taking = True
+        try:
+            data, status = read_master(fd, watching[k])
+        except (BlockingIOError, InterruptedError):
+            return
+        finally:
+            taking = False
+        if status:  # the client flushed its port (see `sim.pty`)
+            c = servers[k].counters
+            c["client_input_flushes"] += bool(status & FLUSH_READ)
+            if status & FLUSH_WRITE:
+                # Known now; watching on would wake this process at each flush,
+                # just before the client's next write (docs/simulator.md).
+                c["client_flushes_output"] = True
+                watching[k] = set_packet_mode(fd, False)
+        if data:
+            inbox.append((k, data, servers[k].clock(), _port_baudrate(ptys[k].slave_fd)))
+
+    wake = _stamp_on_arrival(ptys, live, take) if len(servers) > 1 else None
     try:
         while not _term_requested:
             now = servers[0].clock()
@@ -602,31 +632,19 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
                 # Bounded, so a SIGTERM is noticed promptly; no wait with a line to answer.
                 timeout_s = 0.0 if b"\n" in pending else 0.2
             listen = [*live, control_in] if quiet else list(live)
-            for fd in select.select(listen, [], [], timeout_s)[0]:
+            if wake is not None:
+                listen.append(wake)
+            for fd in select.select(listen, [], [], 0.0 if inbox else timeout_s)[0]:
                 if fd == control_in:
                     chunk = os.read(control_in, 65536)
                     if not chunk:  # the parent is gone
                         return
                     pending += chunk
-                    continue
-                k = live.get(fd)
-                if k is None:
-                    continue
-                try:
-                    data, status = read_master(fd, watching[k])
-                except (BlockingIOError, InterruptedError):
-                    continue
-                if status:  # the client flushed its port (see `sim.pty`)
-                    c = servers[k].counters
-                    c["client_input_flushes"] += bool(status & FLUSH_READ)
-                    if status & FLUSH_WRITE:
-                        # Known now; watching on would wake this process at each flush,
-                        # just before the client's next write (docs/simulator.md).
-                        c["client_flushes_output"] = True
-                        watching[k] = set_packet_mode(fd, False)
-                if data:
-                    inbox.append((k, data, servers[k].clock(),
-                                  _port_baudrate(ptys[k].slave_fd)))
+                elif fd == wake:  # a signal's `take` put something in the inbox
+                    with contextlib.suppress(BlockingIOError, InterruptedError):
+                        os.read(wake, 4096)
+                else:
+                    take(fd)
             if inbox:
                 k, data, stamp_s, baudrate = inbox.popleft()
                 servers[k].receive(data, stamp_s, baudrate)
@@ -639,17 +657,70 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
                 for j, server in enumerate(servers):  # a reset: watched again
                     if (ptys[j].packet and not watching[j] and ptys[j].master_fd in live
                             and not server.counters["client_flushes_output"]):
+                        taking = True  # no signal's read between the mode and its flag
                         watching[j] = set_packet_mode(ptys[j].master_fd, True)
+                        taking = False
                 if action == "stop":
                     return
                 if action in ("vanish_port", "close") and ptys[k].master_fd in live:
                     servers[k].port_gone = True
                     del live[ptys[k].master_fd]
+                    if wake is not None:
+                        _stop_stamping([ptys[k]], everything=False)
                     ptys[k].close()
                     servers[k].outbox.clear()
     finally:
+        if wake is not None:
+            _stop_stamping(ptys)
         for p in ptys:
             p.close()
+
+
+def _stamp_on_arrival(ptys, live: dict[int, int], take: Callable[[int], None]) -> int | None:
+    """Several buses in one process: each port signals its arrivals (SIGIO), and the
+    handler takes them in (`take`) wherever the loop is, so a request that comes while
+    another bus's is being served is stamped when it came, not once that serve is done
+    (a 5-servo SYNC READ takes this process 0.1 to 0.2 ms). The fd returned is readable
+    after each signal, so a wait in `select` ends on it; None where there is no SIGIO (or
+    this is not the main thread, where Python runs signal handlers)."""
+    if (not hasattr(signal, "SIGIO") or not hasattr(os, "O_ASYNC")
+            or threading.current_thread() is not threading.main_thread()):
+        return None
+    wake_r, wake_w = os.pipe()
+    for fd in (wake_r, wake_w):
+        os.set_blocking(fd, False)
+
+    def on_io(*_) -> None:
+        for fd in list(live):
+            take(fd)
+        with contextlib.suppress(BlockingIOError, InterruptedError):
+            os.write(wake_w, b"\0")
+
+    signal.signal(signal.SIGIO, on_io)
+    for p in ptys:
+        fcntl.fcntl(p.master_fd, fcntl.F_SETOWN, os.getpid())
+        fcntl.fcntl(p.master_fd, fcntl.F_SETFL,
+                    fcntl.fcntl(p.master_fd, fcntl.F_GETFL) | os.O_ASYNC)
+    _stamping["pipe"] = (wake_r, wake_w)
+    return wake_r
+
+
+_stamping: dict[str, tuple[int, int]] = {}
+
+
+def _stop_stamping(ptys, everything: bool = True) -> None:
+    """No more arrival signals from `ptys` (done before they close: a port closed still
+    signalling lingered a millisecond, its path still there); with `everything`, none at
+    all, and the wake pipe closed."""
+    if everything:
+        signal.signal(signal.SIGIO, signal.SIG_IGN)
+    for p in ptys:
+        with contextlib.suppress(OSError):
+            fcntl.fcntl(p.master_fd, fcntl.F_SETFL,
+                        fcntl.fcntl(p.master_fd, fcntl.F_GETFL) & ~os.O_ASYNC)
+    for fd in _stamping.pop("pipe", ()) if everything else ():
+        with contextlib.suppress(OSError):
+            os.close(fd)
 
 
 _term_requested = False

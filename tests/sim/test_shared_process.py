@@ -15,6 +15,7 @@ from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
 
 from sim import SimulatedBus, running_buses
 from sim.protocols import dynamixel2 as dx
+from tests.sim.helpers import wait_for
 
 
 def _dxl(port_path: str, baud: int = 1_000_000):
@@ -59,7 +60,9 @@ def test_stopping_one_closes_its_port_and_leaves_the_others_serving():
         port_a = a.port
         a.stop()
         assert not a.is_running and b.is_running and a not in running_buses()
-        assert not os.path.exists(port_a)  # unplugged
+        # Unplugged: the kernel removes the path as the last of the port is released, a
+        # millisecond or so after the close when the port signalled its arrivals (SIGIO).
+        assert wait_for(lambda: not os.path.exists(port_a), 5.0)
         port, ph = _dxl(b.port)
         assert ph.ping(port, 1)[1] == COMM_SUCCESS
         port.closePort()
@@ -131,3 +134,61 @@ def test_requests_on_every_bus_at_once_are_each_answered_on_their_own_wire_time(
     finally:
         for bus in buses:
             bus.stop()
+
+
+_SLOW_SERVE = r'''
+import json, os, sys, threading, time
+import sim.server as server
+from sim.protocols import dynamixel2 as dx
+
+SLOW_S = 0.3
+buses = [server.BusServer("dynamixel2", {1: "XL430-W250"}, 1_000_000) for _ in range(2)]
+plain = server.BusServer._serve
+
+def slow(self, req, baudrate):  # bus 0 takes SLOW_S to serve, in Python as a serve does
+    plain(self, req, baudrate)
+    if self is buses[0]:
+        until = time.perf_counter() + SLOW_S
+        while time.perf_counter() < until:
+            pass
+
+server.BusServer._serve = slow
+control_r, control_w = os.pipe()
+hello_r, hello_w = os.pipe()
+
+def client():
+    ports = json.loads(os.read(hello_r, 65536).splitlines()[0])["ports"]
+    fds = [os.open(p, os.O_RDWR | os.O_NOCTTY) for p in ports]
+    os.write(fds[0], dx.encode(1, dx.PING))
+    time.sleep(0.05)  # bus 0 is being served now
+    sent_s = time.perf_counter()
+    os.write(fds[1], dx.encode(1, dx.PING))
+    deadline = time.monotonic() + 30
+    while buses[1].counters["packets_in"] < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    print(json.dumps({"late_s": buses[1].counters["last_request_s"] - sent_s,
+                      "bus0": buses[0].counters["packets_in"]}), flush=True)
+    server._term_requested = True
+
+threading.Thread(target=client, daemon=True).start()
+server.serve(buses, control_r, hello_w)
+'''
+
+
+def test_a_request_to_one_bus_is_stamped_when_it_came_while_another_bus_is_served():
+    # One process serves a figure's buses, a request at a time. A request that came in
+    # while another bus's was being served was stamped only once that serve was done, and
+    # its replies, reckoned from the stamp, came that much late (a 5-servo SYNC READ takes
+    # the simulator 0.1 to 0.2 ms here). Bus 0 is made to take 0.3 s to serve: bus 1's
+    # request, sent 0.05 s into it, is stamped when it came, not 0.25 s later.
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SLOW_SERVE], capture_output=True, text=True,
+                         timeout=120, cwd=os.path.dirname(os.path.dirname(os.path.dirname(
+                             os.path.abspath(__file__)))))
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout.splitlines()[-1])
+    assert got["bus0"] == 1
+    assert got["late_s"] < 0.15, got  # 0.25 s or more when stamped after bus 0's serve
