@@ -572,28 +572,31 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
     taking = False  # `take` is running: a signal's must not run inside it
 
     def take(fd: int) -> None:
-        """Read what has come in on `fd`, stamp it, put it in the inbox."""
+        """Read what has come in on `fd`, stamp it, put it in the inbox. A signal's `take`
+        does nothing while one runs: between this one's read and its append, it would
+        put the next chunk in first (a READ served before the SYNC WRITE sent ahead)."""
         nonlocal taking
         k = live.get(fd)
         if k is None or taking:
             return
         taking = True
         try:
-            data, status = read_master(fd, watching[k])
-        except (BlockingIOError, InterruptedError):
-            return
+            try:
+                data, status = read_master(fd, watching[k])
+            except (BlockingIOError, InterruptedError):
+                return
+            if status:  # the client flushed its port (see `sim.pty`)
+                c = servers[k].counters
+                c["client_input_flushes"] += bool(status & FLUSH_READ)
+                if status & FLUSH_WRITE:
+                    # Known now; watching on would wake this process at each flush,
+                    # just before the client's next write (docs/simulator.md).
+                    c["client_flushes_output"] = True
+                    watching[k] = set_packet_mode(fd, False)
+            if data:
+                inbox.append((k, data, servers[k].clock(), _port_baudrate(ptys[k].slave_fd)))
         finally:
             taking = False
-        if status:  # the client flushed its port (see `sim.pty`)
-            c = servers[k].counters
-            c["client_input_flushes"] += bool(status & FLUSH_READ)
-            if status & FLUSH_WRITE:
-                # Known now; watching on would wake this process at each flush,
-                # just before the client's next write (docs/simulator.md).
-                c["client_flushes_output"] = True
-                watching[k] = set_packet_mode(fd, False)
-        if data:
-            inbox.append((k, data, servers[k].clock(), _port_baudrate(ptys[k].slave_fd)))
 
     wake = _stamp_on_arrival(ptys, live, take) if len(servers) > 1 else None
     try:

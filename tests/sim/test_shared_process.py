@@ -192,3 +192,73 @@ def test_a_request_to_one_bus_is_stamped_when_it_came_while_another_bus_is_serve
     got = json.loads(out.stdout.splitlines()[-1])
     assert got["bus0"] == 1
     assert got["late_s"] < 0.15, got  # 0.25 s or more when stamped after bus 0's serve
+
+
+_SIGNAL_BETWEEN = r'''
+import json, os, select, signal, threading, time
+import sim.server as server
+from sim.protocols import dynamixel2 as dx
+
+buses = [server.BusServer("dynamixel2", {1: "XL430-W250"}, 1_000_000) for _ in range(2)]
+served = []
+plain_serve = server.BusServer._serve
+
+def record(self, req, baudrate):
+    served.append(req.instruction)
+    plain_serve(self, req, baudrate)
+
+server.BusServer._serve = record
+plain_baudrate = server._port_baudrate
+client = {}
+
+def baudrate_then_signal(slave_fd):
+    # Called once the loop has read the first request, before it is in the inbox: the
+    # client's next request is in by then, and an arrival signal comes (its handler runs
+    # at once: the signal is the process's own).
+    if not client.get("sent"):
+        client["sent"] = True
+        os.write(client["fd"], dx.encode(1, dx.READ, bytes([116, 0, 4, 0])))
+        select.select([client["master"]], [], [], 5.0)
+        os.kill(os.getpid(), signal.SIGIO)
+    return plain_baudrate(slave_fd)
+
+server._port_baudrate = baudrate_then_signal
+plain_open = server.open_pty
+
+def open_pty():
+    pty = plain_open()
+    client.setdefault("master", pty.master_fd)
+    return pty
+
+server.open_pty = open_pty
+control_r, control_w = os.pipe()
+hello_r, hello_w = os.pipe()
+
+def run():
+    ports = json.loads(os.read(hello_r, 65536).splitlines()[0])["ports"]
+    client["fd"] = os.open(ports[0], os.O_RDWR | os.O_NOCTTY)
+    os.write(client["fd"], dx.encode(1, dx.WRITE, bytes([116, 0, 0, 8, 0, 0])))
+    deadline = time.monotonic() + 30
+    while len(served) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    print(json.dumps(served), flush=True)
+    server._term_requested = True
+
+threading.Thread(target=run, daemon=True).start()
+server.serve(buses, control_r, hello_w)
+'''
+
+
+def test_an_arrival_signal_between_a_read_and_its_inbox_keeps_the_requests_in_order():
+    # The arrival signal's handler reads every port. Run between the loop's own read of a
+    # request and its putting it in the inbox, it put the next request in first: a READ
+    # was served before the goal WRITE sent ahead of it (a contract test saw the old goal).
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _SIGNAL_BETWEEN], capture_output=True,
+                         text=True, timeout=120, cwd=os.path.dirname(os.path.dirname(
+                             os.path.dirname(os.path.abspath(__file__)))))
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.splitlines()[-1]) == [dx.WRITE, dx.READ]
