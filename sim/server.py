@@ -551,7 +551,7 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
     stamped its request late: the stamp is when the bytes are read, and the wire's
     schedule is reckoned from it. So every turn of the loop writes what is due, then reads
     and stamps whatever has come in on any port, and only then serves one request. And
-    each port signals its arrivals (SIGIO, `_stamp_on_arrival`): the handler reads and
+    each port signals its arrivals (SIGIO, `_Arrivals`): the handler reads and
     stamps them wherever the loop is, so a request that comes while another bus's is being
     served (a 5-servo SYNC READ takes 0.1 to 0.2 ms of Python here) is stamped when it
     came, not once that serve is done.
@@ -598,7 +598,8 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
         finally:
             taking = False
 
-    wake = _stamp_on_arrival(ptys, live, take) if len(servers) > 1 else None
+    arrivals = _Arrivals.start(ptys, live, take) if len(servers) > 1 else None
+    wake = arrivals.fd if arrivals is not None else None
     try:
         while not _term_requested:
             now = servers[0].clock()
@@ -637,7 +638,7 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
             listen = [*live, control_in] if quiet else list(live)
             if wake is not None:
                 listen.append(wake)
-            for fd in select.select(listen, [], [], 0.0 if inbox else timeout_s)[0]:
+            for fd in select.select(listen, [], [], timeout_s)[0]:
                 if fd == control_in:
                     chunk = os.read(control_in, 65536)
                     if not chunk:  # the parent is gone
@@ -668,62 +669,56 @@ def serve(servers: BusServer | Sequence[BusServer], control_in: int, control_out
                 if action in ("vanish_port", "close") and ptys[k].master_fd in live:
                     servers[k].port_gone = True
                     del live[ptys[k].master_fd]
-                    if wake is not None:
-                        _stop_stamping([ptys[k]], everything=False)
                     ptys[k].close()
                     servers[k].outbox.clear()
     finally:
-        if wake is not None:
-            _stop_stamping(ptys)
+        if arrivals is not None:
+            arrivals.stop()
         for p in ptys:
             p.close()
 
 
-def _stamp_on_arrival(ptys, live: dict[int, int], take: Callable[[int], None]) -> int | None:
+class _Arrivals:
     """Several buses in one process: each port signals its arrivals (SIGIO), and the
     handler takes them in (`take`) wherever the loop is, so a request that comes while
     another bus's is being served is stamped when it came, not once that serve is done
-    (a 5-servo SYNC READ takes this process 0.1 to 0.2 ms). The fd returned is readable
-    after each signal, so a wait in `select` ends on it; None where there is no SIGIO (or
-    this is not the main thread, where Python runs signal handlers)."""
-    if (not hasattr(signal, "SIGIO") or not hasattr(os, "O_ASYNC")
-            or threading.current_thread() is not threading.main_thread()):
-        return None
-    wake_r, wake_w = os.pipe()
-    for fd in (wake_r, wake_w):
-        os.set_blocking(fd, False)
+    (a 5-servo SYNC READ takes this process 0.1 to 0.2 ms). `fd` is readable after each
+    signal, so a wait in `select` ends on it."""
 
-    def on_io(*_) -> None:
-        for fd in list(live):
-            take(fd)
-        with contextlib.suppress(BlockingIOError, InterruptedError):
-            os.write(wake_w, b"\0")
+    def __init__(self, wake_r: int, wake_w: int):
+        self.fd, self._wake_w = wake_r, wake_w
 
-    signal.signal(signal.SIGIO, on_io)
-    for p in ptys:
-        fcntl.fcntl(p.master_fd, fcntl.F_SETOWN, os.getpid())
-        fcntl.fcntl(p.master_fd, fcntl.F_SETFL,
-                    fcntl.fcntl(p.master_fd, fcntl.F_GETFL) | os.O_ASYNC)
-    _stamping["pipe"] = (wake_r, wake_w)
-    return wake_r
+    @classmethod
+    def start(cls, ptys, live: dict[int, int], take: Callable[[int], None]) -> _Arrivals | None:
+        """Signalled from now on; None where there is no SIGIO, or this is not the main
+        thread (where Python runs signal handlers)."""
+        if (not hasattr(signal, "SIGIO") or not hasattr(os, "O_ASYNC")
+                or threading.current_thread() is not threading.main_thread()):
+            return None
+        arrivals = cls(*os.pipe())
+        for fd in (arrivals.fd, arrivals._wake_w):
+            os.set_blocking(fd, False)
 
+        def on_io(*_) -> None:
+            for fd in list(live):
+                take(fd)
+            with contextlib.suppress(BlockingIOError, InterruptedError):
+                os.write(arrivals._wake_w, b"\0")
 
-_stamping: dict[str, tuple[int, int]] = {}
-
-
-def _stop_stamping(ptys, everything: bool = True) -> None:
-    """No more arrival signals from `ptys` (done before they close: a port closed still
-    signalling lingered a millisecond, its path still there); with `everything`, none at
-    all, and the wake pipe closed."""
-    if everything:
-        signal.signal(signal.SIGIO, signal.SIG_IGN)
-    for p in ptys:
-        with contextlib.suppress(OSError):
+        signal.signal(signal.SIGIO, on_io)
+        for p in ptys:
+            fcntl.fcntl(p.master_fd, fcntl.F_SETOWN, os.getpid())
             fcntl.fcntl(p.master_fd, fcntl.F_SETFL,
-                        fcntl.fcntl(p.master_fd, fcntl.F_GETFL) & ~os.O_ASYNC)
-    for fd in _stamping.pop("pipe", ()) if everything else ():
-        with contextlib.suppress(OSError):
-            os.close(fd)
+                        fcntl.fcntl(p.master_fd, fcntl.F_GETFL) | os.O_ASYNC)
+        return arrivals
+
+    def stop(self) -> None:
+        """No handler from now on (a signal still pending is then ignored), and the wake
+        pipe closed; the ports stop signalling as they close."""
+        signal.signal(signal.SIGIO, signal.SIG_IGN)
+        for fd in (self.fd, self._wake_w):
+            with contextlib.suppress(OSError):
+                os.close(fd)
 
 
 _term_requested = False
