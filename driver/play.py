@@ -216,7 +216,7 @@ def goal_difference_deg(profile: Profile, reference: Performance, other: Perform
 
 def playback_sound(perf: Performance, given: str, force: bool = False
                    ) -> tuple[SoundInfo, list[str]]:
-    """(the sound file to play `perf` with, read, and notes): `given` (``play --audio FILE``), or
+    """(the sound to play `perf` with, as read, and notes): `given` (``play --audio FILE``), or
     with ``""`` the one its header names (as written, else beside the recording). An
     `InputError` names the files: for a recording not timed on a sound and no file given,
     a missing file, or one whose SHA-256 differs from the header's (unless `force`: then

@@ -7,11 +7,15 @@ import os
 import re
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from driver import osc_out, realtime, signals
 from driver.hosts.run import add_arguments as zenoh_arguments
 from driver.input import kinds
 from driver.stage import add_view_arguments
+
+if TYPE_CHECKING:
+    from driver.sound import SoundInfo
 
 
 def register(sub) -> None:
@@ -169,7 +173,7 @@ def add_audio_device_argument(p) -> None:
                         "index (default: the system's default output)")
 
 
-def open_audio(stack, path, command: str, device: str | None = None):
+def open_audio(stack, path: str | SoundInfo | None, command: str, device: str | None = None):
     """The sound of ``--audio PATH`` (`driver.sound.open_sound`, closed with `stack`; a
     `driver.sound.SoundInfo` already read is not read again) on
     ``--audio-device`` `device`, or None; with no output device, the one line that says
