@@ -4,9 +4,12 @@ control, through the real SDKs."""
 
 from __future__ import annotations
 
+import json
 import os
 import select
 import struct
+import subprocess
+import sys
 import time
 
 import pytest
@@ -15,6 +18,7 @@ from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
 
 from sim import SimulatedBus, running_buses
 from sim.protocols import dynamixel2 as dx
+from tests.conftest import TESTS
 from tests.sim.helpers import wait_for
 
 
@@ -136,43 +140,43 @@ def test_requests_on_every_bus_at_once_are_each_answered_on_their_own_wire_time(
             bus.stop()
 
 
-_SLOW_SERVE = r'''
-import json, os, sys, threading, time
+# A child whose main thread runs `sim.server.serve` on two Dynamixel buses (`buses`) as a
+# simulator process does, and whose `client()` thread (the script's) talks to them through
+# the ptys (`ports()` opens them) and ends the run with `done(result)`, printed as JSON.
+_CHILD_HEAD = r'''
+import json, os, select, signal, threading, time
 import sim.server as server
 from sim.protocols import dynamixel2 as dx
 
-SLOW_S = 0.3
 buses = [server.BusServer("dynamixel2", {1: "XL430-W250"}, 1_000_000) for _ in range(2)]
-plain = server.BusServer._serve
-
-def slow(self, req, baudrate):  # bus 0 takes SLOW_S to serve, in Python as a serve does
-    plain(self, req, baudrate)
-    if self is buses[0]:
-        until = time.perf_counter() + SLOW_S
-        while time.perf_counter() < until:
-            pass
-
-server.BusServer._serve = slow
 control_r, control_w = os.pipe()
 hello_r, hello_w = os.pipe()
 
-def client():
-    ports = json.loads(os.read(hello_r, 65536).splitlines()[0])["ports"]
-    fds = [os.open(p, os.O_RDWR | os.O_NOCTTY) for p in ports]
-    os.write(fds[0], dx.encode(1, dx.PING))
-    time.sleep(0.05)  # bus 0 is being served now
-    sent_s = time.perf_counter()
-    os.write(fds[1], dx.encode(1, dx.PING))
-    deadline = time.monotonic() + 30
-    while buses[1].counters["packets_in"] < 1 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    print(json.dumps({"late_s": buses[1].counters["last_request_s"] - sent_s,
-                      "bus0": buses[0].counters["packets_in"]}), flush=True)
-    server._term_requested = True
+def ports():
+    paths = json.loads(os.read(hello_r, 65536).splitlines()[0])["ports"]
+    return [os.open(p, os.O_RDWR | os.O_NOCTTY) for p in paths]
 
+def wait(predicate):
+    deadline = time.monotonic() + 30
+    while not predicate() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+def done(result):
+    print(json.dumps(result), flush=True)
+    server._term_requested = True
+'''
+_CHILD_TAIL = r'''
 threading.Thread(target=client, daemon=True).start()
 server.serve(buses, control_r, hello_w)
 '''
+
+
+def _served_in_child(script: str):
+    """What the child `_CHILD_HEAD` + `script` + `_CHILD_TAIL` gave `done`."""
+    out = subprocess.run([sys.executable, "-c", _CHILD_HEAD + script + _CHILD_TAIL],
+                         capture_output=True, text=True, timeout=120, cwd=TESTS.parent)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.splitlines()[-1])
 
 
 def test_a_request_to_one_bus_is_stamped_when_it_came_while_another_bus_is_served():
@@ -181,25 +185,37 @@ def test_a_request_to_one_bus_is_stamped_when_it_came_while_another_bus_is_serve
     # its replies, reckoned from the stamp, came that much late (a 5-servo SYNC READ takes
     # the simulator 0.1 to 0.2 ms here). Bus 0 is made to take 0.3 s to serve: bus 1's
     # request, sent 0.05 s into it, is stamped when it came, not 0.25 s later.
-    import json
-    import subprocess
-    import sys
+    got = _served_in_child(r'''
+plain = server.BusServer._serve
 
-    out = subprocess.run([sys.executable, "-c", _SLOW_SERVE], capture_output=True, text=True,
-                         timeout=120, cwd=os.path.dirname(os.path.dirname(os.path.dirname(
-                             os.path.abspath(__file__)))))
-    assert out.returncode == 0, out.stderr
-    got = json.loads(out.stdout.splitlines()[-1])
+def slow(self, req, baudrate):  # bus 0 takes 0.3 s to serve, in Python as a serve does
+    plain(self, req, baudrate)
+    if self is buses[0]:
+        until = time.perf_counter() + 0.3
+        while time.perf_counter() < until:
+            pass
+
+server.BusServer._serve = slow
+
+def client():
+    fds = ports()
+    os.write(fds[0], dx.encode(1, dx.PING))
+    time.sleep(0.05)  # bus 0 is being served now
+    sent_s = time.perf_counter()
+    os.write(fds[1], dx.encode(1, dx.PING))
+    wait(lambda: buses[1].counters["packets_in"] >= 1)
+    done({"late_s": buses[1].counters["last_request_s"] - sent_s,
+          "bus0": buses[0].counters["packets_in"]})
+''')
     assert got["bus0"] == 1
     assert got["late_s"] < 0.15, got  # 0.25 s or more when stamped after bus 0's serve
 
 
-_SIGNAL_BETWEEN = r'''
-import json, os, select, signal, threading, time
-import sim.server as server
-from sim.protocols import dynamixel2 as dx
-
-buses = [server.BusServer("dynamixel2", {1: "XL430-W250"}, 1_000_000) for _ in range(2)]
+def test_an_arrival_signal_between_a_read_and_its_inbox_keeps_the_requests_in_order():
+    # The arrival signal's handler reads every port. Run between the loop's own read of a
+    # request and its putting it in the inbox, it put the next request in first: a READ
+    # was served before the goal WRITE sent ahead of it (a contract test saw the old goal).
+    served = _served_in_child(r'''
 served = []
 plain_serve = server.BusServer._serve
 
@@ -209,56 +225,32 @@ def record(self, req, baudrate):
 
 server.BusServer._serve = record
 plain_baudrate = server._port_baudrate
-client = {}
+plain_open = server.open_pty
+sent = {}
+
+def open_pty():
+    pty = plain_open()
+    sent.setdefault("master", pty.master_fd)
+    return pty
 
 def baudrate_then_signal(slave_fd):
     # Called once the loop has read the first request, before it is in the inbox: the
     # client's next request is in by then, and an arrival signal comes (its handler runs
     # at once: the signal is the process's own).
-    if not client.get("sent"):
-        client["sent"] = True
-        os.write(client["fd"], dx.encode(1, dx.READ, bytes([116, 0, 4, 0])))
-        select.select([client["master"]], [], [], 5.0)
+    if "read" not in sent:
+        sent["read"] = True
+        os.write(sent["fd"], dx.encode(1, dx.READ, bytes([116, 0, 4, 0])))
+        select.select([sent["master"]], [], [], 5.0)
         os.kill(os.getpid(), signal.SIGIO)
     return plain_baudrate(slave_fd)
 
-server._port_baudrate = baudrate_then_signal
-plain_open = server.open_pty
-
-def open_pty():
-    pty = plain_open()
-    client.setdefault("master", pty.master_fd)
-    return pty
-
 server.open_pty = open_pty
-control_r, control_w = os.pipe()
-hello_r, hello_w = os.pipe()
+server._port_baudrate = baudrate_then_signal
 
-def run():
-    ports = json.loads(os.read(hello_r, 65536).splitlines()[0])["ports"]
-    client["fd"] = os.open(ports[0], os.O_RDWR | os.O_NOCTTY)
-    os.write(client["fd"], dx.encode(1, dx.WRITE, bytes([116, 0, 0, 8, 0, 0])))
-    deadline = time.monotonic() + 30
-    while len(served) < 2 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    print(json.dumps(served), flush=True)
-    server._term_requested = True
-
-threading.Thread(target=run, daemon=True).start()
-server.serve(buses, control_r, hello_w)
-'''
-
-
-def test_an_arrival_signal_between_a_read_and_its_inbox_keeps_the_requests_in_order():
-    # The arrival signal's handler reads every port. Run between the loop's own read of a
-    # request and its putting it in the inbox, it put the next request in first: a READ
-    # was served before the goal WRITE sent ahead of it (a contract test saw the old goal).
-    import json
-    import subprocess
-    import sys
-
-    out = subprocess.run([sys.executable, "-c", _SIGNAL_BETWEEN], capture_output=True,
-                         text=True, timeout=120, cwd=os.path.dirname(os.path.dirname(
-                             os.path.dirname(os.path.abspath(__file__)))))
-    assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout.splitlines()[-1]) == [dx.WRITE, dx.READ]
+def client():
+    sent["fd"] = ports()[0]
+    os.write(sent["fd"], dx.encode(1, dx.WRITE, bytes([116, 0, 0, 8, 0, 0])))
+    wait(lambda: len(served) >= 2)
+    done(served)
+''')
+    assert served == [dx.WRITE, dx.READ]
