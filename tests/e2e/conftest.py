@@ -44,6 +44,19 @@ def factory_bus(protocol: str, *servos: str, name: str = "bus") -> SimulatedBus:
     return SimulatedBus(protocol, [parse_servo(s) for s in servos], factory=True, name=name)
 
 
+def walk_pan_then_tilt(run, line) -> None:
+    """The rest of `setup`'s walk of a pan/tilt pair (ids 11 and 12 out of the box, `run`
+    a `tests.cli_run.Scripted` on it) once only pan is connected: pan renumbered to 1,
+    then pan unplugged and tilt plugged in, tilt renumbered to 2, the walk ending well."""
+    run.until("pan: id 11 -> 1")
+    run.until("connect only `tilt`")
+    line.inject("absent", 1)  # pan unplugged, tilt plugged in
+    line.clear_faults(12)
+    run.send()
+    run.until("tilt: id 12 -> 2")
+    assert run.finish() == 0, run.seen
+
+
 @pytest.fixture(scope="module")
 def served(request):
     """The lines of the requesting module (its ``_lines()``: {name: a `SimulatedBus` not

@@ -20,7 +20,7 @@ from driver.bus import RigBus
 from driver.profile import load_profile
 from sim import SimulatedBus
 from tests.cli_run import Scripted, run_cli
-from tests.e2e.conftest import factory_bus
+from tests.e2e.conftest import factory_bus, walk_pan_then_tilt
 
 ROOT = Path(__file__).resolve().parents[2]
 FIGURE = ROOT / "hw_profiles" / "dxl_figure.toml"
@@ -295,13 +295,7 @@ def test_setup_walks_a_profile_one_servo_at_a_time(tmp_path, fresh_line):
         assert (sts.peek(11, "id"), sts.peek(12, "id")) == (11, 12)
         sts.inject("absent", 12)  # unplug the other one
         run.send()
-        run.until("pan: id 11 -> 1")
-        run.until("connect only `tilt`")
-        sts.inject("absent", 1)  # pan unplugged, tilt plugged in
-        sts.clear_faults(12)
-        run.send()
-        run.until("tilt: id 12 -> 2")
-        assert run.finish() == 0, run.seen
+        walk_pan_then_tilt(run, sts)
         sts.clear_faults()
         assert (sts.peek(1, "model_number"), sts.peek(2, "model_number")) == (777, 777)
     assert "all 2 servo(s) set up" in run.seen, run.seen

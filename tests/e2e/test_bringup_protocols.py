@@ -24,7 +24,7 @@ from sim import SimulatedBus
 from spatialkey import KeyframeSet
 from spatialkey.performance import read_performance
 from tests.cli_run import Scripted, run_cli
-from tests.e2e.conftest import factory_bus
+from tests.e2e.conftest import factory_bus, walk_pan_then_tilt
 from tests.e2e.test_bringup import ENV
 
 
@@ -360,13 +360,7 @@ def test_setup_walks_a_1_0_profile_one_servo_at_a_time(tmp_path, fresh_line):
         run.until("connect only `pan`")
         line.inject("absent", 12)  # only pan is connected
         run.send()
-        run.until("pan: id 11 -> 1")
-        run.until("connect only `tilt`")
-        line.inject("absent", 1)  # pan unplugged, tilt plugged in
-        line.clear_faults(12)
-        run.send()
-        run.until("tilt: id 12 -> 2")
-        assert run.finish() == 0, run.seen
+        walk_pan_then_tilt(run, line)
     line.clear_faults()
     assert (line.peek(1, "model_number"), line.peek(2, "model_number")) == (12, 12)
     assert "all 2 servo(s) set up" in run.seen, run.seen
