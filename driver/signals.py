@@ -116,8 +116,11 @@ _state = _State()
 
 
 def received() -> int | None:
-    """The first stop signal since the outermost region began (None: none)."""
-    return _state.first
+    """The first stop signal since the outermost region began (None: none). Off the main
+    thread, None: signals reach the main thread only, so a command run on another thread
+    (as the tests run one) has had none of its own, whatever an earlier command on the main
+    thread was stopped by."""
+    return _state.first if _main_thread() else None
 
 
 def ending() -> bool:

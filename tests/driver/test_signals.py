@@ -118,6 +118,19 @@ def test_a_held_region_acts_when_it_ends():
     assert signals.received() == signal.SIGHUP  # for the exit status, until the next command
 
 
+def test_a_command_on_another_thread_has_received_no_stop_of_the_main_threads():
+    # CI once failed `teach` run in the test's process, on a thread of its own: it returned
+    # 143 after an estop, the SIGTERM an earlier test's command on the main thread ended by.
+    with pytest.raises(signals.Interrupted), signals.stop_signals():
+        signal.raise_signal(signal.SIGTERM)
+    assert signals.received() == signal.SIGTERM  # the main thread's, for its exit status
+    seen = []
+    thread = threading.Thread(target=lambda: seen.append(signals.received()))
+    thread.start()
+    thread.join()
+    assert seen == [None]
+
+
 def test_a_held_region_in_a_flag_region_sets_the_flag():
     flag = signals.Flag()
     with signals.as_flag(flag) as stop:
