@@ -288,8 +288,11 @@ def test_play_drives_the_recording_through_the_keys(take, lines, figure, tmp_pat
     _, _, record, _, _ = take
     code, out = cli("play", path, keys, record, "--status", "plain", "--priority", "normal")
     assert code == 0, out
-    ticks = int(re.search(r"exit: ran its [\d.]+ s; .*?(\d+) ticks in", out).group(1))
-    assert ticks >= len(read_performance(record).ticks) - 5  # the whole take
+    ran_s, ticks = re.search(r"exit: ran its ([\d.]+) s; .*?(\d+) ticks in", out).groups()
+    taken = read_performance(record).ticks
+    assert float(ran_s) >= round(taken[-1].t, 2) - 0.01  # the whole take, to its last tick
+    # At the take's rate, ticks a busy machine made late aside (52 of 58 at load 7.6).
+    assert int(ticks) >= len(taken) // 2
 
 
 @pytest.fixture(scope="module")
