@@ -106,7 +106,7 @@ def test_perform_with_view_draws_the_figure_and_the_keys(tmp_path, chromium):
             keys_pixels = browser.wait_for_colour(page, KEY_RGB, timeout_s=30, at_least=1e-5)
             assert browser.colour_share(keys_pixels, KEY_RGB) > 1e-5
             # ...and the panel shows the loop's numbers and every servo.
-            text = page.inner_text("body")
+            text = browser.wait_for_text(page, "(target 100 Hz)")
             assert re.search(r"loop \d+\.\d Hz \(target 100 Hz\)", text)
             assert all(s.name in text for s in profile.servos)
             # The figure moves: the cursor's figure-eight turns the servos, so the
@@ -211,7 +211,7 @@ def test_play_with_view_stays_up_after_the_take_to_scrub_it(tmp_path, chromium):
         with chromium.page(url, height=1000) as page:
             browser.dismiss_notices(page)
             browser.wait_for_colour(page, FIGURE_RGB, timeout_s=90)
-            assert "the stage stays up" in page.inner_text("body")
+            assert "the stage stays up" in browser.wait_for_text(page, "the stage stays up")
             # Scrub to the take's start: the pose there is drawn as the ghost. The page is
             # looked at once it is still (two looks alike), where a fixed 1 s wait was.
             before, deadline = browser.screenshot(page), time.monotonic() + 10
@@ -229,7 +229,7 @@ def test_play_with_view_stays_up_after_the_take_to_scrub_it(tmp_path, chromium):
                 time.sleep(0.5)
                 after = browser.screenshot(page)
             assert not np.array_equal(before, after)  # the ghost moved to the scrubbed pose
-            assert "time s" in page.inner_text("body")
+            assert "time s" in browser.wait_for_text(page, "time s")
         # Still up a while after the take (at least the second the test used to wait).
         time.sleep(max(0.0, up_s + 1.0 - time.monotonic()))
         assert proc.poll() is None
