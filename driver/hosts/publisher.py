@@ -2,7 +2,9 @@
 
 In the loop's slack (``every_tick = False``), never waiting: each put is dropped rather
 than queued when the link is congested (`zenoh.CongestionControl.DROP`), and a payload
-is a few hundred bytes of JSON made from the tick's own arrays.
+is a few hundred bytes of JSON made from the tick's own arrays. The stop event and the last
+status are the exception: sent once the torque policy has gone out, they wait for room
+(`zenoh.CongestionControl.BLOCK`), so a monitor never misses that the figure stopped.
 
 - ``joints``: each tick (or at most ``joints_hz``): ``t_s``, ``time`` (the tick's start
   on the host's wall clock), ``ticks``, ``cursors`` (one per layer), ``joints`` (each joint's servo angles,
@@ -42,8 +44,10 @@ class ZenohPublisher(LoopObserver):
         self.joints_every_s = 0.0 if not joints_hz else 1.0 / joints_hz
         self.wall, self.clock = wall, clock
         session = host.session
-        drop = zenoh.CongestionControl.DROP
-        self._pubs = {name: session.declare_publisher(wire.key(figure, name),
+        drop, self._block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
+        self._keys = {name: wire.key(figure, name) for name in (wire.JOINTS, wire.STATUS,
+                                                                  wire.EVENTS)}
+        self._pubs = {name: session.declare_publisher(self._keys[name],
                                                       congestion_control=drop, express=True)
                       for name in (wire.JOINTS, wire.STATUS, wire.EVENTS)}
         self._joints_due_s = self._status_due_s = -1.0
@@ -52,9 +56,16 @@ class ZenohPublisher(LoopObserver):
         self._state = ""
         self.sent = dict.fromkeys(self._pubs, 0)
 
-    def put(self, name: str, payload: dict) -> None:
-        """`payload` on the figure's key `name` (`wire.JOINTS`, `STATUS` or `EVENTS`)."""
-        self._pubs[name].put(wire.encode(payload))
+    def put(self, name: str, payload: dict, *, last: bool = False) -> None:
+        """`payload` on the figure's key `name` (`wire.JOINTS`, `STATUS` or `EVENTS`).
+        `last`: the run's ending (its stop event, its last status), which waits for room on
+        a congested link rather than being dropped (at most the session's
+        ``wait_before_close``); never for a tick's."""
+        if last:
+            self.host.session.put(self._keys[name], wire.encode(payload),
+                                  congestion_control=self._block, express=True)
+        else:
+            self._pubs[name].put(wire.encode(payload))
         self.sent[name] += 1
 
     def on_start(self, run: RunInfo) -> None:
@@ -102,12 +113,12 @@ class ZenohPublisher(LoopObserver):
                         "torque_on": tick.torque_on is not None and bool(tick.torque_on)}
         if stop is not None:
             payload |= {"stop": stop.event, "message": stop.message}
-        self.put(wire.STATUS, payload)
+        self.put(wire.STATUS, payload, last=stop is not None)
 
     def on_stop(self, stop: Stop) -> None:
         tick = self._run.tick if self._run is not None else None
         self.put(wire.EVENTS, {"event": "stop", "stop": stop.event, "message": stop.message,
-                                "t_s": round(stop.t_s, 6), "time": self.wall()})
+                                "t_s": round(stop.t_s, 6), "time": self.wall()}, last=True)
         self._state = "stopped"
         if tick is not None:
             self._status(tick, stop)

@@ -97,7 +97,7 @@ class TeachPublisher:
                    "keys": list(session.keys.names)}
         if stop is not None:
             payload |= {"stop": stop, "message": message}
-        self.out.put(wire.STATUS, payload)
+        self.out.put(wire.STATUS, payload, last=stop is not None)
 
     def _edited(self, edit: str, name: str | None, what: str) -> None:
         self.out.put(wire.EVENTS, {"event": "key", "edit": edit, "key": name, "what": what,
@@ -108,7 +108,7 @@ class TeachPublisher:
     def finish(self, event: str, message: str = "") -> None:
         """The end: a stop event (`event`, one of `driver.events.EVENTS`) and the last status."""
         self.out.put(wire.EVENTS, {"event": "stop", "stop": event, "message": message,
-                                 "t_s": self._t_s(), "time": self.wall()})
+                                 "t_s": self._t_s(), "time": self.wall()}, last=True)
         self._state = "stopped"
         self._status(event, message)
 

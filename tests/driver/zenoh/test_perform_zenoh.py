@@ -53,7 +53,10 @@ class Heard:
         end = time.monotonic() + timeout_s
         while not (any(p["state"] == "stopped" for p in self.on("status"))
                    and any(p["event"] == "stop" for p in self.on("events"))):
-            assert time.monotonic() < end, "no stopped status heard"
+            assert time.monotonic() < end, (
+                f"no stopped status and stop event heard in {timeout_s:g} s: states "
+                f"{[p['state'] for p in self.on('status')]}, events "
+                f"{[p['event'] for p in self.on('events')]}, {len(self.on('joints'))} joints")
             time.sleep(0.02)
 
     def on(self, suffix: str) -> list[dict]:
