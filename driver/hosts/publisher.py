@@ -47,9 +47,8 @@ class ZenohPublisher(LoopObserver):
         drop, self._block = zenoh.CongestionControl.DROP, zenoh.CongestionControl.BLOCK
         self._keys = {name: wire.key(figure, name) for name in (wire.JOINTS, wire.STATUS,
                                                                   wire.EVENTS)}
-        self._pubs = {name: session.declare_publisher(self._keys[name],
-                                                      congestion_control=drop, express=True)
-                      for name in (wire.JOINTS, wire.STATUS, wire.EVENTS)}
+        self._pubs = {name: session.declare_publisher(key, congestion_control=drop, express=True)
+                      for name, key in self._keys.items()}
         self._joints_due_s = self._status_due_s = -1.0
         self._run: RunInfo | None = None
         self._joints: list[tuple[str, tuple[str, ...]]] = []

@@ -195,10 +195,12 @@ def wait_for_colour(page, rgb, timeout_s: float = 60.0, at_least: float = 2e-4) 
 def wait_for_text(page, text: str, timeout_s: float = 30.0) -> str:
     """The page's text once it holds `text`: the panel's parts arrive in their own messages,
     after the scene may already be drawn. TimeoutError (naming the text) if it never does."""
+    from playwright.sync_api import TimeoutError as PageTimeout
+
     try:
         page.wait_for_function("t => document.body.innerText.includes(t)", arg=text,
                                timeout=timeout_s * 1000)
-    except Exception as exc:  # playwright's own TimeoutError
+    except PageTimeout as exc:
         raise TimeoutError(f"the page never showed {text!r} in {timeout_s:g} s: "
                            f"{page.inner_text('body')[-500:]!r}") from exc
     return page.inner_text("body")

@@ -226,6 +226,7 @@ def test_the_holder_named_is_the_flock_holder_listed_in_proc_locks(tmp_path, sim
                      f"2: -> FLOCK  ADVISORY  WRITE 3 {where} 0 EOF\n"
                      "3: FLOCK  ADVISORY  WRITE 4 00:01:1 0 EOF\n")
     pid, command = portlock.holder(sim.port, locks)
-    assert pid == os.getpid() and command.split()[0] == sys.orig_argv[0]  # this very process, as it was started
+    # This very process, named as it was started.
+    assert pid == os.getpid() and command.split()[0] == sys.orig_argv[0]
     locks.write_text("3: FLOCK  ADVISORY  WRITE 4 00:01:1 0 EOF\n")
     assert portlock.holder(sim.port, locks) is None
