@@ -290,7 +290,8 @@ def test_play_drives_the_recording_through_the_keys(take, lines, figure, tmp_pat
     assert code == 0, out
     ran_s, ticks = re.search(r"exit: ran its ([\d.]+) s; .*?(\d+) ticks in", out).groups()
     taken = read_performance(record).ticks
-    assert float(ran_s) >= round(taken[-1].t, 2) - 0.01  # the whole take, to its last tick
+    # The whole take: play runs from its first tick to its last.
+    assert float(ran_s) >= round(taken[-1].t - taken[0].t, 2) - 0.01
     # At the take's rate, ticks a busy machine made late aside (52 of 58 at load 7.6).
     assert int(ticks) >= len(taken) // 2
 
